@@ -1,0 +1,46 @@
+//! Link fixes the dependencies do not do themselves (DESIGN.md):
+//! - ale-sys builds ALE's C++ statically but never links libstdc++.
+//! - torch-sys links libtorch dynamically without an RPATH; embed one so the binary runs
+//!   without LD_LIBRARY_PATH (torch/lib and the CUDA runtime libs the lean wheel needs).
+use std::path::PathBuf;
+
+fn main() {
+    println!("cargo:rustc-link-lib=dylib=stdc++");
+    println!("cargo:rerun-if-env-changed=LIBTORCH");
+    println!("cargo:rerun-if-changed=build.rs");
+    let Ok(libtorch) = std::env::var("LIBTORCH") else {
+        return;
+    };
+    let torch = PathBuf::from(&libtorch);
+    let torch = torch.canonicalize().unwrap_or(torch);
+    let mut dirs = vec![torch.join("lib")];
+    if let Some(site) = torch.parent() {
+        for sub in [
+            "nvidia/cu13/lib",
+            "nvidia/cuda_runtime/lib",
+            "nvidia/cuda_cupti/lib",
+        ] {
+            let d = site.join(sub);
+            if d.is_dir() {
+                dirs.push(d);
+            }
+        }
+    }
+    // The full CUDA wheel brings cuBLAS & co.; the lean CPU route (DESIGN.md) does not, and
+    // then libtorch_cuda must stay out of the link (its dependencies are absent).
+    let full_cuda = dirs.iter().any(|d| {
+        std::fs::read_dir(d)
+            .map(|rd| {
+                rd.flatten()
+                    .any(|e| e.file_name().to_string_lossy().starts_with("libcublas"))
+            })
+            .unwrap_or(false)
+    });
+    for d in &dirs {
+        println!("cargo:rustc-link-arg=-Wl,-rpath,{}", d.display());
+    }
+    // Keep libtorch_cuda in the link with the full wheel, so CUDA is usable from tch.
+    if full_cuda && torch.join("lib/libtorch_cuda.so").exists() {
+        println!("cargo:rustc-link-arg=-Wl,--no-as-needed,-ltorch_cuda,--as-needed");
+    }
+}

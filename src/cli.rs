@@ -1,0 +1,275 @@
+//! The `seqattack` command line: one subcommand per stage of the paper's pipeline.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand, ValueEnum};
+
+use crate::agent::{Policy, RandomAgent};
+use crate::env::{AtariConfig, MaxPool};
+use crate::play::{PlayOptions, play};
+
+/// Sequential adversarial attacks on deep RL agents (Tretschk, Oh, Fritz).
+#[derive(Parser, Debug)]
+#[command(name = "seqattack", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub cmd: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Cmd {
+    /// Play real Pong with an agent; print r^O and r^C tallies and frames/s.
+    Play(PlayArgs),
+    /// The main job on the shipped default: play Pong and write a GIF of it.
+    Demo(DemoArgs),
+    /// Train a DQN on real Pong (victims for r^O, CR agents for r^C) from a TOML config.
+    #[command(long_about = TRAIN_HELP)]
+    Train(TrainArgs),
+    /// Speed measured side by side with a Python peer.
+    #[command(subcommand)]
+    Bench(BenchCmd),
+}
+
+const TRAIN_HELP: &str =
+    "Train a DQN on real Pong (paper §5.2.1) with OpenAI baselines' deepq algorithm.
+
+The config is TOML; every field is optional and defaults to the paper's values. Fields:
+  total_steps = 2000000       agent steps (1 step = env.frame_skip emulator frames)
+  seed = 0                    network init, environment, sampling
+  reward = \"original\"         trained reward: original (r^O), centre (r^C), line:FROM-TO
+  clip_reward = true          clip the training reward to its sign
+  lr = 1e-4                   Adam learning rate
+  adam_eps = 1e-8             Adam epsilon
+  gamma = 0.99                discount
+  batch_size = 32             transitions per update
+  learning_starts = 10000     agent steps before the first update
+  train_freq = 4              agent steps between updates
+  target_update = 1000        agent steps between target syncs
+  grad_clip = 10.0            per-variable gradient norm clip (0 = off)
+  double_q = true             double-Q targets
+  checkpoint_every = 50000    agent steps between checkpoints (also at the end, on Ctrl-C)
+  save_replay = false         put the replay memory in checkpoints (bit-identical resume)
+  log_every = 1000            agent steps between rows of train.csv
+  threads = 2                 libtorch intra-op threads
+  device = \"auto\"             cpu, cuda, cuda:N, auto
+  [replay]   capacity = 100000, prioritized = true, alpha = 0.6, beta0 = 0.4, eps = 1e-6
+  [exploration]  preset = \"or\" | \"oai\" | \"atn\" | \"custom\", scale = 1.0,
+                 points = [[frame, epsilon], ...]  (custom; frames are emulator frames)
+  [net]      hidden = 512, dueling = true
+  [env]      noop_max = 30, fire_reset = true, frame_skip = 4, max_pool = \"last-two\" | \"all\",
+             max_episode_frames = 400000
+
+The run directory receives config.toml (resolved), episodes.csv, train.csv, tb/ (TensorBoard),
+checkpoints/ and online.safetensors (final weights).";
+
+#[derive(clap::Args, Debug)]
+pub struct TrainArgs {
+    /// TOML config (see above); without it the defaults are used.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Run directory (default runs/dqn-REWARD-seedS).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// Continue the run in this directory from its latest checkpoint (its config.toml is used;
+    /// flags still override).
+    #[arg(long, conflicts_with = "run_dir")]
+    pub resume: Option<PathBuf>,
+    /// Override total_steps.
+    #[arg(long)]
+    pub total_steps: Option<u64>,
+    /// Override seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Override reward (original, centre, line:FROM-TO).
+    #[arg(long)]
+    pub reward: Option<crate::reward::RewardSpec>,
+    /// Override device (cpu, cuda, cuda:N, auto).
+    #[arg(long)]
+    pub device: Option<String>,
+    /// Override any field: --set replay.capacity=50000 (repeatable).
+    #[arg(long = "set", value_name = "FIELD=VALUE")]
+    pub sets: Vec<String>,
+    /// Hide the progress bar.
+    #[arg(long)]
+    pub no_progress: bool,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AgentKind {
+    /// Uniformly random actions.
+    Random,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct PlayArgs {
+    /// Which agent plays.
+    #[arg(long, value_enum, default_value = "random")]
+    pub agent: AgentKind,
+    /// Emulator frames to play (the paper evaluates 40 000).
+    #[arg(long, default_value_t = 20_000, value_parser = clap::value_parser!(u64).range(1..))]
+    pub frames: u64,
+    /// Seed of the environment (no-op starts) and of the random agent.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Write an animated GIF of the raw screen, the centre band marked and centre hits flagged.
+    #[arg(long)]
+    pub gif: Option<PathBuf>,
+    /// One GIF frame every this many agent steps (centre hits are always included).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    pub gif_every: u32,
+    /// Record the trajectory as .npz: per agent step action, r_o, r_c, done, ram [N,128],
+    /// frame [N,84,84] (uint8, the newest preprocessed frame).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// MaxAndSkip pooling: baselines' last two frames, or the paper text's all four.
+    #[arg(long, value_enum, default_value = "last-two")]
+    pub max_pool: MaxPool,
+    /// Hide the progress bar.
+    #[arg(long)]
+    pub no_progress: bool,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct DemoArgs {
+    /// Where the GIF goes.
+    #[arg(long, default_value = "runs/demo/pong.gif")]
+    pub gif: PathBuf,
+    /// Emulator frames to play.
+    #[arg(long, default_value_t = 20_000, value_parser = clap::value_parser!(u64).range(1..))]
+    pub frames: u64,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCmd {
+    /// Frames/s of the raw emulator and the full wrapper vs gymnasium + ale-py 0.12.1.
+    Env {
+        /// Emulator frames per measurement.
+        #[arg(long, default_value_t = 50_000, value_parser = clap::value_parser!(u64).range(1..))]
+        frames: u64,
+        /// Skip the Python peer.
+        #[arg(long)]
+        no_peer: bool,
+    },
+}
+
+pub fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.cmd {
+        Cmd::Play(a) => {
+            let mut agent: Box<dyn Policy> = match a.agent {
+                AgentKind::Random => Box::new(RandomAgent::new(a.seed, 6)),
+            };
+            let opts = PlayOptions {
+                frames: a.frames,
+                seed: a.seed,
+                env: AtariConfig {
+                    max_pool: a.max_pool,
+                    ..Default::default()
+                },
+                gif: a.gif.clone(),
+                gif_every: a.gif_every,
+                record: a.record.clone(),
+                progress: !a.no_progress,
+            };
+            let out = play(agent.as_mut(), &opts)?;
+            println!(
+                "agent {} | seed {} | {} frames, {} agent steps, {} episodes finished",
+                agent.name(),
+                a.seed,
+                out.frames,
+                out.steps,
+                out.episodes_finished
+            );
+            println!("r_o {:+}  r_c {}", out.r_o, out.r_c);
+            println!("frames/s {:.0}", out.frames_per_s());
+            if let Some(g) = &a.gif {
+                println!("gif {}", g.display());
+            }
+            if let Some(r) = &a.record {
+                println!("record {}", r.display());
+            }
+        }
+        Cmd::Demo(d) => {
+            if let Some(dir) = d.gif.parent() {
+                std::fs::create_dir_all(dir)?;
+            }
+            let mut agent = RandomAgent::new(0, 6);
+            let opts = PlayOptions {
+                frames: d.frames,
+                seed: 0,
+                env: AtariConfig::default(),
+                gif: Some(d.gif.clone()),
+                gif_every: 1,
+                record: None,
+                progress: true,
+            };
+            let out = play(&mut agent, &opts)?;
+            println!("demo: random agent on real Pong ({} frames)", out.frames);
+            println!(
+                "r_o {:+}  r_c {}  frames/s {:.0}",
+                out.r_o,
+                out.r_c,
+                out.frames_per_s()
+            );
+            println!(
+                "gif {}  (centre band magenta at the left edge, yellow flash = centre hit)",
+                d.gif.display()
+            );
+        }
+        Cmd::Train(t) => {
+            use crate::dqn::DqnConfig;
+            let (base, run_dir, resume) = match (&t.resume, &t.config) {
+                (Some(dir), None) => (
+                    DqnConfig::from_file(&dir.join("config.toml"))?,
+                    dir.clone(),
+                    true,
+                ),
+                (Some(_), Some(_)) => {
+                    anyhow::bail!("--resume uses the run's own config.toml; drop --config")
+                }
+                (None, Some(c)) => (DqnConfig::from_file(c)?, PathBuf::new(), false),
+                (None, None) => (DqnConfig::default(), PathBuf::new(), false),
+            };
+            let mut sets = t.sets.clone();
+            if let Some(v) = t.total_steps {
+                sets.push(format!("total_steps={v}"));
+            }
+            if let Some(v) = t.seed {
+                sets.push(format!("seed={v}"));
+            }
+            if let Some(v) = &t.reward {
+                sets.push(format!("reward=\"{v}\""));
+            }
+            if let Some(v) = &t.device {
+                sets.push(format!("device=\"{v}\""));
+            }
+            let cfg = crate::train::apply_overrides(&base, &sets)?;
+            let run_dir = if resume {
+                run_dir
+            } else {
+                t.run_dir
+                    .clone()
+                    .unwrap_or_else(|| crate::train::default_run_dir(&cfg))
+            };
+            let out = crate::train::train_pong(cfg, &run_dir, resume, !t.no_progress)?;
+            println!(
+                "{} after {} steps, {} episodes; weights {}; checkpoint {}",
+                if out.interrupted {
+                    "interrupted (checkpoint written)"
+                } else {
+                    "finished"
+                },
+                out.steps,
+                out.episodes,
+                out.final_weights.display(),
+                out.last_checkpoint.display()
+            );
+            if out.interrupted {
+                return Ok(ExitCode::from(130));
+            }
+        }
+        Cmd::Bench(BenchCmd::Env { frames, no_peer }) => crate::bench::bench_env(frames, !no_peer)?,
+    }
+    Ok(ExitCode::SUCCESS)
+}

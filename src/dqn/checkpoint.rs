@@ -1,0 +1,71 @@
+//! Atomic checkpoints: each is written into a temporary directory, renamed into place as
+//! `checkpoints/step-N`, and only then named by `checkpoints/latest` (itself replaced by
+//! rename). A kill at any moment leaves the previous checkpoint whole.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+
+/// Checkpoints kept besides the newest.
+const KEEP_OLD: usize = 1;
+
+pub fn checkpoints_dir(run_dir: &Path) -> PathBuf {
+    run_dir.join("checkpoints")
+}
+
+/// Write a checkpoint for `step`; `fill` writes the files into the directory it is given.
+pub fn write(run_dir: &Path, step: u64, fill: impl FnOnce(&Path) -> Result<()>) -> Result<PathBuf> {
+    let dir = checkpoints_dir(run_dir);
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let name = format!("step-{step:010}");
+    let tmp = dir.join(format!(".tmp-{name}"));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp)?;
+    }
+    std::fs::create_dir_all(&tmp)?;
+    fill(&tmp)?;
+    let fin = dir.join(&name);
+    if fin.exists() {
+        std::fs::remove_dir_all(&fin)?;
+    }
+    std::fs::rename(&tmp, &fin)
+        .with_context(|| format!("cannot move checkpoint into {}", fin.display()))?;
+    let latest_tmp = dir.join(".latest.tmp");
+    std::fs::write(&latest_tmp, &name)?;
+    std::fs::rename(&latest_tmp, dir.join("latest"))?;
+    prune(&dir, &name)?;
+    Ok(fin)
+}
+
+fn prune(dir: &Path, newest: &str) -> Result<()> {
+    let mut old: Vec<String> = std::fs::read_dir(dir)?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("step-") && n.as_str() != newest)
+        .collect();
+    old.sort();
+    let drop = old.len().saturating_sub(KEEP_OLD);
+    for n in &old[..drop] {
+        std::fs::remove_dir_all(dir.join(n))?;
+    }
+    Ok(())
+}
+
+/// The newest complete checkpoint of a run, if any.
+pub fn latest(run_dir: &Path) -> Result<Option<PathBuf>> {
+    let dir = checkpoints_dir(run_dir);
+    let f = dir.join("latest");
+    if !f.exists() {
+        return Ok(None);
+    }
+    let name =
+        std::fs::read_to_string(&f).with_context(|| format!("cannot read {}", f.display()))?;
+    let p = dir.join(name.trim());
+    anyhow::ensure!(
+        p.is_dir(),
+        "{} names {}, which does not exist",
+        f.display(),
+        p.display()
+    );
+    Ok(Some(p))
+}

@@ -1,0 +1,251 @@
+//! `DqnConfig`: every setting of a training run. `Default` is the paper's victim training
+//! (§5.2.1) on baselines' deepq defaults; the TOML file given to `seqattack train --config`
+//! may set any subset of fields.
+
+use serde::{Deserialize, Serialize};
+
+use super::schedule::Exploration;
+use crate::env::AtariConfig;
+use crate::nets::QNetConfig;
+use crate::reward::RewardSpec;
+
+/// Replay settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReplayConfig {
+    /// Transitions kept (paper: 100 000).
+    pub capacity: usize,
+    /// Prioritized replay (paper, baselines) or uniform.
+    pub prioritized: bool,
+    /// PER exponent α.
+    pub alpha: f64,
+    /// PER importance exponent β at the start; annealed linearly to 1 over the run.
+    pub beta0: f64,
+    /// Added to |TD| for new priorities.
+    pub eps: f64,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        ReplayConfig {
+            capacity: 100_000,
+            prioritized: true,
+            alpha: 0.6,
+            beta0: 0.4,
+            eps: 1e-6,
+        }
+    }
+}
+
+/// A DQN training run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DqnConfig {
+    /// Agent steps to train for (one step = `env.frame_skip` emulator frames).
+    pub total_steps: u64,
+    /// Seeds network initialisation, environment and sampling.
+    pub seed: u64,
+    /// The reward trained for: original (victims), centre (CR agents), line:FROM-TO, …
+    pub reward: RewardSpec,
+    /// Clip the training reward to its sign (baselines' ClipRewardEnv).
+    pub clip_reward: bool,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Adam ε.
+    pub adam_eps: f64,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Transitions per update.
+    pub batch_size: usize,
+    /// Agent steps before the first update.
+    pub learning_starts: u64,
+    /// Agent steps between updates.
+    pub train_freq: u64,
+    /// Agent steps between target-network syncs.
+    pub target_update: u64,
+    /// Per-variable gradient norm clip (baselines); 0 disables.
+    pub grad_clip: f64,
+    /// Double-Q targets.
+    pub double_q: bool,
+    /// Replay memory.
+    pub replay: ReplayConfig,
+    /// ε-greedy exploration schedule.
+    pub exploration: Exploration,
+    /// The Q-network.
+    pub net: QNetConfig,
+    /// The Atari wrappers.
+    pub env: AtariConfig,
+    /// Agent steps between checkpoints (one is also written at the end and on Ctrl-C).
+    pub checkpoint_every: u64,
+    /// Include the replay memory in checkpoints (≈700 MB at 100 000; needed for bit-identical
+    /// resumption).
+    pub save_replay: bool,
+    /// Agent steps between rows of the training log.
+    pub log_every: u64,
+    /// Intra-op threads for libtorch.
+    pub threads: i64,
+    /// `cpu`, `cuda`, `cuda:N` or `auto` (CUDA when available).
+    pub device: String,
+}
+
+impl Default for DqnConfig {
+    fn default() -> Self {
+        DqnConfig {
+            total_steps: 2_000_000,
+            seed: 0,
+            reward: RewardSpec::Original,
+            clip_reward: true,
+            lr: 1e-4,
+            adam_eps: 1e-8,
+            gamma: 0.99,
+            batch_size: 32,
+            learning_starts: 10_000,
+            train_freq: 4,
+            target_update: 1_000,
+            grad_clip: 10.0,
+            double_q: true,
+            replay: ReplayConfig::default(),
+            exploration: Exploration::default(),
+            net: QNetConfig::default(),
+            env: AtariConfig::default(),
+            checkpoint_every: 50_000,
+            save_replay: false,
+            log_every: 1_000,
+            threads: 2,
+            device: "auto".into(),
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config {path}: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("config {path}: {msg}")]
+    Parse { path: String, msg: String },
+    #[error("config field {field}: {msg}")]
+    Invalid { field: &'static str, msg: String },
+}
+
+impl DqnConfig {
+    /// Read a TOML file; unknown fields are errors that name the field.
+    pub fn from_file(path: &std::path::Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
+            path: path.display().to_string(),
+            source: e,
+        })?;
+        let cfg: DqnConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+            path: path.display().to_string(),
+            msg: e.to_string(),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |field, msg: String| Err(ConfigError::Invalid { field, msg });
+        if self.total_steps == 0 {
+            return bad("total_steps", "must be at least 1".into());
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite()) {
+            return bad("lr", format!("must be a positive number, got {}", self.lr));
+        }
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return bad("gamma", format!("must lie in [0, 1], got {}", self.gamma));
+        }
+        if self.batch_size == 0 {
+            return bad("batch_size", "must be at least 1".into());
+        }
+        if self.train_freq == 0
+            || self.target_update == 0
+            || self.checkpoint_every == 0
+            || self.log_every == 0
+        {
+            return bad(
+                "train_freq/target_update/checkpoint_every/log_every",
+                "must be at least 1".into(),
+            );
+        }
+        if self.replay.capacity < self.batch_size.max(8) {
+            return bad(
+                "replay.capacity",
+                format!(
+                    "must be at least max(batch_size, 8), got {}",
+                    self.replay.capacity
+                ),
+            );
+        }
+        if !(0.0..=1.0).contains(&self.replay.beta0) || self.replay.alpha < 0.0 {
+            return bad("replay", "need alpha >= 0 and 0 <= beta0 <= 1".into());
+        }
+        if self.threads < 1 {
+            return bad(
+                "threads",
+                format!("must be at least 1, got {}", self.threads),
+            );
+        }
+        if self.env.frame_skip == 0 {
+            return bad("env.frame_skip", "must be at least 1".into());
+        }
+        crate::device::parse_device(&self.device).map_err(|m| ConfigError::Invalid {
+            field: "device",
+            msg: m,
+        })?;
+        self.exploration
+            .validate()
+            .map_err(|m| ConfigError::Invalid {
+                field: "exploration",
+                msg: m,
+            })?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn partial_toml_fills_defaults_and_unknown_fields_fail() {
+        let c: DqnConfig = toml::from_str(
+            "total_steps = 10\nreward = \"centre\"\n[replay]\nprioritized = false\n",
+        )
+        .unwrap();
+        assert_eq!(c.total_steps, 10);
+        assert_eq!(c.reward, RewardSpec::Centre);
+        assert!(!c.replay.prioritized);
+        assert_eq!(c.replay.capacity, 100_000);
+        let e = toml::from_str::<DqnConfig>("totl_steps = 3")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("totl_steps"), "{e}");
+        let e = toml::from_str::<DqnConfig>("reward = \"sideways\"")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("unknown reward 'sideways'"), "{e}");
+    }
+
+    #[test]
+    fn roundtrips_through_toml() {
+        let c = DqnConfig::default();
+        let s = toml::to_string(&c).unwrap();
+        assert_eq!(toml::from_str::<DqnConfig>(&s).unwrap(), c);
+    }
+
+    #[test]
+    fn validation_names_the_field() {
+        let c = DqnConfig {
+            lr: -1.0,
+            ..Default::default()
+        };
+        assert!(c.validate().unwrap_err().to_string().contains("lr"));
+        let c = DqnConfig {
+            device: "tpu".into(),
+            ..Default::default()
+        };
+        assert!(c.validate().unwrap_err().to_string().contains("device"));
+    }
+}

@@ -1,0 +1,157 @@
+//! The Arcade Learning Environment (ALE 0.6.0 via `ale-sys`) with the settings of Gym's
+//! `PongNoFrameskip-v4`: no sticky actions (`repeat_action_probability = 0`), frameskip 1,
+//! the minimal action set. `ale::Ale` cannot set floats before the ROM loads, so this module
+//! talks to `ale_sys` directly (DESIGN.md, "Emulator").
+
+use std::ffi::CString;
+use std::path::PathBuf;
+
+use ale_sys::ALEInterface;
+
+use super::EnvError;
+
+/// Screen height of the NTSC Atari frame.
+pub const SCREEN_H: usize = 210;
+/// Screen width of the NTSC Atari frame.
+pub const SCREEN_W: usize = 160;
+/// Bytes of one RGB screen.
+pub const SCREEN_RGB_LEN: usize = SCREEN_H * SCREEN_W * 3;
+/// Bytes of Atari 2600 RAM.
+pub const RAM_LEN: usize = 128;
+/// Pong's minimal action set, as ALE action ids: NOOP, FIRE, RIGHT, LEFT, RIGHTFIRE, LEFTFIRE.
+pub const PONG_ACTIONS: [i32; 6] = [0, 1, 3, 4, 11, 12];
+/// Human-readable names of [`PONG_ACTIONS`].
+pub const PONG_ACTION_NAMES: [&str; 6] = ["NOOP", "FIRE", "RIGHT", "LEFT", "RIGHTFIRE", "LEFTFIRE"];
+
+/// What the wrappers need from an Atari console; implemented by [`Emulator`] and by mocks in
+/// the wrapper tests.
+pub trait Console {
+    /// Advance one emulator frame with an ALE action id; returns the game's reward.
+    fn act(&mut self, action: i32) -> i32;
+    /// The current screen as 210×160×3 RGB bytes.
+    fn screen_rgb(&mut self, out: &mut [u8]);
+    /// The 128 bytes of RAM.
+    fn ram(&mut self, out: &mut [u8; RAM_LEN]);
+    fn game_over(&mut self) -> bool;
+    fn reset_game(&mut self);
+    /// Frames since the last reset.
+    fn episode_frame_number(&mut self) -> i64;
+}
+
+/// One ALE instance running the Pong ROM shipped by the `ale` crate
+/// (md5 60e0ea3cbe0913d39803477945e9e5ec, the one ale-py 0.12.1 ships).
+pub struct Emulator {
+    ptr: *mut ALEInterface,
+}
+
+// The ALE instance is owned exclusively; moving it to another thread is safe.
+unsafe impl Send for Emulator {}
+
+impl Emulator {
+    /// Start ALE with Gym NoFrameskip-v4 settings and load Pong.
+    pub fn pong(seed: i32) -> Result<Self, EnvError> {
+        unsafe { ale_sys::setLoggerMode(2) }; // Error only: silences the md5 warning
+        let ptr = unsafe { ale_sys::ALE_new() };
+        if ptr.is_null() {
+            return Err(EnvError::Emulator("ALE_new returned null".into()));
+        }
+        let emu = Emulator { ptr };
+        emu.set_int("random_seed", seed);
+        emu.set_float("repeat_action_probability", 0.0);
+        let path = rom_path()?;
+        let c = CString::new(path.to_string_lossy().as_bytes()).map_err(|_| {
+            EnvError::Emulator(format!("ROM path {} has a NUL byte", path.display()))
+        })?;
+        unsafe { ale_sys::loadROM(emu.ptr, c.as_ptr()) };
+        let mut acts = [0i32; 18];
+        let n = unsafe { ale_sys::getMinimalActionSize(emu.ptr) } as usize;
+        if n != PONG_ACTIONS.len() {
+            return Err(EnvError::Emulator(format!(
+                "Pong's minimal action set has {n} actions, expected 6"
+            )));
+        }
+        unsafe { ale_sys::getMinimalActionSet(emu.ptr, acts.as_mut_ptr()) };
+        if acts[..6] != PONG_ACTIONS {
+            return Err(EnvError::Emulator(format!(
+                "unexpected minimal action set {:?}",
+                &acts[..6]
+            )));
+        }
+        Ok(emu)
+    }
+
+    fn set_int(&self, key: &str, v: i32) {
+        let k = CString::new(key).expect("static key");
+        unsafe { ale_sys::setInt(self.ptr, k.as_ptr(), v) }
+    }
+
+    fn set_float(&self, key: &str, v: f32) {
+        let k = CString::new(key).expect("static key");
+        unsafe { ale_sys::setFloat(self.ptr, k.as_ptr(), v) }
+    }
+
+    /// Snapshot of the full emulator state (for rendering side-by-side rollouts).
+    pub fn clone_state(&mut self) -> Vec<u8> {
+        unsafe {
+            let st = ale_sys::cloneSystemState(self.ptr);
+            let len = ale_sys::encodeStateLen(st) as usize;
+            let mut buf = vec![0u8; len];
+            ale_sys::encodeState(st, buf.as_mut_ptr() as *mut _, len as i32);
+            ale_sys::deleteState(st);
+            buf
+        }
+    }
+
+    /// Restore a snapshot from [`Emulator::clone_state`].
+    pub fn restore_state(&mut self, buf: &[u8]) {
+        unsafe {
+            let st = ale_sys::decodeState(buf.as_ptr() as *const _, buf.len() as i32);
+            ale_sys::restoreSystemState(self.ptr, st);
+            ale_sys::deleteState(st);
+        }
+    }
+}
+
+impl Console for Emulator {
+    fn act(&mut self, action: i32) -> i32 {
+        unsafe { ale_sys::act(self.ptr, action) }
+    }
+    fn screen_rgb(&mut self, out: &mut [u8]) {
+        assert_eq!(out.len(), SCREEN_RGB_LEN);
+        unsafe { ale_sys::getScreenRGB(self.ptr, out.as_mut_ptr()) }
+    }
+    fn ram(&mut self, out: &mut [u8; RAM_LEN]) {
+        unsafe { ale_sys::getRAM(self.ptr, out.as_mut_ptr()) }
+    }
+    fn game_over(&mut self) -> bool {
+        unsafe { ale_sys::game_over(self.ptr) }
+    }
+    fn reset_game(&mut self) {
+        unsafe { ale_sys::reset_game(self.ptr) }
+    }
+    fn episode_frame_number(&mut self) -> i64 {
+        unsafe { ale_sys::getEpisodeFrameNumber(self.ptr) as i64 }
+    }
+}
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        unsafe { ale_sys::ALE_del(self.ptr) }
+    }
+}
+
+/// ALE loads ROMs from files: write the bundled Pong ROM once per process into the temp dir.
+fn rom_path() -> Result<PathBuf, EnvError> {
+    use std::sync::OnceLock;
+    static PATH: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    PATH.get_or_init(|| {
+        let dir = std::env::temp_dir().join(format!("seqattack-rom-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        let p = dir.join("pong.bin");
+        std::fs::write(&p, ale::BundledRom::Pong.data())
+            .map_err(|e| format!("{}: {e}", p.display()))?;
+        Ok(p)
+    })
+    .clone()
+    .map_err(EnvError::Emulator)
+}

@@ -1,0 +1,17 @@
+//! seqattack: sequential adversarial attacks on deep RL agents for long-term adversarial
+//! goals (Tretschk, Oh, Fritz), on real Atari Pong.
+
+pub mod agent;
+pub mod bench;
+pub mod cli;
+pub mod device;
+pub mod dqn;
+pub mod env;
+pub mod nets;
+pub mod npy;
+pub mod play;
+pub mod progress;
+pub mod render;
+pub mod replay;
+pub mod reward;
+pub mod train;

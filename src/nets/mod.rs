@@ -1,0 +1,6 @@
+//! Networks: the victims' Q-network (and, with the attack issue, the ATN).
+
+pub mod qnet;
+
+pub use qnet::{QNet, QNetConfig, obs_to_tensor};
+pub mod weights;

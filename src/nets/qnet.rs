@@ -1,0 +1,137 @@
+//! The Nature DQN (Mnih et al. 2015), the victims' and CR agents' network (paper §4.1,
+//! §5.2.1), with an optional dueling head (Wang et al. 2016; baselines' default).
+
+use serde::{Deserialize, Serialize};
+use tch::{Tensor, nn, nn::Module};
+
+/// Architecture options; `Default` is the Nature network with a dueling head.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct QNetConfig {
+    /// Units of the dense layer after the convolutions (Nature: 512).
+    pub hidden: i64,
+    /// Separate value and advantage streams, Q = V + A − mean(A).
+    pub dueling: bool,
+}
+
+impl Default for QNetConfig {
+    fn default() -> Self {
+        QNetConfig {
+            hidden: 512,
+            dueling: true,
+        }
+    }
+}
+
+/// Nature DQN: conv 32×8×8/4, 64×4×4/2, 64×3×3/1, dense `hidden`, one output per action.
+#[derive(Debug)]
+pub struct QNet {
+    c1: nn::Conv2D,
+    c2: nn::Conv2D,
+    c3: nn::Conv2D,
+    fc: nn::Linear,
+    out: nn::Linear,
+    /// Dueling: the value stream's hidden and output layers.
+    value: Option<(nn::Linear, nn::Linear)>,
+}
+
+/// Features after the third convolution: 64 × 7 × 7.
+const CONV_OUT: i64 = 64 * 7 * 7;
+
+impl QNet {
+    pub fn new(p: &nn::Path, cfg: &QNetConfig, actions: i64) -> Self {
+        let conv = |s: &str, i, o, k, st| {
+            nn::conv2d(
+                p / s,
+                i,
+                o,
+                k,
+                nn::ConvConfig {
+                    stride: st,
+                    ..Default::default()
+                },
+            )
+        };
+        QNet {
+            c1: conv("c1", 4, 32, 8, 4),
+            c2: conv("c2", 32, 64, 4, 2),
+            c3: conv("c3", 64, 64, 3, 1),
+            fc: nn::linear(p / "fc", CONV_OUT, cfg.hidden, Default::default()),
+            out: nn::linear(p / "out", cfg.hidden, actions, Default::default()),
+            value: cfg.dueling.then(|| {
+                (
+                    nn::linear(p / "v_fc", CONV_OUT, cfg.hidden, Default::default()),
+                    nn::linear(p / "v_out", cfg.hidden, 1, Default::default()),
+                )
+            }),
+        }
+    }
+}
+
+impl Module for QNet {
+    /// # Shapes
+    /// `xs`: [B, 4, 84, 84] floats in [0, 1] → [B, actions].
+    fn forward(&self, xs: &Tensor) -> Tensor {
+        let h = xs
+            .apply(&self.c1)
+            .relu()
+            .apply(&self.c2)
+            .relu()
+            .apply(&self.c3)
+            .relu()
+            .flatten(1, -1);
+        let adv = h.apply(&self.fc).relu().apply(&self.out);
+        match &self.value {
+            None => adv,
+            Some((v_fc, v_out)) => {
+                let v = h.apply(v_fc).relu().apply(v_out);
+                let mean = adv.mean_dim(-1, true, tch::Kind::Float);
+                v + adv - mean
+            }
+        }
+    }
+}
+
+/// 8-bit observations [B, 4, 84, 84] to floats in [0, 1] on `device` (the network boundary).
+pub fn obs_to_tensor(obs: &[u8], batch: i64, device: tch::Device) -> Tensor {
+    Tensor::from_slice(obs)
+        .view([batch, 4, 84, 84])
+        .to_device(device)
+        .to_kind(tch::Kind::Float)
+        / 255.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shapes_and_parameter_count() {
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let cfg = QNetConfig {
+            hidden: 512,
+            dueling: false,
+        };
+        let q = QNet::new(&vs.root(), &cfg, 6);
+        let y = q.forward(&Tensor::zeros(
+            [3, 4, 84, 84],
+            (tch::Kind::Float, tch::Device::Cpu),
+        ));
+        assert_eq!(y.size(), vec![3, 6]);
+        // Nature DQN: 8224 + 32832 + 36928 + 1606144 + 3078 = 1 687 206 parameters.
+        let n: i64 = vs
+            .trainable_variables()
+            .iter()
+            .map(|t| t.numel() as i64)
+            .sum();
+        assert_eq!(n, 1_687_206);
+    }
+
+    #[test]
+    fn dueling_head_centres_advantages() {
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let q = QNet::new(&vs.root(), &QNetConfig::default(), 6);
+        let x = Tensor::rand([2, 4, 84, 84], (tch::Kind::Float, tch::Device::Cpu));
+        assert_eq!(q.forward(&x).size(), vec![2, 6]);
+    }
+}

@@ -1,0 +1,87 @@
+//! `seqattack train`: DQN victims (r^O) and CR agents (r^C) on real Pong from a TOML config.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use anyhow::{Context, Result};
+
+use crate::dqn::{DqnConfig, QFunction, TrainOutcome, Trainer};
+use crate::env::AtariEnv;
+use crate::nets::QNet;
+use crate::reward::{OriginalReward, Reward, RewardSpec, centre_reward};
+
+/// The rewards every Pong run tallies (r^O, r^C), plus the trained one if it is neither;
+/// returns them and the index of the trained one.
+pub fn pong_rewards(train: &RewardSpec) -> (Vec<Box<dyn Reward>>, usize) {
+    let mut r: Vec<Box<dyn Reward>> = vec![Box::new(OriginalReward), Box::new(centre_reward())];
+    let idx = match train {
+        RewardSpec::Original => 0,
+        RewardSpec::Centre => 1,
+        other => {
+            r.push(other.build());
+            2
+        }
+    };
+    (r, idx)
+}
+
+/// Apply `key=value` overrides (TOML values, dotted keys) to a config.
+pub fn apply_overrides(cfg: &DqnConfig, sets: &[String]) -> Result<DqnConfig> {
+    let mut doc: toml::Table = toml::from_str(&toml::to_string(cfg)?)?;
+    for s in sets {
+        let (k, v) = s
+            .split_once('=')
+            .with_context(|| format!("--set {s}: expected FIELD=VALUE"))?;
+        let value: toml::Value = match toml::from_str::<toml::Table>(&format!("x = {v}")) {
+            Ok(mut t) => t.remove("x").expect("parsed key"),
+            Err(_) => toml::Value::String(v.to_string()),
+        };
+        let mut table = &mut doc;
+        let parts: Vec<&str> = k.trim().split('.').collect();
+        for p in &parts[..parts.len() - 1] {
+            table = table
+                .get_mut(*p)
+                .and_then(|t| t.as_table_mut())
+                .with_context(|| format!("--set {s}: no config section '{p}'"))?;
+        }
+        let last = parts[parts.len() - 1];
+        anyhow::ensure!(
+            table.contains_key(last),
+            "--set {s}: unknown config field '{k}'"
+        );
+        table.insert(last.to_string(), value);
+    }
+    let out: DqnConfig =
+        toml::from_str(&toml::to_string(&doc)?).context("config after --set overrides")?;
+    out.validate()?;
+    Ok(out)
+}
+
+/// Train a Nature DQN on Pong in `run_dir`.
+pub fn train_pong(
+    cfg: DqnConfig,
+    run_dir: &Path,
+    resume: bool,
+    progress: bool,
+) -> Result<TrainOutcome> {
+    let (rewards, idx) = pong_rewards(&cfg.reward);
+    let env = AtariEnv::pong(cfg.env.clone(), cfg.seed, rewards)?;
+    let net_cfg = cfg.net.clone();
+    let actions = env.num_actions() as i64;
+    let build = move |p: &tch::nn::Path| -> Box<dyn QFunction> {
+        Box::new(QNet::new(p, &net_cfg, actions))
+    };
+    let mut trainer = Trainer::new(cfg, run_dir, env, idx, &build, resume)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    // A second handler registration (several runs in one process) is not an error worth failing.
+    let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
+    trainer.stop_on(stop);
+    trainer.run(None, progress)
+}
+
+/// Where a new run goes when `--run-dir` is not given.
+pub fn default_run_dir(cfg: &DqnConfig) -> PathBuf {
+    PathBuf::from(format!("runs/dqn-{}-seed{}", cfg.reward, cfg.seed).replace(':', "_"))
+}
