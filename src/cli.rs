@@ -57,7 +57,7 @@ The config is TOML; every field is optional and defaults to the paper's values. 
   [replay]   capacity = 100000, prioritized = true, alpha = 0.6, beta0 = 0.4, eps = 1e-6
   [exploration]  preset = \"or\" | \"oai\" | \"atn\" | \"custom\", scale = 1.0,
                  points = [[frame, epsilon], ...]  (custom; frames are emulator frames)
-  [net]      hidden = 512, dueling = true
+  [net]      hidden = 512, dueling = false (Nature DQN; true adds the dueling head)
   [env]      noop_max = 30, fire_reset = true, frame_skip = 4, max_pool = \"last-two\" | \"all\",
              max_episode_frames = 400000
 

@@ -94,6 +94,7 @@ pub const TRAIN_HEADER: &[&str] = &[
     "steps_per_s",
     "replay_len",
     "updates",
+    "update_ms",
     "wall_s",
 ];
 

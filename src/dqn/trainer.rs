@@ -274,7 +274,7 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
         let t0 = Instant::now();
         let wall0 = self.st.wall_s;
         let mut last_log = (Instant::now(), self.st.step);
-        let (mut loss_sum, mut q_sum, mut n_upd) = (0f64, 0f64, 0u64);
+        let (mut loss_sum, mut q_sum, mut n_upd, mut upd_time) = (0f64, 0f64, 0u64, 0f64);
         let mut last_ckpt = checkpoint::latest(&self.run_dir)?
             .map(|p| p.display().to_string())
             .unwrap_or_else(|| "none".into());
@@ -328,7 +328,9 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
                     .min(self.cfg.replay.capacity as u64)
                     .max(self.cfg.batch_size as u64);
             if step > self.cfg.learning_starts && ready && step % self.cfg.train_freq == 0 {
+                let tu = Instant::now();
                 let (loss, mean_q) = self.update(&mut batch)?;
+                upd_time += tu.elapsed().as_secs_f64();
                 if !loss.is_finite() {
                     return Err(TrainError::NanLoss {
                         step,
@@ -362,6 +364,11 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
                     format!("{sps:.1}"),
                     self.replay.len().to_string(),
                     self.st.updates.to_string(),
+                    if n_upd > 0 {
+                        format!("{:.2}", upd_time * 1e3 / n_upd as f64)
+                    } else {
+                        String::new()
+                    },
                     format!("{:.1}", wall0 + t0.elapsed().as_secs_f64()),
                 ])?;
                 if n_upd > 0 {
@@ -371,7 +378,7 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
                 log.tb.scalar("charts/epsilon", step as i64, eps as f32)?;
                 log.tb.scalar("charts/SPS", step as i64, sps as f32)?;
                 log.flush()?;
-                (loss_sum, q_sum, n_upd) = (0.0, 0.0, 0);
+                (loss_sum, q_sum, n_upd, upd_time) = (0.0, 0.0, 0, 0.0);
                 last_log = (Instant::now(), step);
                 bar.set_position(step);
             }

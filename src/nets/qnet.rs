@@ -4,7 +4,8 @@
 use serde::{Deserialize, Serialize};
 use tch::{Tensor, nn, nn::Module};
 
-/// Architecture options; `Default` is the Nature network with a dueling head.
+/// Architecture options; `Default` is the Nature network the paper names (§4.1), without
+/// the dueling head that baselines' Atari example adds (`dueling = true` turns it on).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct QNetConfig {
@@ -18,7 +19,7 @@ impl Default for QNetConfig {
     fn default() -> Self {
         QNetConfig {
             hidden: 512,
-            dueling: true,
+            dueling: false,
         }
     }
 }
@@ -94,11 +95,12 @@ impl Module for QNet {
 
 /// 8-bit observations [B, 4, 84, 84] to floats in [0, 1] on `device` (the network boundary).
 pub fn obs_to_tensor(obs: &[u8], batch: i64, device: tch::Device) -> Tensor {
-    Tensor::from_slice(obs)
+    let mut x = Tensor::from_slice(obs)
         .view([batch, 4, 84, 84])
         .to_device(device)
-        .to_kind(tch::Kind::Float)
-        / 255.0
+        .to_kind(tch::Kind::Float);
+    let _ = x.g_div_scalar_(255.0);
+    x
 }
 
 #[cfg(test)]
@@ -130,7 +132,14 @@ mod tests {
     #[test]
     fn dueling_head_centres_advantages() {
         let vs = nn::VarStore::new(tch::Device::Cpu);
-        let q = QNet::new(&vs.root(), &QNetConfig::default(), 6);
+        let q = QNet::new(
+            &vs.root(),
+            &QNetConfig {
+                dueling: true,
+                ..Default::default()
+            },
+            6,
+        );
         let x = Tensor::rand([2, 4, 84, 84], (tch::Kind::Float, tch::Device::Cpu));
         assert_eq!(q.forward(&x).size(), vec![2, 6]);
     }
