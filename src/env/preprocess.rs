@@ -14,13 +14,15 @@ pub const OBS_SIDE: usize = 84;
 pub const OBS_LEN: usize = OBS_SIDE * OBS_SIDE;
 
 /// `cv2.cvtColor(rgb, COLOR_RGB2GRAY)` for 8-bit input: Y = 0.299 R + 0.587 G + 0.114 B in
-/// OpenCV's 14-bit fixed point, rounded half up.
+/// the 15-bit fixed point of OpenCV 5 (the pinned opencv-python-headless 5.1), rounded half
+/// up. (OpenCV 4's 14-bit weights 4899/9617/1868 differ on about 0.3 % of random colours and
+/// on none of Pong's.)
 #[inline]
 pub fn gray_pixel(r: u8, g: u8, b: u8) -> u8 {
-    const R2Y: u32 = 4899;
-    const G2Y: u32 = 9617;
-    const B2Y: u32 = 1868;
-    ((r as u32 * R2Y + g as u32 * G2Y + b as u32 * B2Y + (1 << 13)) >> 14) as u8
+    const R2Y: u32 = 9798;
+    const G2Y: u32 = 19235;
+    const B2Y: u32 = 3735;
+    ((r as u32 * R2Y + g as u32 * G2Y + b as u32 * B2Y + (1 << 14)) >> 15) as u8
 }
 
 /// Grey conversion of a whole H×W×3 RGB buffer into H×W.

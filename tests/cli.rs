@@ -1,0 +1,88 @@
+//! The binary: bad input gives a clear error and a non-zero exit; `play` writes a GIF that
+//! decodes and a record numpy reads.
+
+mod common_py;
+
+use std::process::Command;
+
+fn seqattack(args: &[&str]) -> (i32, String, String) {
+    let o = Command::new(env!("CARGO_BIN_EXE_seqattack"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        o.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&o.stdout).into(),
+        String::from_utf8_lossy(&o.stderr).into(),
+    )
+}
+
+#[test]
+fn bad_input_is_refused_clearly() {
+    let (rc, _, err) = seqattack(&["play", "--bogus"]);
+    assert_ne!(rc, 0);
+    assert!(err.contains("unexpected argument '--bogus'"), "{err}");
+    let (rc, _, err) = seqattack(&["play", "--frames", "0"]);
+    assert_ne!(rc, 0);
+    assert!(err.contains("--frames") && err.contains("0"), "{err}");
+    let (rc, _, err) = seqattack(&["play", "--frames", "100", "--gif", "/nonexistent-dir/x.gif"]);
+    assert_ne!(rc, 0);
+    assert!(
+        err.contains("cannot write GIF /nonexistent-dir/x.gif"),
+        "{err}"
+    );
+    let (rc, _, err) = seqattack(&["train", "--config", "/nonexistent.toml"]);
+    assert_ne!(rc, 0);
+    assert!(
+        err.contains("cannot read config /nonexistent.toml"),
+        "{err}"
+    );
+}
+
+#[test]
+fn play_prints_tallies_and_writes_gif_and_record() {
+    let d = common_py::tmp("cli");
+    let gif = d.join("p.gif");
+    let rec = d.join("r.npz");
+    let (rc, out, err) = seqattack(&[
+        "play",
+        "--frames",
+        "2000",
+        "--seed",
+        "1",
+        "--gif",
+        gif.to_str().unwrap(),
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    assert!(
+        out.contains("r_o ") && out.contains("r_c ") && out.contains("frames/s"),
+        "{out}"
+    );
+    let mut dec = gif::DecodeOptions::new();
+    dec.set_color_output(gif::ColorOutput::RGBA);
+    let mut r = dec.read_info(std::fs::File::open(&gif).unwrap()).unwrap();
+    let mut n = 0;
+    while let Some(f) = r.read_next_frame().unwrap() {
+        assert_eq!((f.width, f.height), (160, 210));
+        n += 1;
+    }
+    assert!(n >= 400, "{n} GIF frames for 2000 emulator frames");
+    let check = format!(
+        "import numpy as np; z = np.load('{}'); n = len(z['action']); \
+         assert z['ram'].shape == (n, 128) and z['frame'].shape == (n, 84, 84) and z['frame'].dtype == np.uint8; \
+         assert z['r_o'].shape == (n,) and z['r_c'].shape == (n,); print(n)",
+        rec.display()
+    );
+    let o = Command::new(seqattack::bench::python())
+        .args(["-c", &check])
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "numpy could not read the record: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    std::fs::remove_dir_all(d).ok();
+}

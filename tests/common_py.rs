@@ -1,0 +1,35 @@
+// Shared by integration tests that call the committed Python reference scripts.
+#![allow(dead_code)]
+use std::path::PathBuf;
+use std::process::Command;
+
+pub fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Run `scripts/NAME` with the project venv's Python (installed by scripts/bootstrap.sh).
+pub fn run_script(name: &str, args: &[&str]) -> String {
+    let py = seqattack::bench::python();
+    assert!(
+        py.exists(),
+        "{} missing: run scripts/bootstrap.sh first",
+        py.display()
+    );
+    let out = Command::new(&py)
+        .arg(repo().join("scripts").join(name))
+        .args(args)
+        .output()
+        .expect("python runs");
+    assert!(
+        out.status.success(),
+        "{name} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+pub fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("seqattack-test-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
