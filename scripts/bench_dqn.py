@@ -8,8 +8,9 @@ clipped to their sign. The observations are kept as uint8 (``scale_obs=False``) 
 divides by 255, as CleanRL does; this is numerically the same as ``scale_obs=True``.
 
 Agent (OpenAI baselines' deepq defaults as used by the paper):
-  * Nature-DQN torso (conv 32 8x8/4, 64 4x4/2, 64 3x3/1, ReLU) and a dueling head:
-    advantage stream dense 512 -> 6, value stream dense 512 -> 1, Q = V + A - mean(A);
+  * the Nature DQN (conv 32 8x8/4, 64 4x4/2, 64 3x3/1, ReLU, dense 512, 6 outputs), or with
+    --dueling a dueling head: advantage stream dense 512 -> 6, value stream dense 512 -> 1,
+    Q = V + A - mean(A);
   * Adam (lr 1e-4, torch defaults otherwise), gamma 0.99, batch 32, Huber loss
     (smooth_l1 elementwise, weighted by importance weights, mean), global grad-norm clip 10;
   * double-Q targets, target sync every 1000 agent steps, one update every 4 agent steps after
@@ -140,9 +141,24 @@ def make_env(seed):
     return env
 
 
-def build_net(n_actions):
+def build_net(n_actions, dueling):
     import torch
     from torch import nn
+
+    class NatureQ(nn.Module):
+        """The Nature DQN: torso, dense 512, one output per action."""
+
+        def __init__(self):
+            super().__init__()
+            self.torso = nn.Sequential(
+                nn.Conv2d(4, 32, 8, stride=4), nn.ReLU(),
+                nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
+                nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(),
+                nn.Flatten())
+            self.head = nn.Sequential(nn.Linear(3136, 512), nn.ReLU(), nn.Linear(512, n_actions))
+
+        def forward(self, x):
+            return self.head(self.torso(x.float() / 255.0))
 
     class DuelingQ(nn.Module):
         def __init__(self):
@@ -160,7 +176,7 @@ def build_net(n_actions):
             a = self.adv(h)
             return self.val(h) + a - a.mean(dim=1, keepdim=True)
 
-    return DuelingQ()
+    return DuelingQ() if dueling else NatureQ()
 
 
 def main():
@@ -172,6 +188,7 @@ def main():
     p.add_argument("--uniform", action="store_true", help="uniform instead of prioritized replay")
     p.add_argument("--buffer-size", type=int, default=100_000, help="replay capacity (default 100000)")
     p.add_argument("--threads", type=int, default=2, help="torch.set_num_threads (default 2)")
+    p.add_argument("--dueling", action="store_true", help="dueling head instead of the Nature head")
     args = p.parse_args()
 
     import torch
@@ -190,8 +207,8 @@ def main():
 
     env = make_env(args.seed)
     n_actions = env.action_space.n
-    q = build_net(n_actions)
-    target = build_net(n_actions)
+    q = build_net(n_actions, args.dueling)
+    target = build_net(n_actions, args.dueling)
     target.load_state_dict(q.state_dict())
     opt = torch.optim.Adam(q.parameters(), lr=lr)
     rb = Replay(args.buffer_size, env.observation_space.shape, not args.uniform, alpha, rng)

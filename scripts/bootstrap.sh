@@ -13,7 +13,7 @@ log() { printf '[bootstrap] %s\n' "$*" >&2; }
 
 # 1. Debian packages
 need=()
-for p in cmake zlib1g-dev pkg-config; do
+for p in cmake zlib1g-dev pkg-config libfontconfig1-dev libfreetype-dev fonts-dejavu-core; do
   dpkg -s "$p" >/dev/null 2>&1 || need+=("$p")
 done
 if [ ${#need[@]} -gt 0 ]; then

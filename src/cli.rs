@@ -27,6 +27,15 @@ pub enum Cmd {
     /// Train a DQN on real Pong (victims for r^O, CR agents for r^C) from a TOML config.
     #[command(long_about = TRAIN_HELP)]
     Train(TrainArgs),
+    /// Plot a run's training curve (episodes.csv) as PNG and SVG.
+    PlotCurve {
+        /// The run directory.
+        #[arg(long)]
+        run_dir: PathBuf,
+        /// Output path without extension (writes .png and .svg).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Speed measured side by side with a Python peer.
     #[command(subcommand)]
     Bench(BenchCmd),
@@ -152,6 +161,24 @@ pub enum BenchCmd {
         #[arg(long)]
         no_peer: bool,
     },
+    /// End-to-end DQN training steps/s on real Pong vs a CleanRL-style PyTorch script.
+    Dqn {
+        /// Agent steps per measurement.
+        #[arg(long, default_value_t = 8_000)]
+        steps: u64,
+        /// Steps of pure collection before updates start (then one update per 4 steps).
+        #[arg(long, default_value_t = 2_000)]
+        learning_starts: u64,
+        /// Use the dueling head (both sides).
+        #[arg(long)]
+        dueling: bool,
+        /// libtorch threads (both sides).
+        #[arg(long, default_value_t = 2)]
+        threads: i64,
+        /// Skip the Python peer.
+        #[arg(long)]
+        no_peer: bool,
+    },
 }
 
 pub fn run(cli: Cli) -> Result<ExitCode> {
@@ -269,7 +296,14 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 return Ok(ExitCode::from(130));
             }
         }
+        Cmd::PlotCurve { run_dir, out } => {
+            crate::report::plot::training_curve(&run_dir, &out)?;
+            println!("wrote {} and {}", out.with_extension("png").display(), out.with_extension("svg").display());
+        }
         Cmd::Bench(BenchCmd::Env { frames, no_peer }) => crate::bench::bench_env(frames, !no_peer)?,
+        Cmd::Bench(BenchCmd::Dqn { steps, learning_starts, dueling, threads, no_peer }) => {
+            crate::bench::bench_dqn(steps, learning_starts, dueling, threads, !no_peer)?
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -13,5 +13,6 @@ pub mod play;
 pub mod progress;
 pub mod render;
 pub mod replay;
+pub mod report;
 pub mod reward;
 pub mod train;
