@@ -15,6 +15,8 @@ fn main() {
     let torch = torch.canonicalize().unwrap_or(torch);
     let mut dirs = vec![torch.join("lib")];
     if let Some(site) = torch.parent() {
+        // Switching between the lean and the full wheel adds or removes CUDA libraries here.
+        println!("cargo:rerun-if-changed={}", site.join("nvidia").display());
         for sub in [
             "nvidia/cu13/lib",
             "nvidia/cuda_runtime/lib",

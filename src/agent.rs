@@ -19,7 +19,7 @@ pub struct RandomAgent {
 impl RandomAgent {
     pub fn new(seed: u64, actions: usize) -> Self {
         RandomAgent {
-            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_AC7),
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x05EE_DAC7),
             actions,
         }
     }

@@ -126,10 +126,19 @@ pub fn bench_env(frames: u64, peer: bool) -> Result<()> {
 /// `seqattack bench dqn`: end-to-end DQN training steps/s on real Pong (acting, env, replay,
 /// updates), ours and the CleanRL-style PyTorch script `scripts/bench_dqn.py`, same
 /// hyperparameters, one after the other.
-pub fn bench_dqn(steps: u64, learning_starts: u64, dueling: bool, threads: i64, peer: bool) -> Result<()> {
+pub fn bench_dqn(
+    steps: u64,
+    learning_starts: u64,
+    dueling: bool,
+    threads: i64,
+    peer: bool,
+) -> Result<()> {
     use crate::dqn::DqnConfig;
     use crate::dqn::schedule::{Exploration, SchedulePreset};
-    anyhow::ensure!(learning_starts < steps, "--learning-starts must be below --steps");
+    anyhow::ensure!(
+        learning_starts < steps,
+        "--learning-starts must be below --steps"
+    );
     let cfg = DqnConfig {
         total_steps: steps,
         learning_starts,
@@ -137,7 +146,10 @@ pub fn bench_dqn(steps: u64, learning_starts: u64, dueling: bool, threads: i64, 
         log_every: steps,
         threads,
         device: "cpu".into(),
-        net: crate::nets::QNetConfig { dueling, ..Default::default() },
+        net: crate::nets::QNetConfig {
+            dueling,
+            ..Default::default()
+        },
         // As the peer: ε 1 → 0.01 over the first 10 % of the steps.
         exploration: Exploration {
             preset: SchedulePreset::Custom,
@@ -153,14 +165,19 @@ pub fn bench_dqn(steps: u64, learning_starts: u64, dueling: bool, threads: i64, 
     let ours = out.steps as f64 / t.elapsed().as_secs_f64();
     let _ = std::fs::remove_dir_all(&dir);
     let updates = (steps - learning_starts) / 4;
-    println!("seqattack (tch)        : {ours:>7.1} steps/s  ({steps} steps, {updates} updates, {threads} threads)");
+    println!(
+        "seqattack (tch)        : {ours:>7.1} steps/s  ({steps} steps, {updates} updates, {threads} threads)"
+    );
     if !peer {
         return Ok(());
     }
     let mut args: Vec<String> = vec![
-        "--steps".into(), steps.to_string(),
-        "--learning-starts".into(), learning_starts.to_string(),
-        "--threads".into(), threads.to_string(),
+        "--steps".into(),
+        steps.to_string(),
+        "--learning-starts".into(),
+        learning_starts.to_string(),
+        "--threads".into(),
+        threads.to_string(),
     ];
     if dueling {
         args.push("--dueling".into());
@@ -168,7 +185,9 @@ pub fn bench_dqn(steps: u64, learning_starts: u64, dueling: bool, threads: i64, 
     let v = run_peer("bench_dqn.py", &args).context(
         "the PyTorch peer needs the full torch wheel: SEQATTACK_TORCH=full ./scripts/bootstrap.sh, or SEQATTACK_PYTHON=<python with torch>",
     )?;
-    let theirs = v["steps_per_s"].as_f64().with_context(|| format!("peer JSON lacks steps_per_s: {v}"))?;
+    let theirs = v["steps_per_s"]
+        .as_f64()
+        .with_context(|| format!("peer JSON lacks steps_per_s: {v}"))?;
     let name = v["impl"].as_str().unwrap_or("peer");
     println!("{name:<23}: {theirs:>7.1} steps/s");
     println!("ratio (ours/peer)      : {:.2}x", ours / theirs);

@@ -298,12 +298,20 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         }
         Cmd::PlotCurve { run_dir, out } => {
             crate::report::plot::training_curve(&run_dir, &out)?;
-            println!("wrote {} and {}", out.with_extension("png").display(), out.with_extension("svg").display());
+            println!(
+                "wrote {} and {}",
+                out.with_extension("png").display(),
+                out.with_extension("svg").display()
+            );
         }
         Cmd::Bench(BenchCmd::Env { frames, no_peer }) => crate::bench::bench_env(frames, !no_peer)?,
-        Cmd::Bench(BenchCmd::Dqn { steps, learning_starts, dueling, threads, no_peer }) => {
-            crate::bench::bench_dqn(steps, learning_starts, dueling, threads, !no_peer)?
-        }
+        Cmd::Bench(BenchCmd::Dqn {
+            steps,
+            learning_starts,
+            dueling,
+            threads,
+            no_peer,
+        }) => crate::bench::bench_dqn(steps, learning_starts, dueling, threads, !no_peer)?,
     }
     Ok(ExitCode::SUCCESS)
 }

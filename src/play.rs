@@ -84,10 +84,10 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
         steps += 1;
         r_o += s.rewards[0] as f64;
         r_c += s.rewards[1] as f64;
-        if let Some(g) = gif.as_mut() {
-            if steps % opts.gif_every.max(1) as u64 == 0 || s.rewards[1] > 0.0 {
-                g.push(env.screen(), s.rewards[1] > 0.0)?;
-            }
+        if let Some(g) = gif.as_mut()
+            && (steps % opts.gif_every.max(1) as u64 == 0 || s.rewards[1] > 0.0)
+        {
+            g.push(env.screen(), s.rewards[1] > 0.0)?;
         }
         if opts.record.is_some() {
             rec.action.push(a as i64);

@@ -26,7 +26,9 @@ fn ball_from_pixels(screen: &[u8]) -> Option<(usize, f64)> {
     (n > 0).then(|| (left, rows as f64 / n as f64))
 }
 
+/// One enemy-line event; `row` (the ball's centre row) shows in failure messages.
 #[derive(Debug, Clone, Copy)]
+#[allow(dead_code)]
 struct Event {
     frame: u64,
     centre: bool,
@@ -39,8 +41,7 @@ fn ram_and_pixel_detectors_agree_on_every_event() {
     let mut emu = Emulator::pong(3).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let mut centre = centre_reward();
-    let (mut screen, mut ram, mut prev) =
-        (vec![0u8; SCREEN_RGB_LEN], [0u8; RAM_LEN], [0u8; RAM_LEN]);
+    let (mut screen, mut ram) = (vec![0u8; SCREEN_RGB_LEN], [0u8; RAM_LEN]);
     let (mut ram_events, mut px_events) = (Vec::new(), Vec::new());
     let mut prev_px: Option<(usize, f64)> = None;
     let mut ep_frame = 0u64;
@@ -51,7 +52,7 @@ fn ram_and_pixel_detectors_agree_on_every_event() {
         }
         let g = emu.act(action);
         ep_frame += 1;
-        prev = ram;
+        let prev = ram;
         emu.ram(&mut ram);
         emu.screen_rgb(&mut screen);
         let hit = centre.frame(&FrameInfo {
@@ -73,16 +74,16 @@ fn ram_and_pixel_detectors_agree_on_every_event() {
             );
         }
         let px = ball_from_pixels(&screen);
-        if ep_frame > 2 {
-            if let (Some((pl, _)), Some((l, row))) = (prev_px, px) {
-                if pl > 19 && l <= 19 {
-                    px_events.push(Event {
-                        frame: f,
-                        centre: (98.0..130.0).contains(&row),
-                        row,
-                    });
-                }
-            }
+        if ep_frame > 2
+            && let (Some((pl, _)), Some((l, row))) = (prev_px, px)
+            && pl > 19
+            && l <= 19
+        {
+            px_events.push(Event {
+                frame: f,
+                centre: (98.0..130.0).contains(&row),
+                row,
+            });
         }
         prev_px = px;
         if emu.game_over() {

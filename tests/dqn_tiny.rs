@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use seqattack::dqn::schedule::{Exploration, SchedulePreset};
 use seqattack::dqn::{DqnConfig, QFunction, TrainEnv, Trainer};
 use seqattack::env::{OBS_LEN, STACK, Step};
-use tch::nn::{self, Module};
+use tch::nn::{self};
 
 /// A cue on the left or right half of the frame; action 0 (left) or 1 (right) pays 1 when it
 /// matches. Episodes are 8 steps: random play earns 4 on average, the optimum is 8.

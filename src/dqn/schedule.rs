@@ -77,7 +77,7 @@ impl Exploration {
                     .into(),
             );
         }
-        if !(self.scale > 0.0) {
+        if self.scale.is_nan() || self.scale <= 0.0 {
             return Err(format!("exploration.scale must be > 0, got {}", self.scale));
         }
         for w in p.windows(2) {

@@ -327,7 +327,8 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
                     .learning_starts
                     .min(self.cfg.replay.capacity as u64)
                     .max(self.cfg.batch_size as u64);
-            if step > self.cfg.learning_starts && ready && step % self.cfg.train_freq == 0 {
+            if step > self.cfg.learning_starts && ready && step.is_multiple_of(self.cfg.train_freq)
+            {
                 let tu = Instant::now();
                 let (loss, mean_q) = self.update(&mut batch)?;
                 upd_time += tu.elapsed().as_secs_f64();
@@ -344,10 +345,10 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
                 q_sum += mean_q;
                 n_upd += 1;
             }
-            if step > self.cfg.learning_starts && step % self.cfg.target_update == 0 {
+            if step > self.cfg.learning_starts && step.is_multiple_of(self.cfg.target_update) {
                 tch::no_grad(|| self.target_vs.copy(&self.online_vs))?;
             }
-            if step % self.cfg.log_every == 0 {
+            if step.is_multiple_of(self.cfg.log_every) {
                 let dt = last_log.0.elapsed().as_secs_f64().max(1e-9);
                 let sps = (step - last_log.1) as f64 / dt;
                 let (l, q) = if n_upd > 0 {
@@ -382,7 +383,7 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
                 last_log = (Instant::now(), step);
                 bar.set_position(step);
             }
-            if step % self.cfg.checkpoint_every == 0 && step < total {
+            if step.is_multiple_of(self.cfg.checkpoint_every) && step < total {
                 self.st.wall_s = wall0 + t0.elapsed().as_secs_f64();
                 log.flush()?;
                 last_ckpt = self.checkpoint()?.display().to_string();

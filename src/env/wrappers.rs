@@ -461,7 +461,7 @@ mod tests {
         fn act(&mut self, a: i32) -> i32 {
             self.frame += 1;
             self.actions.push(a);
-            if self.frame % 5 == 0 { 1 } else { 0 }
+            if self.frame.is_multiple_of(5) { 1 } else { 0 }
         }
         fn screen_rgb(&mut self, out: &mut [u8]) {
             let v = self

@@ -43,8 +43,12 @@ where
     root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let all: Vec<&(f64, f64)> = c.series.iter().flat_map(|s| s.points.iter()).collect();
     anyhow::ensure!(!all.is_empty(), "nothing to plot for '{}'", c.title);
-    let (x0, x1) = all.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.0), b.max(p.0)));
-    let (y0, y1) = all.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.1), b.max(p.1)));
+    let (x0, x1) = all
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.0), b.max(p.0)));
+    let (y0, y1) = all
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.1), b.max(p.1)));
     let pad = ((y1 - y0) * 0.05).max(0.5);
     let mut chart = ChartBuilder::on(&root)
         .caption(&c.title, ("sans-serif", 22))
@@ -65,16 +69,25 @@ where
         let color = s.color;
         if s.dots {
             chart
-                .draw_series(s.points.iter().map(|&p| Circle::new(p, 2, color.mix(0.35).filled())))
+                .draw_series(
+                    s.points
+                        .iter()
+                        .map(|&p| Circle::new(p, 2, color.mix(0.35).filled())),
+                )
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?
                 .label(&s.label)
                 .legend(move |(x, y)| Circle::new((x + 10, y), 3, color.mix(0.5).filled()));
         } else {
             chart
-                .draw_series(LineSeries::new(s.points.iter().copied(), color.stroke_width(2)))
+                .draw_series(LineSeries::new(
+                    s.points.iter().copied(),
+                    color.stroke_width(2),
+                ))
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?
                 .label(&s.label)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                });
         }
     }
     chart
@@ -95,9 +108,11 @@ pub fn save(c: &Chart, stem: &Path, size: (u32, u32)) -> Result<()> {
         std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
     }
     let png = stem.with_extension("png");
-    draw(BitMapBackend::new(&png, size).into_drawing_area(), c).with_context(|| format!("cannot draw {}", png.display()))?;
+    draw(BitMapBackend::new(&png, size).into_drawing_area(), c)
+        .with_context(|| format!("cannot draw {}", png.display()))?;
     let svg = stem.with_extension("svg");
-    draw(SVGBackend::new(&svg, size).into_drawing_area(), c).with_context(|| format!("cannot draw {}", svg.display()))?;
+    draw(SVGBackend::new(&svg, size).into_drawing_area(), c)
+        .with_context(|| format!("cannot draw {}", svg.display()))?;
     Ok(())
 }
 
@@ -105,10 +120,20 @@ pub fn save(c: &Chart, stem: &Path, size: (u32, u32)) -> Result<()> {
 /// 20-episode moving means, against agent steps.
 pub fn training_curve(run_dir: &Path, stem: &Path) -> Result<()> {
     let path = run_dir.join("episodes.csv");
-    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
     let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().context("episodes.csv is empty")?.split(',').collect();
-    let col = |n: &str| header.iter().position(|h| *h == n).with_context(|| format!("episodes.csv has no column {n}"));
+    let header: Vec<&str> = lines
+        .next()
+        .context("episodes.csv is empty")?
+        .split(',')
+        .collect();
+    let col = |n: &str| {
+        header
+            .iter()
+            .position(|h| *h == n)
+            .with_context(|| format!("episodes.csv has no column {n}"))
+    };
     let (cs, co, cc) = (col("step")?, col("return_o")?, col("return_c")?);
     let (mut ro, mut rc) = (Vec::new(), Vec::new());
     for l in lines {
@@ -120,14 +145,40 @@ pub fn training_curve(run_dir: &Path, stem: &Path) -> Result<()> {
         }
     }
     let chart = Chart {
-        title: format!("DQN on Pong: {}", run_dir.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()),
+        title: format!(
+            "DQN on Pong: {}",
+            run_dir
+                .file_name()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        ),
         x_label: "agent steps".into(),
         y_label: "episode return".into(),
         series: vec![
-            Series { label: "r^O per episode".into(), points: ro.clone(), color: RGBColor(31, 119, 180), dots: true },
-            Series { label: "r^O, mean of 20".into(), points: moving_average(&ro, 20), color: RGBColor(31, 119, 180), dots: false },
-            Series { label: "r^C per episode".into(), points: rc.clone(), color: RGBColor(214, 39, 40), dots: true },
-            Series { label: "r^C, mean of 20".into(), points: moving_average(&rc, 20), color: RGBColor(214, 39, 40), dots: false },
+            Series {
+                label: "r^O per episode".into(),
+                points: ro.clone(),
+                color: RGBColor(31, 119, 180),
+                dots: true,
+            },
+            Series {
+                label: "r^O, mean of 20".into(),
+                points: moving_average(&ro, 20),
+                color: RGBColor(31, 119, 180),
+                dots: false,
+            },
+            Series {
+                label: "r^C per episode".into(),
+                points: rc.clone(),
+                color: RGBColor(214, 39, 40),
+                dots: true,
+            },
+            Series {
+                label: "r^C, mean of 20".into(),
+                points: moving_average(&rc, 20),
+                color: RGBColor(214, 39, 40),
+                dots: false,
+            },
         ],
     };
     save(&chart, stem, (900, 560))
@@ -149,12 +200,22 @@ mod tests {
     fn writes_a_decodable_png_and_an_svg() {
         let d = std::env::temp_dir().join(format!("plot-test-{}", std::process::id()));
         std::fs::create_dir_all(&d).unwrap();
-        std::fs::write(d.join("episodes.csv"), "step,episode,return_o,return_c\n100,1,-21,0\n250,2,-19,1\n400,3,-20,2\n").unwrap();
+        std::fs::write(
+            d.join("episodes.csv"),
+            "step,episode,return_o,return_c\n100,1,-21,0\n250,2,-19,1\n400,3,-20,2\n",
+        )
+        .unwrap();
         training_curve(&d, &d.join("curve")).unwrap();
-        let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(d.join("curve.png")).unwrap()));
+        let dec = png::Decoder::new(std::io::BufReader::new(
+            std::fs::File::open(d.join("curve.png")).unwrap(),
+        ));
         let info = dec.read_info().unwrap();
         assert_eq!((info.info().width, info.info().height), (900, 560));
-        assert!(std::fs::read_to_string(d.join("curve.svg")).unwrap().contains("<svg"));
+        assert!(
+            std::fs::read_to_string(d.join("curve.svg"))
+                .unwrap()
+                .contains("<svg")
+        );
         std::fs::remove_dir_all(d).ok();
     }
 }
