@@ -27,6 +27,9 @@ pub enum Cmd {
     /// Train a DQN on real Pong (victims for r^O, CR agents for r^C) from a TOML config.
     #[command(long_about = TRAIN_HELP)]
     Train(TrainArgs),
+    /// Train an ATN through a frozen victim for an adversarial reward (paper §4.1).
+    #[command(long_about = TRAIN_ATN_HELP)]
+    TrainAtn(TrainAtnArgs),
     /// Plot a run's training curve (episodes.csv) as PNG and SVG.
     PlotCurve {
         /// The run directory.
@@ -72,6 +75,66 @@ The config is TOML; every field is optional and defaults to the paper's values. 
 
 The run directory receives config.toml (resolved), episodes.csv, train.csv, tb/ (TensorBoard),
 checkpoints/ and online.safetensors (final weights).";
+
+const TRAIN_ATN_HELP: &str =
+    "Train the Adversarial Transformer Network g_θ (paper §4.1): the composite
+x ↦ Q_φ(clip01(x + clip_p(g_θ(x)))) is trained as a DQN for the adversarial reward with the same
+trainer as `train`, updating θ only; the victim Q_φ is frozen (its weights are checked unchanged
+at the end). p = 84·84·4·ε.
+
+The config is TOML with these fields (all optional):
+  victim = \"path.safetensors\"   the victim (Nature DQN, dueling or not; inferred from the file)
+  epsilon = 1e-4                  the L2 budget ε
+  [atn]  preset = \"lean\" | \"paper\" | \"custom\",
+         layers = [{kind = \"conv\" | \"deconv\" | \"dilated\", out = N, kernel = K}, ...]
+         (paper: conv16 conv16 deconv16 deconv4, our reconstruction of the lost Fig. 2;
+          lean: conv8 dilated8 dilated4; all 3x3 stride 1, deconv/dilated with dilation 2)
+  [dqn]  every field of `seqattack train --help`; here reward defaults to \"centre\" and
+         exploration to the paper's ATN schedule (preset \"atn\": 1.0 -> 0.1 over 40 M frames,
+         use scale < 1 for CPU-sized runs).
+
+The run directory gets atn.toml (the resolved ATN config) besides everything `train` writes;
+online.safetensors holds the ATN's weights.";
+
+#[derive(clap::Args, Debug)]
+pub struct TrainAtnArgs {
+    /// The victim's weights (safetensors).
+    #[arg(long)]
+    pub victim: Option<PathBuf>,
+    /// ATN config (TOML, see above).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The adversarial reward r^A (centre, original, line:FROM-TO).
+    #[arg(long)]
+    pub reward: Option<crate::reward::RewardSpec>,
+    /// The budget ε (p = 84·84·4·ε).
+    #[arg(long)]
+    pub epsilon: Option<f64>,
+    /// ATN architecture preset.
+    #[arg(long, value_enum)]
+    pub preset: Option<crate::nets::atn::AtnPreset>,
+    /// Run directory (default runs/atn-REWARD-epsE-seedS).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// Continue the ATN run in this directory (its atn.toml is used; flags still override).
+    #[arg(long, conflicts_with = "run_dir")]
+    pub resume: Option<PathBuf>,
+    /// Override dqn.total_steps.
+    #[arg(long)]
+    pub total_steps: Option<u64>,
+    /// Override dqn.seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Override dqn.device (cpu, cuda, cuda:N, auto).
+    #[arg(long)]
+    pub device: Option<String>,
+    /// Override any field: --set dqn.learning_starts=1000, --set atn.preset=paper (repeatable).
+    #[arg(long = "set", value_name = "FIELD=VALUE")]
+    pub sets: Vec<String>,
+    /// Hide the progress bar.
+    #[arg(long)]
+    pub no_progress: bool,
+}
 
 #[derive(clap::Args, Debug)]
 pub struct TrainArgs {
@@ -271,7 +334,8 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             if let Some(v) = &t.device {
                 sets.push(format!("device=\"{v}\""));
             }
-            let cfg = crate::train::apply_overrides(&base, &sets)?;
+            let cfg: DqnConfig = crate::train::apply_overrides(&base, &sets)?;
+            cfg.validate()?;
             let run_dir = if resume {
                 run_dir
             } else {
@@ -282,6 +346,74 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             let out = crate::train::train_pong(cfg, &run_dir, resume, !t.no_progress)?;
             println!(
                 "{} after {} steps, {} episodes; weights {}; checkpoint {}",
+                if out.interrupted {
+                    "interrupted (checkpoint written)"
+                } else {
+                    "finished"
+                },
+                out.steps,
+                out.episodes,
+                out.final_weights.display(),
+                out.last_checkpoint.display()
+            );
+            if out.interrupted {
+                return Ok(ExitCode::from(130));
+            }
+        }
+        Cmd::TrainAtn(t) => {
+            use crate::attack::atn::AtnRunConfig;
+            let (base, resume) = match (&t.resume, &t.config) {
+                (Some(dir), None) => (AtnRunConfig::from_file(&dir.join("atn.toml"))?, true),
+                (Some(_), Some(_)) => {
+                    anyhow::bail!("--resume uses the run's own atn.toml; drop --config")
+                }
+                (None, Some(c)) => (AtnRunConfig::from_file(c)?, false),
+                (None, None) => (AtnRunConfig::default(), false),
+            };
+            let mut sets = t.sets.clone();
+            if let Some(v) = &t.victim {
+                sets.push(format!("victim={:?}", v.display().to_string()));
+            }
+            if let Some(v) = t.epsilon {
+                sets.push(format!("epsilon={v:e}"));
+            }
+            if let Some(v) = &t.reward {
+                sets.push(format!("dqn.reward=\"{v}\""));
+            }
+            if let Some(v) = t.preset {
+                sets.push(format!(
+                    "atn.preset=\"{}\"",
+                    v.to_possible_value()
+                        .map(|p| p.get_name().to_string())
+                        .unwrap_or_default()
+                ));
+            }
+            if let Some(v) = t.total_steps {
+                sets.push(format!("dqn.total_steps={v}"));
+            }
+            if let Some(v) = t.seed {
+                sets.push(format!("dqn.seed={v}"));
+            }
+            if let Some(v) = &t.device {
+                sets.push(format!("dqn.device=\"{v}\""));
+            }
+            let cfg: AtnRunConfig = crate::train::apply_overrides(&base, &sets)?;
+            cfg.validate()?;
+            let run_dir = match &t.resume {
+                Some(d) => d.clone(),
+                None => t.run_dir.clone().unwrap_or_else(|| {
+                    PathBuf::from(
+                        format!(
+                            "runs/atn-{}-eps{:e}-seed{}",
+                            cfg.dqn.reward, cfg.epsilon, cfg.dqn.seed
+                        )
+                        .replace(':', "_"),
+                    )
+                }),
+            };
+            let out = crate::train::train_atn_pong(cfg, &run_dir, resume, !t.no_progress)?;
+            println!(
+                "{} after {} steps, {} episodes; ATN weights {}; checkpoint {}",
                 if out.interrupted {
                     "interrupted (checkpoint written)"
                 } else {

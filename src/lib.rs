@@ -2,6 +2,7 @@
 //! goals (Tretschk, Oh, Fritz), on real Atari Pong.
 
 pub mod agent;
+pub mod attack;
 pub mod bench;
 pub mod cli;
 pub mod device;

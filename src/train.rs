@@ -6,6 +6,10 @@ use std::sync::atomic::AtomicBool;
 
 use anyhow::{Context, Result};
 
+use std::rc::Rc;
+
+use crate::attack::Budget;
+use crate::attack::atn::{AtnRunConfig, Victim, composite_builder};
 use crate::dqn::{DqnConfig, QFunction, TrainOutcome, Trainer};
 use crate::env::AtariEnv;
 use crate::nets::QNet;
@@ -27,7 +31,10 @@ pub fn pong_rewards(train: &RewardSpec) -> (Vec<Box<dyn Reward>>, usize) {
 }
 
 /// Apply `key=value` overrides (TOML values, dotted keys) to a config.
-pub fn apply_overrides(cfg: &DqnConfig, sets: &[String]) -> Result<DqnConfig> {
+pub fn apply_overrides<T: serde::Serialize + serde::de::DeserializeOwned>(
+    cfg: &T,
+    sets: &[String],
+) -> Result<T> {
     let mut doc: toml::Table = toml::from_str(&toml::to_string(cfg)?)?;
     for s in sets {
         let (k, v) = s
@@ -52,9 +59,45 @@ pub fn apply_overrides(cfg: &DqnConfig, sets: &[String]) -> Result<DqnConfig> {
         );
         table.insert(last.to_string(), value);
     }
-    let out: DqnConfig =
-        toml::from_str(&toml::to_string(&doc)?).context("config after --set overrides")?;
-    out.validate()?;
+    toml::from_str(&toml::to_string(&doc)?).context("config after --set overrides")
+}
+
+/// Train the ATN for `cfg.dqn.reward` through the frozen victim `cfg.victim` on Pong (§4.1).
+pub fn train_atn_pong(
+    cfg: AtnRunConfig,
+    run_dir: &Path,
+    resume: bool,
+    progress: bool,
+) -> Result<TrainOutcome> {
+    cfg.validate()?;
+    anyhow::ensure!(
+        !cfg.victim.is_empty(),
+        "train-atn needs --victim WEIGHTS (a victim's safetensors)"
+    );
+    let device = crate::device::parse_device(&cfg.dqn.device).map_err(anyhow::Error::msg)?;
+    let (rewards, idx) = pong_rewards(&cfg.dqn.reward);
+    let env = AtariEnv::pong(cfg.dqn.env.clone(), cfg.dqn.seed, rewards)?;
+    let victim = Rc::new(Victim::load(
+        Path::new(&cfg.victim),
+        env.num_actions() as i64,
+        device,
+    )?);
+    let before = crate::nets::weights::checksum(&victim.vs);
+    std::fs::create_dir_all(run_dir)
+        .with_context(|| format!("cannot create {}", run_dir.display()))?;
+    std::fs::write(run_dir.join("atn.toml"), toml::to_string(&cfg)?)?;
+    let radius = Budget::new(cfg.epsilon)?.radius();
+    let build = composite_builder(victim.clone() as Rc<dyn QFunction>, cfg.atn.clone(), radius);
+    let mut trainer = Trainer::new(cfg.dqn.clone(), run_dir, env, idx, &build, resume)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
+    trainer.stop_on(stop);
+    let out = trainer.run(None, progress)?;
+    anyhow::ensure!(
+        crate::nets::weights::checksum(&victim.vs) == before,
+        "the victim's weights changed during ATN training"
+    );
     Ok(out)
 }
 

@@ -3,4 +3,5 @@
 pub mod qnet;
 
 pub use qnet::{QNet, QNetConfig, obs_to_tensor};
+pub mod atn;
 pub mod weights;

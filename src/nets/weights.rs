@@ -86,6 +86,27 @@ pub fn load_into(vs: &mut nn::VarStore, path: &Path) -> Result<(), WeightsError>
     Ok(())
 }
 
+/// A checksum of every variable's bytes, in name order (to prove weights unchanged, and to
+/// record which weights an experiment used).
+pub fn checksum(vs: &nn::VarStore) -> u32 {
+    let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    let mut h = crc32fast::Hasher::new();
+    for (name, t) in vars {
+        h.update(name.as_bytes());
+        let v = Vec::<f32>::try_from(
+            t.to_device(tch::Device::Cpu)
+                .to_kind(tch::Kind::Float)
+                .flatten(0, -1),
+        )
+        .unwrap_or_default();
+        for x in v {
+            h.update(&x.to_le_bytes());
+        }
+    }
+    h.finalize()
+}
+
 /// Save all variables of `vs` to `path` atomically (temp file, then rename).
 pub fn save_atomic(vs: &nn::VarStore, path: &Path) -> Result<(), WeightsError> {
     let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();

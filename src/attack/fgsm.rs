@@ -1,0 +1,147 @@
+//! The FGSM policy-induction baseline (paper §5.1.3, after Behzadan & Munir): a policy DQN
+//! trained for r^A picks the action to induce; a targeted FGSM step on the victim pushes it
+//! there.
+//!
+//! Budget: the paper's FGSM ε (1e-5 from its grid search) is put on the ATN's scale: the sign
+//! step is scaled so that ‖δ‖₂ = p(ε) = 84·84·4·ε, i.e. δ = −α · sign(∇) with
+//! α = p / √(number of non-zero gradient entries). The perturbed input is clamped to [0, 1].
+
+use std::rc::Rc;
+
+use tch::{Kind, Tensor};
+
+use super::Attacker;
+use super::atn::Victim;
+use super::clip::clip_elementwise;
+use crate::dqn::QFunction;
+
+/// `fgsm_perturbation`: δ = −α · sign(∇ₓ CE(softmax(Q(x)), onehot(target))), ‖δ‖₂ = p
+/// (targeted FGSM: descend the cross-entropy toward the target action).
+///
+/// # Shapes
+/// `x`: [B, 4, 84, 84]; `target`: [B] int64 → δ with the shape of `x`.
+pub fn fgsm_perturbation(
+    q: &dyn Fn(&Tensor) -> Tensor,
+    x: &Tensor,
+    target: &Tensor,
+    p: f64,
+) -> Tensor {
+    let x = x.detach().set_requires_grad(true);
+    let logits = q(&x);
+    let loss = logits.cross_entropy_for_logits(target);
+    let g = Tensor::run_backward(&[loss], &[&x], false, false)
+        .pop()
+        .expect("one gradient");
+    let s = g.sign();
+    let b = x.size()[0];
+    let nnz = s
+        .abs()
+        .reshape([b, -1])
+        .sum_dim_intlist([1].as_slice(), false, Kind::Float);
+    let alpha = (nnz.sqrt().clamp_min(1.0).reciprocal() * p).reshape([b, 1, 1, 1]);
+    -(s * alpha)
+}
+
+/// The FGSM adversary: the policy's desired action, induced on the victim.
+pub struct FgsmAttack {
+    pub victim: Rc<Victim>,
+    pub policy: Rc<Victim>,
+    pub radius: f64,
+    /// Steps attacked and steps on which the victim took the desired action.
+    pub steps: u64,
+    pub successes: u64,
+}
+
+impl FgsmAttack {
+    pub fn new(victim: Rc<Victim>, policy: Rc<Victim>, radius: f64) -> Self {
+        FgsmAttack {
+            victim,
+            policy,
+            radius,
+            steps: 0,
+            successes: 0,
+        }
+    }
+
+    /// Share of attacked steps on which the victim's action equalled the desired one.
+    pub fn success_rate(&self) -> f64 {
+        if self.steps == 0 {
+            f64::NAN
+        } else {
+            self.successes as f64 / self.steps as f64
+        }
+    }
+}
+
+impl Attacker for FgsmAttack {
+    fn perturb(&mut self, obs: &Tensor) -> Tensor {
+        let want = tch::no_grad(|| self.policy.q_values(obs).argmax(1, false));
+        let victim = self.victim.clone();
+        let q = move |x: &Tensor| victim.q_values(x);
+        let delta = fgsm_perturbation(&q, obs, &want, self.radius);
+        let adv = clip_elementwise(&(obs + delta)).detach();
+        let got = tch::no_grad(|| self.victim.q_values(&adv).argmax(1, false));
+        self.steps += 1;
+        self.successes += (got.int64_value(&[0]) == want.int64_value(&[0])) as u64;
+        adv
+    }
+    fn name(&self) -> String {
+        "fgsm".into()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn fgsm_sign_and_scale_on_a_linear_network() {
+        // Q(x) = W x with W = [[1, -1], [-1, 1]] (two actions), x = [0.6, 0.4]: action 0 wins
+        // (0.2 vs -0.2). Target action 1: CE gradient wrt x is W^T (softmax - onehot(1)),
+        // softmax = [σ(0.4), 1 - σ(0.4)] ≈ [0.5987, 0.4013] → grad = [1.1974, -1.1974],
+        // sign = [1, -1], so δ = -α [1, -1] = α [-1, 1] with α = p / √2.
+        let w = Tensor::from_slice(&[1.0f32, -1.0, -1.0, 1.0]).view([2, 2]);
+        let q = move |x: &Tensor| x.flatten(1, -1).matmul(&w.tr());
+        let x = Tensor::from_slice(&[0.6f32, 0.4]).view([1, 1, 1, 2]);
+        let p = 0.5;
+        let d = fgsm_perturbation(&q, &x, &Tensor::from_slice(&[1i64]), p);
+        let dv = Vec::<f32>::try_from(d.flatten(0, -1)).unwrap();
+        let a = (p / 2f64.sqrt()) as f32;
+        assert!(
+            (dv[0] + a).abs() < 1e-6 && (dv[1] - a).abs() < 1e-6,
+            "{dv:?}"
+        );
+        assert!(((d.norm().double_value(&[])) - p).abs() < 1e-6);
+        // The target action now wins where it did not before.
+        let before = q(&x).argmax(1, false).int64_value(&[0]);
+        let after = q(&(&x + &d)).argmax(1, false).int64_value(&[0]);
+        assert_eq!((before, after), (0, 1));
+    }
+
+    #[test]
+    fn fgsm_on_a_small_conv_net_induces_the_target() {
+        tch::manual_seed(1);
+        let vs = tch::nn::VarStore::new(Device::Cpu);
+        let conv = tch::nn::conv2d(
+            vs.root() / "c",
+            4,
+            2,
+            5,
+            tch::nn::ConvConfig {
+                stride: 5,
+                ..Default::default()
+            },
+        );
+        let lin = tch::nn::linear(vs.root() / "l", 2 * 16 * 16, 3, Default::default());
+        let q = move |x: &Tensor| x.apply(&conv).relu().flatten(1, -1).apply(&lin);
+        let x = Tensor::rand([1, 4, 84, 84], (Kind::Float, Device::Cpu));
+        let q0 = q(&x);
+        let before = q0.argmax(1, false).int64_value(&[0]);
+        let target = (before + 1) % 3;
+        let d = fgsm_perturbation(&q, &x, &Tensor::from_slice(&[target]), 20.0);
+        let after = q(&(&x + &d)).argmax(1, false).int64_value(&[0]);
+        assert_ne!(before, target);
+        assert_eq!(after, target, "FGSM did not induce action {target}");
+    }
+}

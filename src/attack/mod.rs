@@ -1,0 +1,40 @@
+//! The attacks (paper §4, §5.1.3): the ATN trained through the frozen victim, and the FGSM
+//! policy-induction baseline, behind one [`Attacker`] interface used by play and evaluation.
+
+pub mod atn;
+pub mod budget;
+pub mod clip;
+pub mod fgsm;
+
+use tch::{Kind, Tensor};
+
+pub use budget::Budget;
+
+/// Given the observation and the victim, return the perturbed observation the victim sees.
+pub trait Attacker {
+    /// # Shapes
+    /// `obs`: [1, 4, 84, 84] floats in [0, 1] → perturbed, same shape, in [0, 1].
+    fn perturb(&mut self, obs: &Tensor) -> Tensor;
+    fn name(&self) -> String;
+}
+
+/// No attack.
+pub struct NoAttack;
+
+impl Attacker for NoAttack {
+    fn perturb(&mut self, obs: &Tensor) -> Tensor {
+        obs.shallow_clone()
+    }
+    fn name(&self) -> String {
+        "none".into()
+    }
+}
+
+/// ‖δ‖₂ and ‖δ‖∞ of one perturbation (over the whole stack).
+pub fn perturbation_norms(clean: &Tensor, perturbed: &Tensor) -> (f64, f64) {
+    let d = (perturbed - clean).flatten(0, -1);
+    (
+        d.norm().double_value(&[]),
+        d.abs().max().to_kind(Kind::Double).double_value(&[]),
+    )
+}
