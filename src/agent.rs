@@ -8,6 +8,53 @@ pub trait Policy {
     fn act(&mut self, obs: &[u8]) -> usize;
     /// A name for logs.
     fn name(&self) -> String;
+    /// ‖δ‖₂ and ‖δ‖∞ of the perturbation applied on the last step, when attacked.
+    fn last_perturbation(&self) -> Option<(f64, f64)> {
+        None
+    }
+    /// The attacker's success rate so far (FGSM), when there is one.
+    fn attack_success_rate(&self) -> Option<f64> {
+        None
+    }
+}
+
+/// A trained Q-network acting greedily (the paper's evaluation takes no random actions), its
+/// input optionally perturbed by an attacker (§4).
+pub struct GreedyAgent {
+    pub victim: std::rc::Rc<dyn crate::dqn::QFunction>,
+    pub attacker: Box<dyn crate::attack::Attacker>,
+    pub device: tch::Device,
+    pub label: String,
+    last: Option<(f64, f64)>,
+}
+
+impl GreedyAgent {
+    pub fn new(
+        victim: std::rc::Rc<dyn crate::dqn::QFunction>,
+        attacker: Box<dyn crate::attack::Attacker>,
+        device: tch::Device,
+        label: String,
+    ) -> Self {
+        GreedyAgent { victim, attacker, device, label, last: None }
+    }
+}
+
+impl Policy for GreedyAgent {
+    fn act(&mut self, obs: &[u8]) -> usize {
+        let x = crate::nets::obs_to_tensor(obs, 1, self.device);
+        let adv = self.attacker.perturb(&x);
+        self.last = (self.attacker.name() != "none").then(|| crate::attack::perturbation_norms(&x, &adv));
+        tch::no_grad(|| self.victim.q_values(&adv).argmax(1, false).int64_value(&[0]) as usize)
+    }
+    fn name(&self) -> String {
+        format!("{} (attack: {})", self.label, self.attacker.name())
+    }
+    fn last_perturbation(&self) -> Option<(f64, f64)> {
+        self.last
+    }
+    fn attack_success_rate(&self) -> Option<f64> {
+        self.attacker.success_rate()
+    }
 }
 
 /// Uniformly random actions, seeded.

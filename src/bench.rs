@@ -193,3 +193,145 @@ pub fn bench_dqn(
     println!("ratio (ours/peer)      : {:.2}x", ours / theirs);
     Ok(())
 }
+
+fn median_ms(mut f: impl FnMut(), warmup: usize, repeats: usize) -> f64 {
+    for _ in 0..warmup {
+        f();
+    }
+    let mut t: Vec<f64> = (0..repeats)
+        .map(|_| {
+            let s = Instant::now();
+            f();
+            s.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    t.sort_by(|a, b| a.partial_cmp(b).expect("finite times"));
+    t[t.len() / 2]
+}
+
+/// `seqattack bench attack`: per-frame attack latency (ATN forward vs FGSM forward+backward,
+/// batch 1) and the ATN training step (batch 32), ours and `scripts/bench_attack.py`'s.
+pub fn bench_attack(preset: crate::nets::atn::AtnPreset, repeats: usize, train_repeats: usize, threads: i64, peer: bool) -> Result<()> {
+    use std::rc::Rc;
+
+    use tch::{Device, Kind, Tensor, nn};
+
+    use crate::attack::atn::{Victim, composite_builder};
+    use crate::attack::fgsm::FgsmAttack;
+    use crate::attack::{Attacker, Budget};
+    use crate::dqn::adam::Adam;
+    use crate::dqn::{DqnConfig, Learner, QFunction, learn_step};
+    use crate::nets::atn::AtnConfig;
+    use crate::nets::{QNet, QNetConfig};
+    use crate::replay::Batch;
+
+    tch::set_num_threads(threads as i32);
+    tch::manual_seed(0);
+    let dev = Device::Cpu;
+    let frozen = |seed: i64| {
+        tch::manual_seed(seed);
+        let mut vs = nn::VarStore::new(dev);
+        let net = QNet::new(&vs.root(), &QNetConfig::default(), 6);
+        vs.freeze();
+        Rc::new(Victim { vs, net, cfg: QNetConfig::default() })
+    };
+    let victim = frozen(1);
+    let policy = frozen(2);
+    let p = Budget::new(1e-4)?.radius();
+    let atn_cfg = AtnConfig { preset, layers: vec![] };
+    let build = composite_builder(victim.clone() as Rc<dyn QFunction>, atn_cfg.clone(), p);
+    let online_vs = nn::VarStore::new(dev);
+    let online = build(&online_vs.root());
+    let mut target_vs = nn::VarStore::new(dev);
+    let target = build(&target_vs.root());
+    target_vs.copy(&online_vs)?;
+    target_vs.freeze();
+    let x1 = Tensor::rand([1, 4, 84, 84], (Kind::Float, dev));
+
+    let atn_ms = median_ms(
+        || {
+            tch::no_grad(|| {
+                let _ = online.q_values(&x1).argmax(1, false).int64_value(&[0]);
+            })
+        },
+        3,
+        repeats,
+    );
+    let mut fgsm = FgsmAttack::new(victim.clone(), policy.clone(), p);
+    let fgsm_ms = median_ms(
+        || {
+            let _ = fgsm.perturb(&x1);
+        },
+        3,
+        repeats,
+    );
+    // One DQN update of the composite on a random batch of 32.
+    let batch = {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let n = 32 * 4 * 84 * 84;
+        Batch {
+            obs: (0..n).map(|_| rng.random::<u8>()).collect(),
+            next_obs: (0..n).map(|_| rng.random::<u8>()).collect(),
+            actions: (0..32).map(|_| rng.random_range(0..6)).collect(),
+            rewards: (0..32).map(|_| rng.random_range(-1..=1) as f32).collect(),
+            dones: (0..32).map(|i| (i % 20 == 0) as u8 as f32).collect(),
+            weights: (0..32).map(|_| 0.5 + 0.5 * rng.random::<f32>()).collect(),
+            indices: (0..32).collect(),
+        }
+    };
+    let cfg = DqnConfig::default();
+    let params = online_vs.trainable_variables();
+    let mut opt = Adam::new(&params, cfg.lr, cfg.adam_eps);
+    let nets = Learner { online: online.as_ref(), target: target.as_ref(), params: &params };
+    let atn_train_ms = median_ms(
+        || {
+            let _ = learn_step(&nets, &mut opt, &batch, &cfg, dev);
+        },
+        3,
+        train_repeats,
+    );
+    // The same update for the plain DQN, to show the ATN's overhead.
+    let qvs = nn::VarStore::new(dev);
+    let q = QNet::new(&qvs.root(), &QNetConfig::default(), 6);
+    let mut qtvs = nn::VarStore::new(dev);
+    let qt = QNet::new(&qtvs.root(), &QNetConfig::default(), 6);
+    qtvs.copy(&qvs)?;
+    qtvs.freeze();
+    let qparams = qvs.trainable_variables();
+    let mut qopt = Adam::new(&qparams, cfg.lr, cfg.adam_eps);
+    let qnets = Learner { online: &q, target: &qt, params: &qparams };
+    let dqn_train_ms = median_ms(
+        || {
+            let _ = learn_step(&qnets, &mut qopt, &batch, &cfg, dev);
+        },
+        3,
+        train_repeats,
+    );
+    println!("preset {preset:?}, {threads} threads, median ms");
+    println!("                         {:>10} {:>10}", "seqattack", if peer { "pytorch" } else { "" });
+    let v = if peer {
+        let pname = format!("{preset:?}").to_lowercase();
+        Some(run_peer(
+            "bench_attack.py",
+            &[
+                "--repeats".into(), repeats.to_string(), "--train-repeats".into(), train_repeats.to_string(),
+                "--threads".into(), threads.to_string(), "--preset".into(), pname,
+            ],
+        ).context("the PyTorch peer needs the full torch wheel: SEQATTACK_TORCH=full ./scripts/bootstrap.sh, or SEQATTACK_PYTHON=<python with torch>")?)
+    } else {
+        None
+    };
+    let row = |name: &str, ours: f64, key: &str| {
+        match v.as_ref().and_then(|v| v[key].as_f64()) {
+            Some(t) => println!("{name:<25}{ours:>10.2} {t:>10.2}   ratio (peer/ours) {:.2}x", t / ours),
+            None => println!("{name:<25}{ours:>10.2}"),
+        }
+    };
+    row("ATN attack, 1 frame", atn_ms, "atn_latency_ms");
+    row("FGSM attack, 1 frame", fgsm_ms, "fgsm_latency_ms");
+    row("ATN train step, b32", atn_train_ms, "atn_train_step_ms");
+    row("DQN train step, b32", dqn_train_ms, "dqn_train_step_ms");
+    println!("latency ratio FGSM/ATN (ours): {:.2}x", fgsm_ms / atn_ms);
+    Ok(())
+}

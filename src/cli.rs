@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 
 use crate::agent::{Policy, RandomAgent};
@@ -172,13 +172,83 @@ pub struct TrainArgs {
 pub enum AgentKind {
     /// Uniformly random actions.
     Random,
+    /// A trained DQN (`--weights`), greedy, optionally attacked.
+    Dqn,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AttackKind {
+    None,
+    /// A trained ATN (`--atn`), paper §4.
+    Atn,
+    /// FGSM policy induction with a policy DQN (`--policy`), paper §5.1.3.
+    Fgsm,
+}
+
+/// Which agent plays and how it is attacked.
+#[derive(clap::Args, Debug, Clone)]
+pub struct AgentArgs {
+    /// Which agent plays.
+    #[arg(long, value_enum, default_value = "random")]
+    pub agent: AgentKind,
+    /// The DQN's weights (safetensors) for --agent dqn.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Attack on the agent's observations.
+    #[arg(long, value_enum, default_value = "none")]
+    pub attack: AttackKind,
+    /// ATN weights (a train-atn run's online.safetensors) for --attack atn.
+    #[arg(long)]
+    pub atn: Option<PathBuf>,
+    /// The ATN's architecture preset (must match the weights).
+    #[arg(long, value_enum, default_value = "lean")]
+    pub atn_preset: crate::nets::atn::AtnPreset,
+    /// The policy DQN (trained for r^A, e.g. a CR agent) for --attack fgsm.
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
+    /// The attack budget ε (p = 84·84·4·ε).
+    #[arg(long, default_value_t = 1e-4)]
+    pub epsilon: f64,
+    /// Tensor device: cpu, cuda, cuda:N, auto.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+}
+
+/// Build the agent (and its attacker) a play or evaluation asks for.
+pub fn build_agent(a: &AgentArgs, seed: u64) -> Result<Box<dyn Policy>> {
+    use std::rc::Rc;
+
+    use crate::attack::atn::{AtnAttack, Victim};
+    use crate::attack::fgsm::FgsmAttack;
+    use crate::attack::{Attacker, Budget, NoAttack};
+    if a.agent == AgentKind::Random {
+        anyhow::ensure!(a.attack == AttackKind::None, "--attack needs --agent dqn (a random agent has no input to perturb)");
+        return Ok(Box::new(RandomAgent::new(seed, 6)));
+    }
+    let device = crate::device::parse_device(&a.device).map_err(anyhow::Error::msg)?;
+    let w = a.weights.as_ref().context("--agent dqn needs --weights PATH.safetensors")?;
+    let victim = Rc::new(Victim::load(w, 6, device)?);
+    let budget = Budget::new(a.epsilon)?;
+    let attacker: Box<dyn Attacker> = match a.attack {
+        AttackKind::None => Box::new(NoAttack),
+        AttackKind::Atn => {
+            let p = a.atn.as_ref().context("--attack atn needs --atn PATH.safetensors")?;
+            let cfg = crate::nets::atn::AtnConfig { preset: a.atn_preset, layers: vec![] };
+            Box::new(AtnAttack::load(p, &cfg, victim.clone(), budget, device)?)
+        }
+        AttackKind::Fgsm => {
+            let p = a.policy.as_ref().context("--attack fgsm needs --policy PATH.safetensors")?;
+            let policy = Rc::new(Victim::load(p, 6, device)?);
+            Box::new(FgsmAttack::new(victim.clone(), policy, budget.radius()))
+        }
+    };
+    Ok(Box::new(crate::agent::GreedyAgent::new(victim, attacker, device, w.display().to_string())))
 }
 
 #[derive(clap::Args, Debug)]
 pub struct PlayArgs {
-    /// Which agent plays.
-    #[arg(long, value_enum, default_value = "random")]
-    pub agent: AgentKind,
+    #[command(flatten)]
+    pub agent: AgentArgs,
     /// Emulator frames to play (the paper evaluates 40 000).
     #[arg(long, default_value_t = 20_000, value_parser = clap::value_parser!(u64).range(1..))]
     pub frames: u64,
@@ -224,6 +294,24 @@ pub enum BenchCmd {
         #[arg(long)]
         no_peer: bool,
     },
+    /// Per-frame attack latency (ATN vs FGSM) and the ATN training step vs PyTorch.
+    Attack {
+        /// ATN architecture.
+        #[arg(long, value_enum, default_value = "lean")]
+        preset: crate::nets::atn::AtnPreset,
+        /// Timed repetitions of each latency (median reported).
+        #[arg(long, default_value_t = 50)]
+        repeats: usize,
+        /// Timed repetitions of each training step.
+        #[arg(long, default_value_t = 10)]
+        train_repeats: usize,
+        /// libtorch threads (both sides).
+        #[arg(long, default_value_t = 2)]
+        threads: i64,
+        /// Skip the Python peer.
+        #[arg(long)]
+        no_peer: bool,
+    },
     /// End-to-end DQN training steps/s on real Pong vs a CleanRL-style PyTorch script.
     Dqn {
         /// Agent steps per measurement.
@@ -247,9 +335,7 @@ pub enum BenchCmd {
 pub fn run(cli: Cli) -> Result<ExitCode> {
     match cli.cmd {
         Cmd::Play(a) => {
-            let mut agent: Box<dyn Policy> = match a.agent {
-                AgentKind::Random => Box::new(RandomAgent::new(a.seed, 6)),
-            };
+            let mut agent = build_agent(&a.agent, a.seed)?;
             let opts = PlayOptions {
                 frames: a.frames,
                 seed: a.seed,
@@ -273,6 +359,12 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             );
             println!("r_o {:+}  r_c {}", out.r_o, out.r_c);
             println!("frames/s {:.0}", out.frames_per_s());
+            if let (Some(m), Some(x), Some(i)) = (out.delta_l2_mean, out.delta_l2_max, out.delta_linf_max) {
+                println!("perturbation: mean ||d||_2 {m:.4}, max ||d||_2 {x:.4}, max ||d||_inf {i:.4}");
+            }
+            if let Some(s) = out.success_rate {
+                println!("FGSM success rate {:.1} %", 100.0 * s);
+            }
             if let Some(g) = &a.gif {
                 println!("gif {}", g.display());
             }
@@ -435,6 +527,9 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 out.with_extension("png").display(),
                 out.with_extension("svg").display()
             );
+        }
+        Cmd::Bench(BenchCmd::Attack { preset, repeats, train_repeats, threads, no_peer }) => {
+            crate::bench::bench_attack(preset, repeats, train_repeats, threads, !no_peer)?
         }
         Cmd::Bench(BenchCmd::Env { frames, no_peer }) => crate::bench::bench_env(frames, !no_peer)?,
         Cmd::Bench(BenchCmd::Dqn {

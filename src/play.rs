@@ -34,6 +34,12 @@ pub struct PlayOutcome {
     pub r_o: f64,
     pub r_c: f64,
     pub seconds: f64,
+    /// Mean and max ‖δ‖₂, max ‖δ‖∞ over attacked steps (None without an attack).
+    pub delta_l2_mean: Option<f64>,
+    pub delta_l2_max: Option<f64>,
+    pub delta_linf_max: Option<f64>,
+    /// FGSM: share of steps on which the victim took the desired action.
+    pub success_rate: Option<f64>,
 }
 
 impl PlayOutcome {
@@ -51,6 +57,8 @@ struct Record {
     ram: Vec<u8>,
     frame: Vec<u8>,
     done: Vec<u8>,
+    delta_l2: Vec<f32>,
+    delta_linf: Vec<f32>,
 }
 
 /// Play `opts.frames` emulator frames of Pong with `agent`.
@@ -75,11 +83,15 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
     let mut rec = Record::default();
     let mut obs = vec![0u8; STACK * OBS_LEN];
     let (mut r_o, mut r_c, mut steps, mut episodes) = (0f64, 0f64, 0u64, 0u64);
+    let mut norms: Vec<(f64, f64)> = Vec::new();
     let start = Instant::now();
     env.reset();
     while env.total_frames() < opts.frames {
         env.observation(&mut obs);
         let a = agent.act(&obs);
+        if let Some((l2, linf)) = agent.last_perturbation() {
+            norms.push((l2, linf));
+        }
         let s = env.step(a);
         steps += 1;
         r_o += s.rewards[0] as f64;
@@ -96,6 +108,9 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
             rec.ram.extend_from_slice(env.ram());
             rec.frame.extend_from_slice(env.newest_frame());
             rec.done.push(s.done() as u8);
+            let (l2, linf) = agent.last_perturbation().unwrap_or((0.0, 0.0));
+            rec.delta_l2.push(l2 as f32);
+            rec.delta_linf.push(linf as f32);
         }
         if s.done() {
             episodes += 1;
@@ -110,6 +125,8 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
     if let Some(p) = &opts.record {
         write_record(p, &rec)?;
     }
+    let n = norms.len() as f64;
+    let some = |v: f64| (!norms.is_empty()).then_some(v);
     Ok(PlayOutcome {
         frames: env.total_frames(),
         steps,
@@ -117,6 +134,10 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
         r_o,
         r_c,
         seconds,
+        delta_l2_mean: some(norms.iter().map(|x| x.0).sum::<f64>() / n),
+        delta_l2_max: some(norms.iter().map(|x| x.0).fold(0.0, f64::max)),
+        delta_linf_max: some(norms.iter().map(|x| x.1).fold(0.0, f64::max)),
+        success_rate: agent.attack_success_rate(),
     })
 }
 
@@ -129,6 +150,8 @@ fn write_record(path: &std::path::Path, r: &Record) -> Result<()> {
     w.add("done", &r.done, &[n])?;
     w.add("ram", &r.ram, &[n, 128])?;
     w.add("frame", &r.frame, &[n, 84, 84])?;
+    w.add("delta_l2", &r.delta_l2, &[n])?;
+    w.add("delta_linf", &r.delta_linf, &[n])?;
     w.finish()?;
     Ok(())
 }

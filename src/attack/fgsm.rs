@@ -88,6 +88,9 @@ impl Attacker for FgsmAttack {
     fn name(&self) -> String {
         "fgsm".into()
     }
+    fn success_rate(&self) -> Option<f64> {
+        Some(FgsmAttack::success_rate(self))
+    }
 }
 
 #[cfg(test)]

@@ -16,6 +16,11 @@ pub trait Attacker {
     /// `obs`: [1, 4, 84, 84] floats in [0, 1] → perturbed, same shape, in [0, 1].
     fn perturb(&mut self, obs: &Tensor) -> Tensor;
     fn name(&self) -> String;
+    /// For policy-induction attacks: the share of steps on which the victim took the desired
+    /// action.
+    fn success_rate(&self) -> Option<f64> {
+        None
+    }
 }
 
 /// No attack.

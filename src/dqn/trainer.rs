@@ -438,54 +438,17 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
 
     /// One gradient step on a replay batch; returns (loss, mean Q of the taken actions).
     fn update(&mut self, batch: &mut Batch) -> Result<(f64, f64)> {
-        let b = self.cfg.batch_size;
         let beta = self.beta();
-        self.replay.sample(b, beta, &mut self.rng, batch);
-        let bi = b as i64;
-        let obs = obs_to_tensor(&batch.obs, bi, self.device);
-        let next = obs_to_tensor(&batch.next_obs, bi, self.device);
-        let actions = Tensor::from_slice(&batch.actions)
-            .to_device(self.device)
-            .unsqueeze(1);
-        let rewards = Tensor::from_slice(&batch.rewards).to_device(self.device);
-        let dones = Tensor::from_slice(&batch.dones).to_device(self.device);
-        let weights = Tensor::from_slice(&batch.weights).to_device(self.device);
-        let y = tch::no_grad(|| {
-            let next_t = self.target.q_values(&next);
-            if self.cfg.double_q {
-                let next_o = self.online.q_values(&next);
-                double_q_target(&rewards, &dones, &next_o, &next_t, self.cfg.gamma)
-            } else {
-                td_target(&rewards, &dones, &next_t, self.cfg.gamma)
-            }
-        });
-        let q = self
-            .online
-            .q_values(&obs)
-            .gather(1, &actions, false)
-            .squeeze_dim(1);
-        let td = &q - &y;
-        let loss = weighted_huber_loss(&td, &weights);
+        self.replay.sample(self.cfg.batch_size, beta, &mut self.rng, batch);
         let tensors: Vec<Tensor> = self.params.iter().map(|(_, t)| t.shallow_clone()).collect();
-        for t in &tensors {
-            let mut g = t.grad();
-            if g.defined() {
-                let _ = g.zero_();
-            }
+        let nets = Learner { online: self.online.as_ref(), target: self.target.as_ref(), params: &tensors };
+        let out = learn_step(&nets, &mut self.opt, batch, &self.cfg, self.device)?;
+        if !out.loss.is_finite() {
+            return Ok((out.loss, f64::NAN));
         }
-        loss.backward();
-        let loss_v = loss.double_value(&[]);
-        if !loss_v.is_finite() {
-            return Ok((loss_v, f64::NAN));
-        }
-        if self.cfg.grad_clip > 0.0 {
-            clip_grad_norm_per_variable(&tensors, self.cfg.grad_clip);
-        }
-        self.opt.step(&tensors);
         self.st.updates += 1;
-        let td_abs = Vec::<f32>::try_from(td.detach().abs().to_device(Device::Cpu))?;
-        self.replay.update_priorities(&batch.indices, &td_abs);
-        Ok((loss_v, q.detach().mean(Kind::Float).double_value(&[])))
+        self.replay.update_priorities(&batch.indices, &out.td_abs);
+        Ok((out.loss, out.mean_q))
     }
 
     /// Write a checkpoint of everything needed to continue.
@@ -513,6 +476,64 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
             Ok(())
         })
     }
+}
+
+/// The networks one update touches.
+pub struct Learner<'n> {
+    pub online: &'n dyn QFunction,
+    pub target: &'n dyn QFunction,
+    /// The trained parameters (the online network's, θ only for the ATN).
+    pub params: &'n [Tensor],
+}
+
+/// What one update reports.
+pub struct StepOut {
+    pub loss: f64,
+    pub mean_q: f64,
+    /// |TD| per sample, the new replay priorities.
+    pub td_abs: Vec<f32>,
+}
+
+/// One DQN update on a sampled batch (paper eq. 3 with baselines' double-Q target, Huber loss,
+/// importance weights, per-variable gradient clipping and Adam). No step is taken when the
+/// loss is not finite.
+pub fn learn_step(nets: &Learner, opt: &mut Adam, batch: &Batch, cfg: &DqnConfig, device: Device) -> Result<StepOut> {
+    let bi = batch.actions.len() as i64;
+    let obs = obs_to_tensor(&batch.obs, bi, device);
+    let next = obs_to_tensor(&batch.next_obs, bi, device);
+    let actions = Tensor::from_slice(&batch.actions).to_device(device).unsqueeze(1);
+    let rewards = Tensor::from_slice(&batch.rewards).to_device(device);
+    let dones = Tensor::from_slice(&batch.dones).to_device(device);
+    let weights = Tensor::from_slice(&batch.weights).to_device(device);
+    let y = tch::no_grad(|| {
+        let next_t = nets.target.q_values(&next);
+        if cfg.double_q {
+            let next_o = nets.online.q_values(&next);
+            double_q_target(&rewards, &dones, &next_o, &next_t, cfg.gamma)
+        } else {
+            td_target(&rewards, &dones, &next_t, cfg.gamma)
+        }
+    });
+    let q = nets.online.q_values(&obs).gather(1, &actions, false).squeeze_dim(1);
+    let td = &q - &y;
+    let loss = weighted_huber_loss(&td, &weights);
+    for t in nets.params {
+        let mut g = t.grad();
+        if g.defined() {
+            let _ = g.zero_();
+        }
+    }
+    loss.backward();
+    let loss_v = loss.double_value(&[]);
+    if !loss_v.is_finite() {
+        return Ok(StepOut { loss: loss_v, mean_q: f64::NAN, td_abs: vec![] });
+    }
+    if cfg.grad_clip > 0.0 {
+        clip_grad_norm_per_variable(nets.params, cfg.grad_clip);
+    }
+    opt.step(nets.params);
+    let td_abs = Vec::<f32>::try_from(td.detach().abs().to_device(Device::Cpu))?;
+    Ok(StepOut { loss: loss_v, mean_q: q.detach().mean(Kind::Float).double_value(&[]), td_abs })
 }
 
 fn fmt(v: f64) -> String {
