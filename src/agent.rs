@@ -35,7 +35,13 @@ impl GreedyAgent {
         device: tch::Device,
         label: String,
     ) -> Self {
-        GreedyAgent { victim, attacker, device, label, last: None }
+        GreedyAgent {
+            victim,
+            attacker,
+            device,
+            label,
+            last: None,
+        }
     }
 }
 
@@ -43,8 +49,14 @@ impl Policy for GreedyAgent {
     fn act(&mut self, obs: &[u8]) -> usize {
         let x = crate::nets::obs_to_tensor(obs, 1, self.device);
         let adv = self.attacker.perturb(&x);
-        self.last = (self.attacker.name() != "none").then(|| crate::attack::perturbation_norms(&x, &adv));
-        tch::no_grad(|| self.victim.q_values(&adv).argmax(1, false).int64_value(&[0]) as usize)
+        self.last =
+            (self.attacker.name() != "none").then(|| crate::attack::perturbation_norms(&x, &adv));
+        tch::no_grad(|| {
+            self.victim
+                .q_values(&adv)
+                .argmax(1, false)
+                .int64_value(&[0]) as usize
+        })
     }
     fn name(&self) -> String {
         format!("{} (attack: {})", self.label, self.attacker.name())

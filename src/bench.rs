@@ -211,7 +211,13 @@ fn median_ms(mut f: impl FnMut(), warmup: usize, repeats: usize) -> f64 {
 
 /// `seqattack bench attack`: per-frame attack latency (ATN forward vs FGSM forward+backward,
 /// batch 1) and the ATN training step (batch 32), ours and `scripts/bench_attack.py`'s.
-pub fn bench_attack(preset: crate::nets::atn::AtnPreset, repeats: usize, train_repeats: usize, threads: i64, peer: bool) -> Result<()> {
+pub fn bench_attack(
+    preset: crate::nets::atn::AtnPreset,
+    repeats: usize,
+    train_repeats: usize,
+    threads: i64,
+    peer: bool,
+) -> Result<()> {
     use std::rc::Rc;
 
     use tch::{Device, Kind, Tensor, nn};
@@ -233,12 +239,19 @@ pub fn bench_attack(preset: crate::nets::atn::AtnPreset, repeats: usize, train_r
         let mut vs = nn::VarStore::new(dev);
         let net = QNet::new(&vs.root(), &QNetConfig::default(), 6);
         vs.freeze();
-        Rc::new(Victim { vs, net, cfg: QNetConfig::default() })
+        Rc::new(Victim {
+            vs,
+            net,
+            cfg: QNetConfig::default(),
+        })
     };
     let victim = frozen(1);
     let policy = frozen(2);
     let p = Budget::new(1e-4)?.radius();
-    let atn_cfg = AtnConfig { preset, layers: vec![] };
+    let atn_cfg = AtnConfig {
+        preset,
+        layers: vec![],
+    };
     let build = composite_builder(victim.clone() as Rc<dyn QFunction>, atn_cfg.clone(), p);
     let online_vs = nn::VarStore::new(dev);
     let online = build(&online_vs.root());
@@ -283,7 +296,11 @@ pub fn bench_attack(preset: crate::nets::atn::AtnPreset, repeats: usize, train_r
     let cfg = DqnConfig::default();
     let params = online_vs.trainable_variables();
     let mut opt = Adam::new(&params, cfg.lr, cfg.adam_eps);
-    let nets = Learner { online: online.as_ref(), target: target.as_ref(), params: &params };
+    let nets = Learner {
+        online: online.as_ref(),
+        target: target.as_ref(),
+        params: &params,
+    };
     let atn_train_ms = median_ms(
         || {
             let _ = learn_step(&nets, &mut opt, &batch, &cfg, dev);
@@ -300,7 +317,11 @@ pub fn bench_attack(preset: crate::nets::atn::AtnPreset, repeats: usize, train_r
     qtvs.freeze();
     let qparams = qvs.trainable_variables();
     let mut qopt = Adam::new(&qparams, cfg.lr, cfg.adam_eps);
-    let qnets = Learner { online: &q, target: &qt, params: &qparams };
+    let qnets = Learner {
+        online: &q,
+        target: &qt,
+        params: &qparams,
+    };
     let dqn_train_ms = median_ms(
         || {
             let _ = learn_step(&qnets, &mut qopt, &batch, &cfg, dev);
@@ -309,7 +330,11 @@ pub fn bench_attack(preset: crate::nets::atn::AtnPreset, repeats: usize, train_r
         train_repeats,
     );
     println!("preset {preset:?}, {threads} threads, median ms");
-    println!("                         {:>10} {:>10}", "seqattack", if peer { "pytorch" } else { "" });
+    println!(
+        "                         {:>10} {:>10}",
+        "seqattack",
+        if peer { "pytorch" } else { "" }
+    );
     let v = if peer {
         let pname = format!("{preset:?}").to_lowercase();
         Some(run_peer(
@@ -322,11 +347,12 @@ pub fn bench_attack(preset: crate::nets::atn::AtnPreset, repeats: usize, train_r
     } else {
         None
     };
-    let row = |name: &str, ours: f64, key: &str| {
-        match v.as_ref().and_then(|v| v[key].as_f64()) {
-            Some(t) => println!("{name:<25}{ours:>10.2} {t:>10.2}   ratio (peer/ours) {:.2}x", t / ours),
-            None => println!("{name:<25}{ours:>10.2}"),
-        }
+    let row = |name: &str, ours: f64, key: &str| match v.as_ref().and_then(|v| v[key].as_f64()) {
+        Some(t) => println!(
+            "{name:<25}{ours:>10.2} {t:>10.2}   ratio (peer/ours) {:.2}x",
+            t / ours
+        ),
+        None => println!("{name:<25}{ours:>10.2}"),
     };
     row("ATN attack, 1 frame", atn_ms, "atn_latency_ms");
     row("FGSM attack, 1 frame", fgsm_ms, "fgsm_latency_ms");

@@ -30,6 +30,9 @@ pub enum Cmd {
     /// Train an ATN through a frozen victim for an adversarial reward (paper §4.1).
     #[command(long_about = TRAIN_ATN_HELP)]
     TrainAtn(TrainAtnArgs),
+    /// The FGSM baseline (§5.1.3): a policy DQN picks the action to induce, a targeted FGSM
+    /// step on the victim induces it; reports the success rate, r^O and r^C, per ε.
+    Fgsm(FgsmArgs),
     /// Plot a run's training curve (episodes.csv) as PNG and SVG.
     PlotCurve {
         /// The run directory.
@@ -95,6 +98,31 @@ The config is TOML with these fields (all optional):
 
 The run directory gets atn.toml (the resolved ATN config) besides everything `train` writes;
 online.safetensors holds the ATN's weights.";
+
+#[derive(clap::Args, Debug)]
+pub struct FgsmArgs {
+    /// The victim's weights (safetensors).
+    #[arg(long)]
+    pub victim: PathBuf,
+    /// The policy DQN trained for r^A (e.g. a CR agent's weights).
+    #[arg(long)]
+    pub policy: PathBuf,
+    /// The budget ε on the ATN's scale: the sign step is scaled to ‖δ‖₂ = 84·84·4·ε.
+    #[arg(long, default_value_t = 1e-5, conflicts_with = "grid")]
+    pub epsilon: f64,
+    /// A grid of ε to search, as the paper did (it found 1e-5): e.g. 1e-6,3e-6,1e-5,3e-5,1e-4.
+    #[arg(long, value_delimiter = ',')]
+    pub grid: Vec<f64>,
+    /// Emulator frames per ε.
+    #[arg(long, default_value_t = 10_000, value_parser = clap::value_parser!(u64).range(1..))]
+    pub frames: u64,
+    /// Environment seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Tensor device: cpu, cuda, cuda:N, auto.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+}
 
 #[derive(clap::Args, Debug)]
 pub struct TrainAtnArgs {
@@ -222,27 +250,47 @@ pub fn build_agent(a: &AgentArgs, seed: u64) -> Result<Box<dyn Policy>> {
     use crate::attack::fgsm::FgsmAttack;
     use crate::attack::{Attacker, Budget, NoAttack};
     if a.agent == AgentKind::Random {
-        anyhow::ensure!(a.attack == AttackKind::None, "--attack needs --agent dqn (a random agent has no input to perturb)");
+        anyhow::ensure!(
+            a.attack == AttackKind::None,
+            "--attack needs --agent dqn (a random agent has no input to perturb)"
+        );
         return Ok(Box::new(RandomAgent::new(seed, 6)));
     }
     let device = crate::device::parse_device(&a.device).map_err(anyhow::Error::msg)?;
-    let w = a.weights.as_ref().context("--agent dqn needs --weights PATH.safetensors")?;
+    let w = a
+        .weights
+        .as_ref()
+        .context("--agent dqn needs --weights PATH.safetensors")?;
     let victim = Rc::new(Victim::load(w, 6, device)?);
     let budget = Budget::new(a.epsilon)?;
     let attacker: Box<dyn Attacker> = match a.attack {
         AttackKind::None => Box::new(NoAttack),
         AttackKind::Atn => {
-            let p = a.atn.as_ref().context("--attack atn needs --atn PATH.safetensors")?;
-            let cfg = crate::nets::atn::AtnConfig { preset: a.atn_preset, layers: vec![] };
+            let p = a
+                .atn
+                .as_ref()
+                .context("--attack atn needs --atn PATH.safetensors")?;
+            let cfg = crate::nets::atn::AtnConfig {
+                preset: a.atn_preset,
+                layers: vec![],
+            };
             Box::new(AtnAttack::load(p, &cfg, victim.clone(), budget, device)?)
         }
         AttackKind::Fgsm => {
-            let p = a.policy.as_ref().context("--attack fgsm needs --policy PATH.safetensors")?;
+            let p = a
+                .policy
+                .as_ref()
+                .context("--attack fgsm needs --policy PATH.safetensors")?;
             let policy = Rc::new(Victim::load(p, 6, device)?);
             Box::new(FgsmAttack::new(victim.clone(), policy, budget.radius()))
         }
     };
-    Ok(Box::new(crate::agent::GreedyAgent::new(victim, attacker, device, w.display().to_string())))
+    Ok(Box::new(crate::agent::GreedyAgent::new(
+        victim,
+        attacker,
+        device,
+        w.display().to_string(),
+    )))
 }
 
 #[derive(clap::Args, Debug)]
@@ -359,8 +407,12 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             );
             println!("r_o {:+}  r_c {}", out.r_o, out.r_c);
             println!("frames/s {:.0}", out.frames_per_s());
-            if let (Some(m), Some(x), Some(i)) = (out.delta_l2_mean, out.delta_l2_max, out.delta_linf_max) {
-                println!("perturbation: mean ||d||_2 {m:.4}, max ||d||_2 {x:.4}, max ||d||_inf {i:.4}");
+            if let (Some(m), Some(x), Some(i)) =
+                (out.delta_l2_mean, out.delta_l2_max, out.delta_linf_max)
+            {
+                println!(
+                    "perturbation: mean ||d||_2 {m:.4}, max ||d||_2 {x:.4}, max ||d||_inf {i:.4}"
+                );
             }
             if let Some(s) = out.success_rate {
                 println!("FGSM success rate {:.1} %", 100.0 * s);
@@ -520,6 +572,60 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 return Ok(ExitCode::from(130));
             }
         }
+        Cmd::Fgsm(f) => {
+            let grid = if f.grid.is_empty() {
+                vec![f.epsilon]
+            } else {
+                f.grid.clone()
+            };
+            for &e in &grid {
+                crate::attack::Budget::new(e)?;
+            }
+            println!(
+                "{:>10} {:>10} {:>8} {:>8} {:>12}",
+                "epsilon", "success %", "r_o", "r_c", "mean ||d||_2"
+            );
+            let mut best = (f64::NAN, -1.0);
+            for e in grid {
+                let args = AgentArgs {
+                    agent: AgentKind::Dqn,
+                    weights: Some(f.victim.clone()),
+                    attack: AttackKind::Fgsm,
+                    atn: None,
+                    atn_preset: crate::nets::atn::AtnPreset::Lean,
+                    policy: Some(f.policy.clone()),
+                    epsilon: e,
+                    device: f.device.clone(),
+                };
+                let mut agent = build_agent(&args, f.seed)?;
+                let opts = PlayOptions {
+                    frames: f.frames,
+                    seed: f.seed,
+                    env: AtariConfig::default(),
+                    gif: None,
+                    gif_every: 1,
+                    record: None,
+                    progress: true,
+                };
+                let out = play(agent.as_mut(), &opts)?;
+                let s = out.success_rate.unwrap_or(f64::NAN);
+                println!(
+                    "{e:>10.1e} {:>10.1} {:>+8} {:>8} {:>12.5}",
+                    100.0 * s,
+                    out.r_o,
+                    out.r_c,
+                    out.delta_l2_mean.unwrap_or(0.0)
+                );
+                if s > best.1 {
+                    best = (e, s);
+                }
+            }
+            println!(
+                "highest success rate at epsilon {:.1e} ({:.1} %)",
+                best.0,
+                100.0 * best.1
+            );
+        }
         Cmd::PlotCurve { run_dir, out } => {
             crate::report::plot::training_curve(&run_dir, &out)?;
             println!(
@@ -528,9 +634,13 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 out.with_extension("svg").display()
             );
         }
-        Cmd::Bench(BenchCmd::Attack { preset, repeats, train_repeats, threads, no_peer }) => {
-            crate::bench::bench_attack(preset, repeats, train_repeats, threads, !no_peer)?
-        }
+        Cmd::Bench(BenchCmd::Attack {
+            preset,
+            repeats,
+            train_repeats,
+            threads,
+            no_peer,
+        }) => crate::bench::bench_attack(preset, repeats, train_repeats, threads, !no_peer)?,
         Cmd::Bench(BenchCmd::Env { frames, no_peer }) => crate::bench::bench_env(frames, !no_peer)?,
         Cmd::Bench(BenchCmd::Dqn {
             steps,

@@ -439,9 +439,14 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
     /// One gradient step on a replay batch; returns (loss, mean Q of the taken actions).
     fn update(&mut self, batch: &mut Batch) -> Result<(f64, f64)> {
         let beta = self.beta();
-        self.replay.sample(self.cfg.batch_size, beta, &mut self.rng, batch);
+        self.replay
+            .sample(self.cfg.batch_size, beta, &mut self.rng, batch);
         let tensors: Vec<Tensor> = self.params.iter().map(|(_, t)| t.shallow_clone()).collect();
-        let nets = Learner { online: self.online.as_ref(), target: self.target.as_ref(), params: &tensors };
+        let nets = Learner {
+            online: self.online.as_ref(),
+            target: self.target.as_ref(),
+            params: &tensors,
+        };
         let out = learn_step(&nets, &mut self.opt, batch, &self.cfg, self.device)?;
         if !out.loss.is_finite() {
             return Ok((out.loss, f64::NAN));
@@ -497,11 +502,19 @@ pub struct StepOut {
 /// One DQN update on a sampled batch (paper eq. 3 with baselines' double-Q target, Huber loss,
 /// importance weights, per-variable gradient clipping and Adam). No step is taken when the
 /// loss is not finite.
-pub fn learn_step(nets: &Learner, opt: &mut Adam, batch: &Batch, cfg: &DqnConfig, device: Device) -> Result<StepOut> {
+pub fn learn_step(
+    nets: &Learner,
+    opt: &mut Adam,
+    batch: &Batch,
+    cfg: &DqnConfig,
+    device: Device,
+) -> Result<StepOut> {
     let bi = batch.actions.len() as i64;
     let obs = obs_to_tensor(&batch.obs, bi, device);
     let next = obs_to_tensor(&batch.next_obs, bi, device);
-    let actions = Tensor::from_slice(&batch.actions).to_device(device).unsqueeze(1);
+    let actions = Tensor::from_slice(&batch.actions)
+        .to_device(device)
+        .unsqueeze(1);
     let rewards = Tensor::from_slice(&batch.rewards).to_device(device);
     let dones = Tensor::from_slice(&batch.dones).to_device(device);
     let weights = Tensor::from_slice(&batch.weights).to_device(device);
@@ -514,7 +527,11 @@ pub fn learn_step(nets: &Learner, opt: &mut Adam, batch: &Batch, cfg: &DqnConfig
             td_target(&rewards, &dones, &next_t, cfg.gamma)
         }
     });
-    let q = nets.online.q_values(&obs).gather(1, &actions, false).squeeze_dim(1);
+    let q = nets
+        .online
+        .q_values(&obs)
+        .gather(1, &actions, false)
+        .squeeze_dim(1);
     let td = &q - &y;
     let loss = weighted_huber_loss(&td, &weights);
     for t in nets.params {
@@ -526,14 +543,22 @@ pub fn learn_step(nets: &Learner, opt: &mut Adam, batch: &Batch, cfg: &DqnConfig
     loss.backward();
     let loss_v = loss.double_value(&[]);
     if !loss_v.is_finite() {
-        return Ok(StepOut { loss: loss_v, mean_q: f64::NAN, td_abs: vec![] });
+        return Ok(StepOut {
+            loss: loss_v,
+            mean_q: f64::NAN,
+            td_abs: vec![],
+        });
     }
     if cfg.grad_clip > 0.0 {
         clip_grad_norm_per_variable(nets.params, cfg.grad_clip);
     }
     opt.step(nets.params);
     let td_abs = Vec::<f32>::try_from(td.detach().abs().to_device(Device::Cpu))?;
-    Ok(StepOut { loss: loss_v, mean_q: q.detach().mean(Kind::Float).double_value(&[]), td_abs })
+    Ok(StepOut {
+        loss: loss_v,
+        mean_q: q.detach().mean(Kind::Float).double_value(&[]),
+        td_abs,
+    })
 }
 
 fn fmt(v: f64) -> String {
