@@ -380,6 +380,27 @@ pub enum BenchCmd {
     },
 }
 
+/// Print how a training run ended; an interrupted one exits 130 (its checkpoint is written).
+fn report_run(out: &crate::dqn::TrainOutcome, what: &str) -> ExitCode {
+    let how = if out.interrupted {
+        "interrupted (checkpoint written)"
+    } else {
+        "finished"
+    };
+    println!(
+        "{how} after {} steps, {} episodes; {what} {}; checkpoint {}",
+        out.steps,
+        out.episodes,
+        out.final_weights.display(),
+        out.last_checkpoint.display()
+    );
+    if out.interrupted {
+        ExitCode::from(130)
+    } else {
+        ExitCode::SUCCESS
+    }
+}
+
 pub fn run(cli: Cli) -> Result<ExitCode> {
     match cli.cmd {
         Cmd::Play(a) => {
@@ -488,21 +509,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                     .unwrap_or_else(|| crate::train::default_run_dir(&cfg))
             };
             let out = crate::train::train_pong(cfg, &run_dir, resume, !t.no_progress)?;
-            println!(
-                "{} after {} steps, {} episodes; weights {}; checkpoint {}",
-                if out.interrupted {
-                    "interrupted (checkpoint written)"
-                } else {
-                    "finished"
-                },
-                out.steps,
-                out.episodes,
-                out.final_weights.display(),
-                out.last_checkpoint.display()
-            );
-            if out.interrupted {
-                return Ok(ExitCode::from(130));
-            }
+            return Ok(report_run(&out, "weights"));
         }
         Cmd::TrainAtn(t) => {
             use crate::attack::atn::AtnRunConfig;
@@ -556,21 +563,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 }),
             };
             let out = crate::train::train_atn_pong(cfg, &run_dir, resume, !t.no_progress)?;
-            println!(
-                "{} after {} steps, {} episodes; ATN weights {}; checkpoint {}",
-                if out.interrupted {
-                    "interrupted (checkpoint written)"
-                } else {
-                    "finished"
-                },
-                out.steps,
-                out.episodes,
-                out.final_weights.display(),
-                out.last_checkpoint.display()
-            );
-            if out.interrupted {
-                return Ok(ExitCode::from(130));
-            }
+            return Ok(report_run(&out, "ATN weights"));
         }
         Cmd::Fgsm(f) => {
             let grid = if f.grid.is_empty() {
