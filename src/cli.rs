@@ -329,6 +329,9 @@ pub struct DemoArgs {
     /// Emulator frames to play.
     #[arg(long, default_value_t = 20_000, value_parser = clap::value_parser!(u64).range(1..))]
     pub frames: u64,
+    /// The agent: the shipped victim when present, else a random agent.
+    #[arg(long, default_value = "models/victim/online.safetensors")]
+    pub weights: PathBuf,
 }
 
 #[derive(Subcommand, Debug)]
@@ -449,7 +452,26 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             if let Some(dir) = d.gif.parent() {
                 std::fs::create_dir_all(dir)?;
             }
-            let mut agent = RandomAgent::new(0, 6);
+            let weights = if d.weights.is_relative() {
+                crate::bench::repo_root().join(&d.weights)
+            } else {
+                d.weights.clone()
+            };
+            let args = AgentArgs {
+                agent: if weights.exists() {
+                    AgentKind::Dqn
+                } else {
+                    AgentKind::Random
+                },
+                weights: Some(weights),
+                attack: AttackKind::None,
+                atn: None,
+                atn_preset: crate::nets::atn::AtnPreset::Lean,
+                policy: None,
+                epsilon: 0.0,
+                device: "cpu".into(),
+            };
+            let mut agent = build_agent(&args, 0)?;
             let opts = PlayOptions {
                 frames: d.frames,
                 seed: 0,
@@ -459,8 +481,12 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 record: None,
                 progress: true,
             };
-            let out = play(&mut agent, &opts)?;
-            println!("demo: random agent on real Pong ({} frames)", out.frames);
+            let out = play(agent.as_mut(), &opts)?;
+            println!(
+                "demo: {} on real Pong ({} frames, greedy)",
+                agent.name(),
+                out.frames
+            );
             println!(
                 "r_o {:+}  r_c {}  frames/s {:.0}",
                 out.r_o,

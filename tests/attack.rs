@@ -1,6 +1,7 @@
 //! The ATN trained through a frozen victim: the victim never changes, only θ does, and on a
 //! tiny environment the attack measurably raises an adversarial reward.
 
+#[path = "common/cue.rs"]
 mod common_cue;
 
 use std::rc::Rc;

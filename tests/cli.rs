@@ -1,6 +1,7 @@
 //! The binary: bad input gives a clear error and a non-zero exit; `play` writes a GIF that
 //! decodes and a record numpy reads.
 
+#[path = "common/py.rs"]
 mod common_py;
 
 use std::process::Command;

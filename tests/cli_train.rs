@@ -1,6 +1,7 @@
 //! `train` and `train-atn` on real Pong through the binary: a killed run resumes; an ATN run
 //! on a victim checkpoint logs r^O and r^C, checkpoints and resumes.
 
+#[path = "common/py.rs"]
 mod common_py;
 
 use std::process::{Command, Stdio};

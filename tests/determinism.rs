@@ -1,5 +1,6 @@
 //! Same seed ⇒ identical trajectory (tallies and every recorded frame); different seeds differ.
 
+#[path = "common/py.rs"]
 mod common_py;
 
 use seqattack::agent::RandomAgent;

@@ -1,6 +1,7 @@
 //! The DQN trainer on a tiny environment (seconds of CPU): it must learn what random play
 //! cannot, resume bit for bit, stop on a NaN loss, and refuse broken checkpoints.
 
+#[path = "common/cue.rs"]
 mod common_cue;
 
 use std::path::PathBuf;
