@@ -330,7 +330,7 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 20_000, value_parser = clap::value_parser!(u64).range(1..))]
     pub frames: u64,
     /// The agent: the shipped victim when present, else a random agent.
-    #[arg(long, default_value = "models/victim/online.safetensors")]
+    #[arg(long, default_value = "models/pong-dqn-seed1/online.safetensors")]
     pub weights: PathBuf,
 }
 
