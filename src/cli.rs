@@ -124,56 +124,14 @@ pub struct FgsmArgs {
     pub device: String,
 }
 
+/// Flags shared by `train` and `train-atn`.
 #[derive(clap::Args, Debug)]
-pub struct TrainAtnArgs {
-    /// The victim's weights (safetensors).
-    #[arg(long)]
-    pub victim: Option<PathBuf>,
-    /// ATN config (TOML, see above).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// The adversarial reward r^A (centre, original, line:FROM-TO).
-    #[arg(long)]
-    pub reward: Option<crate::reward::RewardSpec>,
-    /// The budget ε (p = 84·84·4·ε).
-    #[arg(long)]
-    pub epsilon: Option<f64>,
-    /// ATN architecture preset.
-    #[arg(long, value_enum)]
-    pub preset: Option<crate::nets::atn::AtnPreset>,
-    /// Run directory (default runs/atn-REWARD-epsE-seedS).
+pub struct RunArgs {
+    /// Run directory (default runs/dqn-REWARD-seedS or runs/atn-REWARD-epsE-seedS).
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
-    /// Continue the ATN run in this directory (its atn.toml is used; flags still override).
-    #[arg(long, conflicts_with = "run_dir")]
-    pub resume: Option<PathBuf>,
-    /// Override dqn.total_steps.
-    #[arg(long)]
-    pub total_steps: Option<u64>,
-    /// Override dqn.seed.
-    #[arg(long)]
-    pub seed: Option<u64>,
-    /// Override dqn.device (cpu, cuda, cuda:N, auto).
-    #[arg(long)]
-    pub device: Option<String>,
-    /// Override any field: --set dqn.learning_starts=1000, --set atn.preset=paper (repeatable).
-    #[arg(long = "set", value_name = "FIELD=VALUE")]
-    pub sets: Vec<String>,
-    /// Hide the progress bar.
-    #[arg(long)]
-    pub no_progress: bool,
-}
-
-#[derive(clap::Args, Debug)]
-pub struct TrainArgs {
-    /// TOML config (see above); without it the defaults are used.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Run directory (default runs/dqn-REWARD-seedS).
-    #[arg(long)]
-    pub run_dir: Option<PathBuf>,
-    /// Continue the run in this directory from its latest checkpoint (its config.toml is used;
-    /// flags still override).
+    /// Continue the run in this directory from its latest checkpoint (its own config is
+    /// used; flags still override).
     #[arg(long, conflicts_with = "run_dir")]
     pub resume: Option<PathBuf>,
     /// Override total_steps.
@@ -182,18 +140,66 @@ pub struct TrainArgs {
     /// Override seed.
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Override reward (original, centre, line:FROM-TO).
+    /// The trained reward (for train-atn: r^A): original, centre, line:FROM-TO.
     #[arg(long)]
     pub reward: Option<crate::reward::RewardSpec>,
     /// Override device (cpu, cuda, cuda:N, auto).
     #[arg(long)]
     pub device: Option<String>,
-    /// Override any field: --set replay.capacity=50000 (repeatable).
+    /// Override any config field: --set replay.capacity=50000; for train-atn the DQN fields
+    /// sit under dqn., e.g. --set dqn.learning_starts=1000 (repeatable).
     #[arg(long = "set", value_name = "FIELD=VALUE")]
     pub sets: Vec<String>,
     /// Hide the progress bar.
     #[arg(long)]
     pub no_progress: bool,
+}
+
+impl RunArgs {
+    /// `--set` overrides for the flags given, with the DQN fields under `prefix`.
+    fn overrides(&self, prefix: &str) -> Vec<String> {
+        let mut sets = self.sets.clone();
+        if let Some(v) = self.total_steps {
+            sets.push(format!("{prefix}total_steps={v}"));
+        }
+        if let Some(v) = self.seed {
+            sets.push(format!("{prefix}seed={v}"));
+        }
+        if let Some(v) = &self.reward {
+            sets.push(format!("{prefix}reward=\"{v}\""));
+        }
+        if let Some(v) = &self.device {
+            sets.push(format!("{prefix}device=\"{v}\""));
+        }
+        sets
+    }
+}
+
+#[derive(clap::Args, Debug)]
+pub struct TrainAtnArgs {
+    /// The victim's weights (safetensors).
+    #[arg(long)]
+    pub victim: Option<PathBuf>,
+    /// ATN config (TOML, see above).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The budget ε (p = 84·84·4·ε).
+    #[arg(long)]
+    pub epsilon: Option<f64>,
+    /// ATN architecture preset.
+    #[arg(long, value_enum)]
+    pub preset: Option<crate::nets::atn::AtnPreset>,
+    #[command(flatten)]
+    pub run: RunArgs,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct TrainArgs {
+    /// TOML config (see above); without it the defaults are used.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    #[command(flatten)]
+    pub run: RunArgs,
 }
 
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -500,7 +506,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         }
         Cmd::Train(t) => {
             use crate::dqn::DqnConfig;
-            let (base, run_dir, resume) = match (&t.resume, &t.config) {
+            let (base, run_dir, resume) = match (&t.run.resume, &t.config) {
                 (Some(dir), None) => (
                     DqnConfig::from_file(&dir.join("config.toml"))?,
                     dir.clone(),
@@ -512,34 +518,23 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 (None, Some(c)) => (DqnConfig::from_file(c)?, PathBuf::new(), false),
                 (None, None) => (DqnConfig::default(), PathBuf::new(), false),
             };
-            let mut sets = t.sets.clone();
-            if let Some(v) = t.total_steps {
-                sets.push(format!("total_steps={v}"));
-            }
-            if let Some(v) = t.seed {
-                sets.push(format!("seed={v}"));
-            }
-            if let Some(v) = &t.reward {
-                sets.push(format!("reward=\"{v}\""));
-            }
-            if let Some(v) = &t.device {
-                sets.push(format!("device=\"{v}\""));
-            }
+            let sets = t.run.overrides("");
             let cfg: DqnConfig = crate::train::apply_overrides(&base, &sets)?;
             cfg.validate()?;
             let run_dir = if resume {
                 run_dir
             } else {
-                t.run_dir
+                t.run
+                    .run_dir
                     .clone()
                     .unwrap_or_else(|| crate::train::default_run_dir(&cfg))
             };
-            let out = crate::train::train_pong(cfg, &run_dir, resume, !t.no_progress)?;
+            let out = crate::train::train_pong(cfg, &run_dir, resume, !t.run.no_progress)?;
             return Ok(report_run(&out, "weights"));
         }
         Cmd::TrainAtn(t) => {
             use crate::attack::atn::AtnRunConfig;
-            let (base, resume) = match (&t.resume, &t.config) {
+            let (base, resume) = match (&t.run.resume, &t.config) {
                 (Some(dir), None) => (AtnRunConfig::from_file(&dir.join("atn.toml"))?, true),
                 (Some(_), Some(_)) => {
                     anyhow::bail!("--resume uses the run's own atn.toml; drop --config")
@@ -547,15 +542,12 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 (None, Some(c)) => (AtnRunConfig::from_file(c)?, false),
                 (None, None) => (AtnRunConfig::default(), false),
             };
-            let mut sets = t.sets.clone();
+            let mut sets = t.run.overrides("dqn.");
             if let Some(v) = &t.victim {
                 sets.push(format!("victim={:?}", v.display().to_string()));
             }
             if let Some(v) = t.epsilon {
                 sets.push(format!("epsilon={v:e}"));
-            }
-            if let Some(v) = &t.reward {
-                sets.push(format!("dqn.reward=\"{v}\""));
             }
             if let Some(v) = t.preset {
                 sets.push(format!(
@@ -565,20 +557,11 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                         .unwrap_or_default()
                 ));
             }
-            if let Some(v) = t.total_steps {
-                sets.push(format!("dqn.total_steps={v}"));
-            }
-            if let Some(v) = t.seed {
-                sets.push(format!("dqn.seed={v}"));
-            }
-            if let Some(v) = &t.device {
-                sets.push(format!("dqn.device=\"{v}\""));
-            }
             let cfg: AtnRunConfig = crate::train::apply_overrides(&base, &sets)?;
             cfg.validate()?;
-            let run_dir = match &t.resume {
+            let run_dir = match &t.run.resume {
                 Some(d) => d.clone(),
-                None => t.run_dir.clone().unwrap_or_else(|| {
+                None => t.run.run_dir.clone().unwrap_or_else(|| {
                     PathBuf::from(
                         format!(
                             "runs/atn-{}-eps{:e}-seed{}",
@@ -588,7 +571,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                     )
                 }),
             };
-            let out = crate::train::train_atn_pong(cfg, &run_dir, resume, !t.no_progress)?;
+            let out = crate::train::train_atn_pong(cfg, &run_dir, resume, !t.run.no_progress)?;
             return Ok(report_run(&out, "ATN weights"));
         }
         Cmd::Fgsm(f) => {
