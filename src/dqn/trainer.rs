@@ -279,6 +279,7 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
             .map(|p| p.display().to_string())
             .unwrap_or_else(|| "none".into());
         let mut interrupted = false;
+        let mut frame = vec![0u8; OBS_LEN];
         while self.st.step < end {
             if self
                 .stop
@@ -296,7 +297,7 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
             } else {
                 self.greedy(&obs)
             };
-            let frame = self.env.newest_frame().to_vec();
+            frame.copy_from_slice(self.env.newest_frame());
             let s = self.env.step(action);
             let r = s.rewards[self.train_idx];
             let r_train = if self.cfg.clip_reward {

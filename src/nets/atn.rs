@@ -117,18 +117,16 @@ impl Atn {
         for (i, l) in cfg.resolved_layers().into_iter().enumerate() {
             let name = format!("l{i}");
             match l {
-                AtnLayer::Conv { out, kernel } => {
-                    let c = nn::ConvConfig {
-                        padding: kernel / 2,
-                        ..Default::default()
+                AtnLayer::Conv { out, kernel } | AtnLayer::Dilated { out, kernel } => {
+                    // "Same" padding for an odd kernel: dilation · (kernel − 1) / 2.
+                    let dilation = if matches!(l, AtnLayer::Dilated { .. }) {
+                        2
+                    } else {
+                        1
                     };
-                    layers.push(Layer::Conv(nn::conv2d(p / name, c_in, out, kernel, c)));
-                    c_in = out;
-                }
-                AtnLayer::Dilated { out, kernel } => {
                     let c = nn::ConvConfig {
-                        padding: kernel - 1,
-                        dilation: 2,
+                        padding: dilation * (kernel - 1) / 2,
+                        dilation,
                         ..Default::default()
                     };
                     layers.push(Layer::Conv(nn::conv2d(p / name, c_in, out, kernel, c)));
