@@ -145,16 +145,20 @@ def build_net(n_actions, dueling):
     import torch
     from torch import nn
 
+    def nature_torso():
+        """conv 32 8x8/4, 64 4x4/2, 64 3x3/1 with ReLUs, flattened to 3136 features."""
+        return nn.Sequential(
+            nn.Conv2d(4, 32, 8, stride=4), nn.ReLU(),
+            nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
+            nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(),
+            nn.Flatten())
+
     class NatureQ(nn.Module):
         """The Nature DQN: torso, dense 512, one output per action."""
 
         def __init__(self):
             super().__init__()
-            self.torso = nn.Sequential(
-                nn.Conv2d(4, 32, 8, stride=4), nn.ReLU(),
-                nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
-                nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(),
-                nn.Flatten())
+            self.torso = nature_torso()
             self.head = nn.Sequential(nn.Linear(3136, 512), nn.ReLU(), nn.Linear(512, n_actions))
 
         def forward(self, x):
@@ -163,11 +167,7 @@ def build_net(n_actions, dueling):
     class DuelingQ(nn.Module):
         def __init__(self):
             super().__init__()
-            self.torso = nn.Sequential(
-                nn.Conv2d(4, 32, 8, stride=4), nn.ReLU(),
-                nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
-                nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(),
-                nn.Flatten())
+            self.torso = nature_torso()
             self.adv = nn.Sequential(nn.Linear(3136, 512), nn.ReLU(), nn.Linear(512, n_actions))
             self.val = nn.Sequential(nn.Linear(3136, 512), nn.ReLU(), nn.Linear(512, 1))
 
