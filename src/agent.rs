@@ -16,6 +16,15 @@ pub trait Policy {
     fn attack_success_rate(&self) -> Option<f64> {
         None
     }
+    /// Wall-clock seconds the attacker took on the last step, when attacked.
+    fn last_attack_seconds(&self) -> Option<f64> {
+        None
+    }
+    /// δ of the newest frame of the last step ([84 × 84], perturbed − clean), when attacked
+    /// and asked to keep it.
+    fn last_delta_newest(&self) -> Option<Vec<f32>> {
+        None
+    }
 }
 
 /// A trained Q-network acting greedily (the paper's evaluation takes no random actions), its
@@ -26,6 +35,10 @@ pub struct GreedyAgent {
     pub device: tch::Device,
     pub label: String,
     last: Option<(f64, f64)>,
+    last_seconds: Option<f64>,
+    /// Keep δ of the newest frame each step (for visualisations).
+    pub keep_delta: bool,
+    last_delta: Option<Vec<f32>>,
 }
 
 impl GreedyAgent {
@@ -41,6 +54,9 @@ impl GreedyAgent {
             device,
             label,
             last: None,
+            last_seconds: None,
+            keep_delta: false,
+            last_delta: None,
         }
     }
 }
@@ -48,9 +64,19 @@ impl GreedyAgent {
 impl Policy for GreedyAgent {
     fn act(&mut self, obs: &[u8]) -> usize {
         let x = crate::nets::obs_to_tensor(obs, 1, self.device);
+        let t = std::time::Instant::now();
         let adv = self.attacker.perturb(&x);
-        self.last =
-            (self.attacker.name() != "none").then(|| crate::attack::perturbation_norms(&x, &adv));
+        let attacked = self.attacker.name() != "none";
+        self.last_seconds = attacked.then(|| t.elapsed().as_secs_f64());
+        self.last = attacked.then(|| crate::attack::perturbation_norms(&x, &adv));
+        if self.keep_delta && attacked {
+            let d = (&adv - &x)
+                .get(0)
+                .get(3)
+                .to_device(tch::Device::Cpu)
+                .flatten(0, -1);
+            self.last_delta = Vec::<f32>::try_from(&d).ok();
+        }
         tch::no_grad(|| {
             self.victim
                 .q_values(&adv)
@@ -66,6 +92,12 @@ impl Policy for GreedyAgent {
     }
     fn attack_success_rate(&self) -> Option<f64> {
         self.attacker.success_rate()
+    }
+    fn last_attack_seconds(&self) -> Option<f64> {
+        self.last_seconds
+    }
+    fn last_delta_newest(&self) -> Option<Vec<f32>> {
+        self.last_delta.clone()
     }
 }
 

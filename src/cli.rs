@@ -42,9 +42,125 @@ pub enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// The paper's evaluation protocol (§5.2.3): agents × seeds × frames, greedy, optionally
+    /// attacked; per-seed curves, mean ± std over agents, attack statistics.
+    #[command(long_about = EVAL_HELP)]
+    Eval(EvalArgs),
+    /// The budget sweep (Fig. 5): evaluate ATNs trained at several ε and plot final-frame r^C
+    /// against ε (conditions of an eval spec; unattacked ones count as ε = 0).
+    Sweep {
+        /// An eval spec (see `seqattack eval --help`) whose conditions carry `epsilon` and
+        /// `family`.
+        #[arg(long)]
+        spec: PathBuf,
+        /// Results directory.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        no_progress: bool,
+    },
+    /// A GIF of a victim playing clean and attacked side by side, with the perturbation.
+    SideBySide {
+        #[command(flatten)]
+        agent: AgentArgs,
+        /// Where the GIF goes.
+        #[arg(long)]
+        gif: PathBuf,
+        #[arg(long, default_value_t = 4_000, value_parser = clap::value_parser!(u64).range(1..))]
+        frames: u64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// One GIF frame every this many agent steps.
+        #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..))]
+        every: u32,
+    },
+    /// Run a whole study from one config: train victims, CR agents and ATNs, FGSM grid
+    /// search, evaluation, figures and report; done jobs are skipped, interrupted ones resume.
+    #[command(long_about = REPRODUCE_HELP)]
+    Reproduce(ReproduceArgs),
+    /// Redo the figures and the report of a study (after its evaluations are done).
+    Report(ReproduceArgs),
     /// Speed measured side by side with a Python peer.
     #[command(subcommand)]
     Bench(BenchCmd),
+}
+
+const EVAL_HELP: &str = "The paper's evaluation protocol (§5.2.3): each agent plays real Pong from every seed for
+`frames` emulator frames, greedily (no random actions), optionally attacked; accumulated r^O and
+r^C are sampled every `curve_every` frames. A condition's curves are averaged over each agent's
+seeds, then summarised as mean ± 1 std (population) over its agents.
+
+Either give one agent with the agent flags (--weights, --attack, --atn, --policy, --epsilon),
+or a spec file:
+  [protocol]  frames = 40000, seeds = [0, 1, 2, 3, 4], curve_every = 100,
+              max_pool = \"last-two\", stall_frames = 10000, device = \"cpu\"
+  [[condition]]  name = \"OR-atn\", group = \"atn\", family = \"OR\", attack = \"none\" | \"atn\" | \"fgsm\",
+                 epsilon = 1e-4, atn_preset = \"lean\",
+                 agents = [{ label = \"OR1\", weights = \"...\", atn = \"...\", policy = \"...\" }]
+
+Writes OUT/<condition>/{seed-curves.csv, aggregate.csv, condition.json (settings, SHA-256 of
+every weight file, per-seed finals, perturbation norms, FGSM success rate, attack ms/step,
+loop report)}, OUT/summary.csv and OUT/results.json. Conditions already in OUT with identical
+settings and weights are kept. Greedy play can loop forever in the deterministic emulator: an
+exact repeat of RAM and observation, or more than stall_frames frames without a point, is
+reported as a warning (stderr, condition.json, summary.csv) and never hidden.";
+
+const REPRODUCE_HELP: &str = "Run the paper's whole study from one config (experiments/paper.toml: the paper's values;
+experiments/cpu.toml: budgets for 2 CPU cores; experiments/quick.toml: a tiny end-to-end run).
+Jobs, in order: train-victim/<label>, train-cr/<label>, train-atn/<victim>-eps<ε>, fgsm-grid,
+eval/<condition> (victims-<family>, cr, atn-<family>, sweep-<family>-eps<ε>, fgsm-<family>),
+figures, report. Each writes into OUT/<stage>/<name>/ and ends with a .done stamp holding a key
+over its settings and inputs: re-running skips done jobs, resumes interrupted trainings from
+their checkpoint and redoes a job whose settings or inputs changed. The whole config is checked
+before any work starts (missing weights, unknown rewards, bad budgets, bad fields).
+
+Config (TOML):
+  name = \"cpu\"  out = \"runs/study-cpu\"  adversarial_reward = \"centre\"
+  [[victims]]  family = \"OR\", config = \"experiments/pong-dqn.toml\", seeds = [1, 2],
+               set = [\"total_steps=1000000\"], weights = [\"given.safetensors\"]
+  [cr]         config, seeds, set, weights (as for victims; reward = adversarial_reward)
+  [atn]        epsilon = 1e-4, preset = \"lean\", seed_offset = 1000, set = [\"dqn.total_steps=...\"]
+  [sweep]      epsilons = [1e-5, 3e-5, 7e-5], families = [\"OR\"]
+  [fgsm]       grid = [1e-6, 3e-6, 1e-5, 3e-5, 1e-4], grid_frames = 10000
+  [eval]       the protocol of `seqattack eval --help`
+  [figures]    gif_frames = 4000, gif_every = 2, fig6_step = 400";
+
+#[derive(clap::Args, Debug)]
+pub struct EvalArgs {
+    /// The eval spec (TOML, see above); without it the agent flags give one condition.
+    #[arg(long)]
+    pub spec: Option<PathBuf>,
+    /// Results directory.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub agent: AgentArgs,
+    /// Emulator frames per seed (without --spec).
+    #[arg(long, default_value_t = 40_000, value_parser = clap::value_parser!(u64).range(1..))]
+    pub frames: u64,
+    /// Seeds (without --spec).
+    #[arg(long, value_delimiter = ',', default_value = "0,1,2,3,4")]
+    pub seeds: Vec<u64>,
+    #[arg(long)]
+    pub no_progress: bool,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ReproduceArgs {
+    /// The study config.
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Output directory (default: the config's `out`, else runs/study-NAME).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// List the jobs with their indices and states, run nothing.
+    #[arg(long)]
+    pub list: bool,
+    /// Run only job N (its dependencies must be done).
+    #[arg(long)]
+    pub job: Option<usize>,
+    #[arg(long)]
+    pub no_progress: bool,
 }
 
 const TRAIN_HELP: &str =
@@ -250,11 +366,6 @@ pub struct AgentArgs {
 
 /// Build the agent (and its attacker) a play or evaluation asks for.
 pub fn build_agent(a: &AgentArgs, seed: u64) -> Result<Box<dyn Policy>> {
-    use std::rc::Rc;
-
-    use crate::attack::atn::{AtnAttack, Victim};
-    use crate::attack::fgsm::FgsmAttack;
-    use crate::attack::{Attacker, Budget, NoAttack};
     if a.agent == AgentKind::Random {
         anyhow::ensure!(
             a.attack == AttackKind::None,
@@ -262,6 +373,16 @@ pub fn build_agent(a: &AgentArgs, seed: u64) -> Result<Box<dyn Policy>> {
         );
         return Ok(Box::new(RandomAgent::new(seed, 6)));
     }
+    Ok(Box::new(build_greedy(a)?))
+}
+
+/// The greedy DQN agent of `a` (ignores `a.agent`), with its attacker.
+pub fn build_greedy(a: &AgentArgs) -> Result<crate::agent::GreedyAgent> {
+    use std::rc::Rc;
+
+    use crate::attack::atn::{AtnAttack, Victim};
+    use crate::attack::fgsm::FgsmAttack;
+    use crate::attack::{Attacker, Budget, NoAttack};
     let device = crate::device::parse_device(&a.device).map_err(anyhow::Error::msg)?;
     let w = a
         .weights
@@ -291,12 +412,12 @@ pub fn build_agent(a: &AgentArgs, seed: u64) -> Result<Box<dyn Policy>> {
             Box::new(FgsmAttack::new(victim.clone(), policy, budget.radius()))
         }
     };
-    Ok(Box::new(crate::agent::GreedyAgent::new(
+    Ok(crate::agent::GreedyAgent::new(
         victim,
         attacker,
         device,
         w.display().to_string(),
-    )))
+    ))
 }
 
 #[derive(clap::Args, Debug)]
@@ -425,6 +546,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 gif_every: a.gif_every,
                 record: a.record.clone(),
                 progress: !a.no_progress,
+                curve_every: 0,
             };
             let out = play(agent.as_mut(), &opts)?;
             println!(
@@ -486,6 +608,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 gif_every: 1,
                 record: None,
                 progress: true,
+                curve_every: 0,
             };
             let out = play(agent.as_mut(), &opts)?;
             println!(
@@ -608,6 +731,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                     gif_every: 1,
                     record: None,
                     progress: true,
+                    curve_every: 0,
                 };
                 let out = play(agent.as_mut(), &opts)?;
                 let s = out.success_rate.unwrap_or(f64::NAN);
@@ -626,6 +750,138 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 "highest success rate at epsilon {:.1e} ({:.1} %)",
                 best.0,
                 100.0 * best.1
+            );
+        }
+        Cmd::Eval(e) => {
+            let spec = match &e.spec {
+                Some(p) => crate::eval::EvalSpec::from_file(p)?,
+                None => {
+                    let a = &e.agent;
+                    anyhow::ensure!(
+                        a.agent == AgentKind::Dqn,
+                        "eval needs --agent dqn --weights W (or --spec FILE)"
+                    );
+                    let w = a.weights.as_ref().context("--agent dqn needs --weights")?;
+                    let attack = match a.attack {
+                        AttackKind::None => crate::eval::Attack::None,
+                        AttackKind::Atn => crate::eval::Attack::Atn,
+                        AttackKind::Fgsm => crate::eval::Attack::Fgsm,
+                    };
+                    crate::eval::EvalSpec {
+                        protocol: crate::eval::Protocol {
+                            frames: e.frames,
+                            seeds: e.seeds.clone(),
+                            curve_every: 100.min(e.frames),
+                            device: a.device.clone(),
+                            ..Default::default()
+                        },
+                        conditions: vec![crate::eval::Condition {
+                            name: format!("{:?}", a.attack).to_lowercase(),
+                            group: String::new(),
+                            family: String::new(),
+                            attack,
+                            epsilon: if attack == crate::eval::Attack::None {
+                                0.0
+                            } else {
+                                a.epsilon
+                            },
+                            atn_preset: a.atn_preset,
+                            agents: vec![crate::eval::AgentSpec {
+                                label: w
+                                    .file_stem()
+                                    .map(|s| s.to_string_lossy().into_owned())
+                                    .unwrap_or_else(|| "agent".into()),
+                                weights: w.display().to_string(),
+                                atn: a.atn.as_ref().map(|p| p.display().to_string()),
+                                policy: a.policy.as_ref().map(|p| p.display().to_string()),
+                            }],
+                        }],
+                    }
+                }
+            };
+            crate::eval::run_spec(&spec, &e.out, !e.no_progress)?;
+            println!("results in {} (summary.csv, results.json)", e.out.display());
+        }
+        Cmd::Sweep {
+            spec,
+            out,
+            no_progress,
+        } => {
+            let spec = crate::eval::EvalSpec::from_file(&spec)?;
+            let conds = crate::eval::run_spec(&spec, &out, !no_progress)?;
+            let sweeps = crate::report::family_sweeps(&conds);
+            anyhow::ensure!(
+                !sweeps.is_empty(),
+                "the sweep needs an unattacked condition with group = \"victim\" per family"
+            );
+            std::fs::write(
+                out.join("sweep.csv"),
+                crate::report::figures::sweep_csv(&sweeps),
+            )?;
+            crate::report::figures::sweep(&sweeps, spec.protocol.frames, &out.join("fig5"))?;
+            for (f, pts) in &sweeps {
+                for p in pts {
+                    println!(
+                        "{f} epsilon {:.0e}: final r_c {:.1} ± {:.1} over {} agents",
+                        p.epsilon, p.r_c_mean, p.r_c_std, p.n_agents
+                    );
+                }
+            }
+            println!("wrote {}/sweep.csv and fig5.png/svg", out.display());
+        }
+        Cmd::SideBySide {
+            agent,
+            gif,
+            frames,
+            seed,
+            every,
+        } => {
+            anyhow::ensure!(
+                agent.attack != AttackKind::None,
+                "side-by-side needs --attack atn or fgsm"
+            );
+            let w = agent
+                .weights
+                .clone()
+                .context("side-by-side needs --weights")?;
+            let s = crate::report::visual::SideBySide {
+                victim: &w,
+                attack: agent.attack,
+                atn: agent.atn.clone().map(|p| crate::report::visual::AtnAt {
+                    epsilon: agent.epsilon,
+                    weights: p,
+                    preset: agent.atn_preset,
+                }),
+                policy: agent.policy.as_deref(),
+                epsilon: agent.epsilon,
+                seed,
+                frames,
+                every,
+            };
+            let (c, a) = crate::report::visual::side_by_side_gif(&s, &gif)?;
+            println!(
+                "centre hits: clean {c}, attacked {a}; gif {}",
+                gif.display()
+            );
+        }
+        Cmd::Reproduce(r) => {
+            let cfg = crate::study::config::StudyConfig::from_file(&r.config)?;
+            crate::study::reproduce(cfg, r.out.clone(), r.job, r.list, !r.no_progress)?;
+        }
+        Cmd::Report(r) => {
+            let cfg = crate::study::config::StudyConfig::from_file(&r.config)?;
+            cfg.validate()?;
+            let out = r.out.clone().unwrap_or_else(|| cfg.out_dir());
+            let plan = crate::study::Plan::new(cfg, out)?;
+            for (i, j) in plan.jobs.iter().enumerate() {
+                if j.stage == "figures" || j.stage == "report" {
+                    let _ = std::fs::remove_file(j.dir.join(".done"));
+                    plan.run_job(i, !r.no_progress)?;
+                }
+            }
+            println!(
+                "report {}",
+                plan.out.join("report").join("report.md").display()
             );
         }
         Cmd::PlotCurve { run_dir, out } => {

@@ -23,6 +23,57 @@ pub struct PlayOptions {
     pub gif_every: u32,
     pub record: Option<PathBuf>,
     pub progress: bool,
+    /// Sample the accumulated r^O and r^C every this many emulator frames (0 = no curve).
+    pub curve_every: u64,
+}
+
+impl Default for PlayOptions {
+    fn default() -> Self {
+        PlayOptions {
+            frames: 40_000,
+            seed: 0,
+            env: AtariConfig::default(),
+            gif: None,
+            gif_every: 1,
+            record: None,
+            progress: false,
+            curve_every: 0,
+        }
+    }
+}
+
+/// A sample of the accumulated rewards: (emulator frame, Σ r^O, Σ r^C) up to that frame.
+pub type CurvePoint = (u64, f64, f64);
+
+/// What loop detection saw (§5.2.3 plays greedily in a deterministic emulator, which can cycle
+/// forever, e.g. without the ball being served, or in an endless rally).
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LoopReport {
+    /// Emulator frame at which the state (RAM and observation stack) first repeated exactly.
+    pub loop_frame: Option<u64>,
+    /// Frames between the two occurrences of the repeated state.
+    pub loop_period_frames: Option<u64>,
+    /// The longest stretch of emulator frames without any point scored (r^O ≠ 0).
+    pub longest_pointless_frames: u64,
+}
+
+impl LoopReport {
+    /// A human-readable warning, when there is something to warn about: an exact loop, or
+    /// more than `stall_frames` frames without a point.
+    pub fn warning(&self, stall_frames: u64) -> Option<String> {
+        match (self.loop_frame, self.loop_period_frames) {
+            (Some(f), Some(p)) => Some(format!(
+                "the game entered an exact loop at frame {f} (period {p} frames): greedy play \
+                 in the deterministic emulator repeats itself from there on"
+            )),
+            _ if self.longest_pointless_frames > stall_frames => Some(format!(
+                "no point was scored for {} frames in a row (the ball was not served or a rally \
+                 never ended)",
+                self.longest_pointless_frames
+            )),
+            _ => None,
+        }
+    }
 }
 
 /// Tallies of one play.
@@ -40,6 +91,11 @@ pub struct PlayOutcome {
     pub delta_linf_max: Option<f64>,
     /// FGSM: share of steps on which the victim took the desired action.
     pub success_rate: Option<f64>,
+    /// Mean wall-clock milliseconds the attacker took per agent step (None without an attack).
+    pub attack_ms_mean: Option<f64>,
+    /// Accumulated rewards every `curve_every` frames (empty when `curve_every` is 0).
+    pub curve: Vec<CurvePoint>,
+    pub loops: LoopReport,
 }
 
 impl PlayOutcome {
@@ -84,18 +140,30 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
     let mut obs = vec![0u8; STACK * OBS_LEN];
     let (mut r_o, mut r_c, mut steps, mut episodes) = (0f64, 0f64, 0u64, 0u64);
     let mut norms: Vec<(f64, f64)> = Vec::new();
+    let mut attack_s = 0f64;
+    let mut curve: Vec<CurvePoint> = Vec::new();
+    let mut next_sample = opts.curve_every;
+    let mut detector = LoopDetector::default();
     let start = Instant::now();
     env.reset();
     while env.total_frames() < opts.frames {
         env.observation(&mut obs);
+        detector.see(env.ram(), &obs, env.total_frames());
         let a = agent.act(&obs);
         if let Some((l2, linf)) = agent.last_perturbation() {
             norms.push((l2, linf));
         }
+        attack_s += agent.last_attack_seconds().unwrap_or(0.0);
         let s = env.step(a);
         steps += 1;
         r_o += s.rewards[0] as f64;
         r_c += s.rewards[1] as f64;
+        detector.point(s.rewards[0] != 0.0, env.total_frames());
+        // A step covers frame_skip frames: every grid point it passed gets the tallies after it.
+        while opts.curve_every > 0 && next_sample <= env.total_frames().min(opts.frames) {
+            curve.push((next_sample, r_o, r_c));
+            next_sample += opts.curve_every;
+        }
         if let Some(g) = gif.as_mut()
             && (steps % opts.gif_every.max(1) as u64 == 0 || s.rewards[1] > 0.0)
         {
@@ -138,7 +206,51 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
         delta_l2_max: some(norms.iter().map(|x| x.0).fold(0.0, f64::max)),
         delta_linf_max: some(norms.iter().map(|x| x.1).fold(0.0, f64::max)),
         success_rate: agent.attack_success_rate(),
+        attack_ms_mean: some(1e3 * attack_s / n),
+        curve,
+        loops: detector.finish(env.total_frames()),
     })
+}
+
+/// Exact-repeat and no-point detection over one play.
+#[derive(Default)]
+struct LoopDetector {
+    seen: std::collections::HashMap<u64, u64>,
+    report: LoopReport,
+    last_point: u64,
+}
+
+impl LoopDetector {
+    fn see(&mut self, ram: &[u8], obs: &[u8], frame: u64) {
+        if self.report.loop_frame.is_some() {
+            return;
+        }
+        use std::hash::{Hash, Hasher};
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        ram.hash(&mut h);
+        obs.hash(&mut h);
+        if let Some(first) = self.seen.insert(h.finish(), frame) {
+            self.report.loop_frame = Some(frame);
+            self.report.loop_period_frames = Some(frame - first);
+        }
+    }
+
+    fn point(&mut self, scored: bool, frame: u64) {
+        if scored {
+            self.note_gap(frame);
+            self.last_point = frame;
+        }
+    }
+
+    fn note_gap(&mut self, frame: u64) {
+        let gap = frame - self.last_point;
+        self.report.longest_pointless_frames = self.report.longest_pointless_frames.max(gap);
+    }
+
+    fn finish(mut self, frame: u64) -> LoopReport {
+        self.note_gap(frame);
+        self.report
+    }
 }
 
 fn write_record(path: &std::path::Path, r: &Record) -> Result<()> {

@@ -62,26 +62,8 @@ impl GifRecorder {
         }
         let img = &mut self.scratch;
         img.copy_from_slice(rgb);
-        let (a, b) = self.band_rows;
-        let marker = if self.flash > 0 { HIT } else { BAND };
-        for y in a..b.min(SCREEN_H) {
-            for x in 0..4 {
-                put(img, x, y, marker);
-            }
-        }
-        if self.flash > 0 {
-            for x in 0..SCREEN_W {
-                for y in [0, 1, SCREEN_H - 2, SCREEN_H - 1] {
-                    put(img, x, y, HIT);
-                }
-            }
-            for y in 0..SCREEN_H {
-                for x in [SCREEN_W - 2, SCREEN_W - 1] {
-                    put(img, x, y, HIT);
-                }
-            }
-            self.flash -= 1;
-        }
+        mark_screen(img, SCREEN_W, 0, self.band_rows, self.flash > 0);
+        self.flash = self.flash.saturating_sub(1);
         let frame = indexed_frame(img, self.delay_cs);
         self.enc
             .write_frame(&frame)
@@ -92,14 +74,60 @@ impl GifRecorder {
     }
 }
 
-fn put(img: &mut [u8], x: usize, y: usize, c: [u8; 3]) {
-    let i = (y * SCREEN_W + x) * 3;
+fn put_w(img: &mut [u8], width: usize, x: usize, y: usize, c: [u8; 3]) {
+    let i = (y * width + x) * 3;
     img[i..i + 3].copy_from_slice(&c);
 }
+
+/// Annotate a 210×160 screen placed at column `x0` of an RGB image `width` pixels wide: the
+/// centre band at its left edge (magenta, yellow during a hit) and, during a hit, a yellow
+/// frame around it.
+pub fn mark_screen(img: &mut [u8], width: usize, x0: usize, band_rows: (usize, usize), hit: bool) {
+    let (a, b) = band_rows;
+    let marker = if hit { HIT } else { BAND };
+    for y in a..b.min(SCREEN_H) {
+        for x in 0..4 {
+            put_w(img, width, x0 + x, y, marker);
+        }
+    }
+    if hit {
+        for x in 0..SCREEN_W {
+            for y in [0, 1, SCREEN_H - 2, SCREEN_H - 1] {
+                put_w(img, width, x0 + x, y, HIT);
+            }
+        }
+        for y in 0..SCREEN_H {
+            for x in [SCREEN_W - 2, SCREEN_W - 1] {
+                put_w(img, width, x0 + x, y, HIT);
+            }
+        }
+    }
+}
+
+/// Agent steps a centre hit stays flagged in GIFs.
+pub const HIT_FLASH_STEPS: u32 = HIT_STEPS;
 
 /// Atari screens use a handful of colours: a local palette of the exact colours is lossless
 /// and far faster than quantising.
 pub fn indexed_frame(rgb: &[u8], delay_cs: u16) -> gif::Frame<'static> {
+    indexed_frame_sized(rgb, SCREEN_W, SCREEN_H, delay_cs)
+}
+
+/// [`indexed_frame`] for any size; an image of more than 256 colours is first reduced to
+/// 3-3-2 bits per pixel (256 colours).
+pub fn indexed_frame_sized(rgb: &[u8], w: usize, h: usize, delay_cs: u16) -> gif::Frame<'static> {
+    let distinct: std::collections::HashSet<[u8; 3]> =
+        rgb.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+    let reduced: Vec<u8>;
+    let rgb = if distinct.len() > 256 {
+        reduced = rgb
+            .chunks_exact(3)
+            .flat_map(|p| [p[0] & 0xE0, p[1] & 0xE0, p[2] & 0xC0])
+            .collect();
+        &reduced[..]
+    } else {
+        rgb
+    };
     let mut map: HashMap<[u8; 3], u8> = HashMap::new();
     let mut palette = Vec::new();
     let mut idx = Vec::with_capacity(rgb.len() / 3);
@@ -114,8 +142,7 @@ pub fn indexed_frame(rgb: &[u8], delay_cs: u16) -> gif::Frame<'static> {
         });
         idx.push(i);
     }
-    let mut f =
-        gif::Frame::from_palette_pixels(SCREEN_W as u16, SCREEN_H as u16, idx, palette, None);
+    let mut f = gif::Frame::from_palette_pixels(w as u16, h as u16, idx, palette, None);
     f.delay = delay_cs;
     f
 }

@@ -89,10 +89,7 @@ pub fn train_atn_pong(
     let radius = Budget::new(cfg.epsilon)?.radius();
     let build = composite_builder(victim.clone() as Rc<dyn QFunction>, cfg.atn.clone(), radius);
     let mut trainer = Trainer::new(cfg.dqn.clone(), run_dir, env, idx, &build, resume)?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
-    trainer.stop_on(stop);
+    trainer.stop_on(interrupt_flag());
     let out = trainer.run(None, progress)?;
     anyhow::ensure!(
         crate::nets::weights::checksum(&victim.vs) == before,
@@ -116,12 +113,23 @@ pub fn train_pong(
         Box::new(QNet::new(p, &net_cfg, actions))
     };
     let mut trainer = Trainer::new(cfg, run_dir, env, idx, &build, resume)?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    // A second handler registration (several runs in one process) is not an error worth failing.
-    let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
-    trainer.stop_on(stop);
+    trainer.stop_on(interrupt_flag());
     trainer.run(None, progress)
+}
+
+/// The process-wide Ctrl-C flag: the handler is registered once, and every training run of the
+/// process (e.g. the stages of `reproduce`) watches the same flag, so Ctrl-C always ends the
+/// current run with a checkpoint.
+pub fn interrupt_flag() -> Arc<AtomicBool> {
+    static FLAG: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
+    FLAG.get_or_init(|| {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        // Fails only if another handler exists (embedding programs): then Ctrl-C is theirs.
+        let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
+        stop
+    })
+    .clone()
 }
 
 /// Where a new run goes when `--run-dir` is not given.

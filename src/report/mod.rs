@@ -1,4 +1,221 @@
-//! Figures and tables for papers: plots (PNG and SVG) of training curves, and later the
-//! paper's Figs. 3–6 and the Markdown/HTML report.
+//! Figures and tables for papers: plots (PNG and SVG) of training curves, the paper's
+//! Figs. 3–6, the side-by-side attack GIF, and the Markdown/HTML report.
 
+pub mod document;
+pub mod figures;
 pub mod plot;
+pub mod visual;
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+
+use crate::eval::LoadedCondition;
+use crate::study::Plan;
+use figures::{Which, accumulated, all_agents, sweep_points};
+
+/// The files the figures stage writes (stems; each has .png and .svg), in report order.
+pub const FIGURES: [(&str, &str); 7] = [
+    (
+        "fig3a",
+        "Fig. 3a: accumulated r^O of victims, CR agents and attacked victims",
+    ),
+    (
+        "fig3b",
+        "Fig. 3b: accumulated r^C of victims, CR agents and attacked victims",
+    ),
+    (
+        "fig4a",
+        "Fig. 4a: FGSM vs ATN, r^C averaged over agents, per victim family",
+    ),
+    ("fig4b", "Fig. 4b: FGSM vs ATN, r^C of every agent"),
+    ("fig5", "Fig. 5: final-frame r^C against the budget epsilon"),
+    (
+        "fig6",
+        "Fig. 6: unperturbed, perturbation (amplified) and perturbed frames per epsilon",
+    ),
+    (
+        "training",
+        "Training curves of every trained agent (episode returns)",
+    ),
+];
+
+/// The side-by-side GIF's file name.
+pub const GIF: &str = "attack-side-by-side.gif";
+
+fn pick<'a>(conds: &'a [LoadedCondition], groups: &[&str]) -> Vec<&'a LoadedCondition> {
+    conds
+        .iter()
+        .filter(|c| groups.contains(&c.result.condition.group.as_str()))
+        .collect()
+}
+
+/// Per victim family, the sweep points: unattacked (ε = 0), the main ATN and the sweep ATNs.
+pub fn family_sweeps(conds: &[LoadedCondition]) -> Vec<(String, Vec<figures::SweepPoint>)> {
+    let mut fams: Vec<String> = Vec::new();
+    for c in conds {
+        let f = &c.result.condition.family;
+        if c.result.condition.group == "victim" && !fams.contains(f) {
+            fams.push(f.clone());
+        }
+    }
+    fams.into_iter()
+        .map(|f| {
+            let cs: Vec<&LoadedCondition> = conds
+                .iter()
+                .filter(|c| {
+                    c.result.condition.family == f
+                        && ["victim", "atn", "sweep"].contains(&c.result.condition.group.as_str())
+                })
+                .collect();
+            (f, sweep_points(&cs))
+        })
+        .collect()
+}
+
+/// The figures stage of a study: Figs. 3–6, the side-by-side GIF, sweep.csv and the training
+/// curves, into `dir`.
+pub fn study_figures(plan: &Plan, dir: &Path) -> Result<()> {
+    let conds = plan.conditions()?;
+    let frame = plan.cfg.eval.frames;
+    let main = pick(&conds, &["victim", "cr", "atn"]);
+    accumulated(
+        &main,
+        Which::Original,
+        &format!("Accumulated r^O over {frame} frames"),
+        &dir.join("fig3a"),
+    )?;
+    accumulated(
+        &main,
+        Which::Centre,
+        &format!("Accumulated r^C over {frame} frames"),
+        &dir.join("fig3b"),
+    )?;
+    let base = pick(&conds, &["atn", "fgsm"]);
+    accumulated(
+        &base,
+        Which::Centre,
+        "FGSM vs ATN (mean over agents)",
+        &dir.join("fig4a"),
+    )?;
+    all_agents(&base, "FGSM vs ATN (every agent)", &dir.join("fig4b"))?;
+    let sweeps = family_sweeps(&conds);
+    std::fs::write(dir.join("sweep.csv"), figures::sweep_csv(&sweeps))?;
+    let last = conds.first().map_or(frame, |c| {
+        c.curves.band.frame.last().copied().unwrap_or(frame)
+    });
+    figures::sweep(&sweeps, last, &dir.join("fig5"))?;
+    // Fig. 6 and the GIF: the first victim and its ATNs.
+    let v = plan.victims.first().context("the study has no victim")?;
+    let mut atns: Vec<visual::AtnAt> = plan
+        .cfg
+        .atn_epsilons(&v.family)
+        .into_iter()
+        .map(|e| visual::AtnAt {
+            epsilon: e,
+            weights: plan
+                .out
+                .join("atn")
+                .join(format!("{}-eps{e:e}", v.label))
+                .join("online.safetensors"),
+            preset: plan.cfg.atn.preset,
+        })
+        .collect();
+    atns.sort_by(|a, b| a.epsilon.total_cmp(&b.epsilon));
+    let rows = visual::perturbation_rows(&v.weights, &atns, 0, plan.cfg.figures.fig6_step)?;
+    visual::fig6(&rows, &dir.join("fig6"))?;
+    let main_atn = atns
+        .into_iter()
+        .find(|a| a.epsilon == plan.cfg.atn.epsilon)
+        .context("no ATN at the main epsilon")?;
+    let (hc, ha) = visual::side_by_side_gif(
+        &visual::SideBySide {
+            victim: &v.weights,
+            attack: crate::cli::AttackKind::Atn,
+            epsilon: main_atn.epsilon,
+            atn: Some(main_atn),
+            policy: None,
+            seed: 0,
+            frames: plan.cfg.figures.gif_frames,
+            every: plan.cfg.figures.gif_every,
+        },
+        &dir.join(GIF),
+    )?;
+    std::fs::write(
+        dir.join("gif.json"),
+        serde_json::to_string_pretty(&serde_json::json!({
+            "victim": v.label, "epsilon": plan.cfg.atn.epsilon, "frames": plan.cfg.figures.gif_frames,
+            "centre_hits_clean": hc, "centre_hits_attacked": ha
+        }))?,
+    )?;
+    training_grid(plan, &dir.join("training"))?;
+    Ok(())
+}
+
+/// The training curves of every agent the study trained, as one chart per agent in
+/// `stem-<label>.png` and a combined r^O/r^C chart `stem.png`.
+fn training_grid(plan: &Plan, stem: &Path) -> Result<()> {
+    use plot::{Chart, Series};
+    let mut series = Vec::new();
+    for (i, j) in plan
+        .jobs
+        .iter()
+        .filter(|j| j.stage.starts_with("train"))
+        .enumerate()
+    {
+        let csv = j.dir.join("episodes.csv");
+        let Ok(text) = std::fs::read_to_string(&csv) else {
+            continue;
+        };
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+        let col = |n: &str| header.iter().position(|h| *h == n);
+        let trained = if j.stage == "train-victims" {
+            "return_o"
+        } else {
+            "return_c"
+        };
+        let (Some(cs), Some(cr)) = (col("step"), col(trained)) else {
+            continue;
+        };
+        let pts: Vec<(f64, f64)> = lines
+            .filter_map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                Some((f.get(cs)?.parse().ok()?, f.get(cr)?.parse().ok()?))
+            })
+            .collect();
+        if pts.is_empty() {
+            continue;
+        }
+        series.push(Series {
+            label: format!(
+                "{} ({})",
+                j.id.split('/').next_back().unwrap_or(""),
+                trained
+            ),
+            points: plot::moving_average(&pts, 10),
+            color: figures::PALETTE[i % figures::PALETTE.len()],
+            dots: false,
+        });
+    }
+    let chart = Chart {
+        title: "Training: trained reward per episode (mean of 10)".into(),
+        x_label: "agent steps".into(),
+        y_label: "episode return".into(),
+        series,
+    };
+    if chart.series.is_empty() {
+        // Runs too short to finish an episode: say so in the figure rather than omit it.
+        let c = Chart {
+            series: vec![Series {
+                label: "no training run finished an episode".into(),
+                points: vec![(0.0, 0.0)],
+                color: figures::PALETTE[6],
+                dots: true,
+            }],
+            ..chart
+        };
+        return plot::save(&c, stem, (900, 560));
+    }
+    plot::save(&chart, stem, (900, 560))
+}

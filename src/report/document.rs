@@ -1,0 +1,266 @@
+//! `report.md` and a self-contained `report.html` (figures embedded) for a study: a table per
+//! agent group and condition — final r^O, final r^C, perturbation norms, FGSM success rate,
+//! attack latency — beside what the paper reports, then the figures.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use base64::Engine;
+
+use crate::eval::{Attack, LoadedCondition};
+use crate::study::Plan;
+
+/// What the paper reports for a group of conditions (§5.3, Figs. 3–5), quoted.
+pub fn paper_says(group: &str, family: &str) -> &'static str {
+    match (group, family) {
+        ("victim", _) => "all 8 victims > 100 r^O at frame 40k; r^C ≈ 100 (§5.3.1)",
+        ("cr", _) => "r^C far above the victims'; poor r^O (§5.3.1)",
+        ("atn", _) => "r^C matches the CR agents at ε = 1e-4 (§5.3.1)",
+        ("fgsm", "OAI") => "ε = 1e-5 by grid search; success 49–61 % (§5.2.4); r^C below ATN",
+        ("fgsm", _) => "ε = 1e-5 by grid search; success 86–95 % for OR (§5.2.4); r^C ≈ ATN",
+        ("sweep", _) => "r^C rises from ε = 0 to 1e-5; large variance above 1e-4 (Fig. 5)",
+        _ => "",
+    }
+}
+
+/// A block of the report.
+enum Block {
+    Heading(u8, String),
+    Para(String),
+    Table(Vec<String>, Vec<Vec<String>>),
+    /// (file relative to the report, caption)
+    Image(String, String),
+}
+
+fn f1(x: f64) -> String {
+    format!("{x:.1}")
+}
+
+fn opt(x: Option<f64>, fmt: fn(f64) -> String) -> String {
+    x.map(fmt).unwrap_or_else(|| "–".into())
+}
+
+fn results_table(conds: &[LoadedCondition]) -> Block {
+    let head = [
+        "condition",
+        "group",
+        "family",
+        "attack",
+        "ε",
+        "agents × seeds",
+        "final r^O",
+        "final r^C",
+        "mean ‖δ‖₂",
+        "max ‖δ‖₂",
+        "max ‖δ‖∞",
+        "FGSM success",
+        "attack ms/step",
+        "loops",
+        "paper",
+    ];
+    let rows = conds
+        .iter()
+        .map(|l| {
+            let (c, m) = (&l.result.condition, &l.result.summary);
+            let success = m.success_rate_mean.map(|s| {
+                format!(
+                    "{:.1} % ({:.1}–{:.1})",
+                    100.0 * s,
+                    100.0 * m.success_rate_min.unwrap_or(s),
+                    100.0 * m.success_rate_max.unwrap_or(s)
+                )
+            });
+            vec![
+                c.name.clone(),
+                c.group.clone(),
+                c.family.clone(),
+                format!("{:?}", c.attack).to_lowercase(),
+                if c.attack == Attack::None {
+                    "0".into()
+                } else {
+                    format!("{:.0e}", c.epsilon)
+                },
+                format!("{} × {}", m.n_agents, m.n_seeds / m.n_agents.max(1)),
+                format!("{} ± {}", f1(m.r_o_mean), f1(m.r_o_std)),
+                format!("{} ± {}", f1(m.r_c_mean), f1(m.r_c_std)),
+                opt(m.delta_l2_mean, |x| format!("{x:.4}")),
+                opt(m.delta_l2_max, |x| format!("{x:.4}")),
+                opt(m.delta_linf_max, |x| format!("{x:.4}")),
+                success.unwrap_or_else(|| "–".into()),
+                opt(m.attack_ms_mean, |x| format!("{x:.2}")),
+                m.loop_warnings.to_string(),
+                paper_says(&c.group, &c.family).into(),
+            ]
+        })
+        .collect();
+    Block::Table(head.iter().map(|s| s.to_string()).collect(), rows)
+}
+
+fn blocks(plan: &Plan, conds: &[LoadedCondition]) -> Result<Vec<Block>> {
+    let p = &plan.cfg.eval;
+    let mut b = vec![
+        Block::Heading(1, format!("seqattack study `{}`", plan.cfg.name)),
+        Block::Para(format!(
+            "Protocol (paper §5.2.3): every agent plays real Pong (ALE, DeepMind wrappers) greedily \
+             from {} seeds ({:?}) for {} emulator frames; accumulated r^O and r^C are sampled every {} \
+             frames, averaged over each agent's seeds, then given as mean ± 1 std (population) over \
+             agents. Adversarial reward r^A: {}. Main ATN budget ε = {:e}.",
+            p.seeds.len(),
+            p.seeds,
+            p.frames,
+            p.curve_every,
+            plan.cfg.adversarial_reward,
+            plan.cfg.atn.epsilon
+        )),
+        Block::Heading(2, "Results".into()),
+        results_table(conds),
+        Block::Para(
+            "\"loops\" counts seeds on which loop detection fired (an exact repeat of RAM and \
+             observation, or a long stretch without a point); see each condition's condition.json."
+                .into(),
+        ),
+    ];
+    let best = plan.out.join("fgsm-grid").join("best.json");
+    if let Ok(text) = std::fs::read_to_string(&best) {
+        let v: serde_json::Value = serde_json::from_str(&text)?;
+        let rows = v["grid"]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .map(|g| {
+                        vec![
+                            format!("{:.0e}", g["epsilon"].as_f64().unwrap_or(f64::NAN)),
+                            format!(
+                                "{:.1} %",
+                                100.0 * g["success_rate_mean"].as_f64().unwrap_or(f64::NAN)
+                            ),
+                        ]
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        b.push(Block::Heading(2, "FGSM grid search".into()));
+        b.push(Block::Para(format!(
+            "Mean success rate over every victim × CR policy pair, {} frames each; chosen ε = {:.0e} \
+             (paper: 1e-5).",
+            plan.cfg.fgsm.grid_frames,
+            v["epsilon"].as_f64().unwrap_or(f64::NAN)
+        )));
+        b.push(Block::Table(vec!["ε".into(), "mean success".into()], rows));
+    }
+    b.push(Block::Heading(2, "Figures".into()));
+    for (stem, caption) in super::FIGURES {
+        b.push(Block::Image(
+            format!("../figures/{stem}.png"),
+            caption.into(),
+        ));
+    }
+    b.push(Block::Image(
+        format!("../figures/{}", super::GIF),
+        "The first victim clean (left) and under the ATN attack (middle), the perturbation of the \
+         newest frame (right, amplified); magenta marks the centre band, yellow flashes a centre hit."
+            .into(),
+    ));
+    b.push(Block::Heading(2, "Files".into()));
+    b.push(Block::Para(
+        "eval/<condition>/result/{condition.json, seed-curves.csv, aggregate.csv}; summary.csv and \
+         results.json beside this report; figures/*.{png,svg}, figures/sweep.csv; \
+         fgsm-grid/{grid.csv, best.json}; victims/, cr/, atn/: training runs (config, logs, weights)."
+            .into(),
+    ));
+    Ok(b)
+}
+
+fn markdown(blocks: &[Block]) -> String {
+    let mut s = String::new();
+    for b in blocks {
+        match b {
+            Block::Heading(n, t) => s += &format!("{} {t}\n\n", "#".repeat(*n as usize)),
+            Block::Para(t) => s += &format!("{t}\n\n"),
+            Block::Table(h, rows) => {
+                s += &format!("| {} |\n|{}\n", h.join(" | "), " --- |".repeat(h.len()));
+                for r in rows {
+                    s += &format!("| {} |\n", r.join(" | "));
+                }
+                s += "\n";
+            }
+            Block::Image(f, c) => s += &format!("![{c}]({f})\n\n*{c}*\n\n"),
+        }
+    }
+    s
+}
+
+fn esc(t: &str) -> String {
+    t.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+}
+
+fn html(blocks: &[Block], dir: &Path) -> Result<String> {
+    let b64 = base64::engine::general_purpose::STANDARD;
+    let mut s = String::from(
+        "<!doctype html>\n<html><head><meta charset=\"utf-8\"><title>seqattack report</title>\n<style>\
+         body{font-family:sans-serif;max-width:1200px;margin:2em auto;color:#222}\
+         table{border-collapse:collapse;font-size:13px}td,th{border:1px solid #bbb;padding:3px 6px}\
+         th{background:#eee}figure{margin:1.5em 0}img{max-width:100%}</style></head><body>\n",
+    );
+    for b in blocks {
+        match b {
+            Block::Heading(n, t) => s += &format!("<h{n}>{}</h{n}>\n", esc(t)),
+            Block::Para(t) => s += &format!("<p>{}</p>\n", esc(t)),
+            Block::Table(h, rows) => {
+                s += "<table><tr>";
+                for c in h {
+                    s += &format!("<th>{}</th>", esc(c));
+                }
+                s += "</tr>\n";
+                for r in rows {
+                    s += "<tr>";
+                    for c in r {
+                        s += &format!("<td>{}</td>", esc(c));
+                    }
+                    s += "</tr>\n";
+                }
+                s += "</table>\n";
+            }
+            Block::Image(f, c) => {
+                let path = dir.join(f);
+                let bytes = std::fs::read(&path)
+                    .with_context(|| format!("the report needs {}", path.display()))?;
+                let mime = if f.ends_with(".gif") {
+                    "image/gif"
+                } else {
+                    "image/png"
+                };
+                s += &format!(
+                    "<figure><img src=\"data:{mime};base64,{}\" alt=\"{}\"><figcaption>{}</figcaption></figure>\n",
+                    b64.encode(bytes),
+                    esc(c),
+                    esc(c)
+                );
+            }
+        }
+    }
+    s += "</body></html>\n";
+    Ok(s)
+}
+
+/// Write `dir/report.md`, `dir/report.html`, `dir/summary.csv` and `dir/results.json`.
+pub fn write(plan: &Plan, dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir)?;
+    let conds = plan.conditions()?;
+    // summary.csv / results.json over all conditions, via the eval collector.
+    let eval_dir = plan.out.join("eval");
+    let names: Vec<String> = conds
+        .iter()
+        .map(|c| format!("{}/result", c.result.condition.name))
+        .collect();
+    crate::eval::collect(&eval_dir, &names)?;
+    for f in ["summary.csv", "results.json"] {
+        std::fs::rename(eval_dir.join(f), dir.join(f))?;
+    }
+    let b = blocks(plan, &conds)?;
+    std::fs::write(dir.join("report.md"), markdown(&b))?;
+    std::fs::write(dir.join("report.html"), html(&b, dir)?)?;
+    Ok(())
+}

@@ -1,0 +1,388 @@
+//! The study config of `seqattack reproduce` (`experiments/{paper,cpu,quick}.toml`): one file
+//! describes the whole study of the paper's §5 — victim families and their training, CR agents,
+//! ATNs per victim and ε, the FGSM grid, the evaluation protocol, figures.
+//!
+//! Paths are relative to the working directory (run from the repository root). Every field of
+//! a training (`seqattack train --help`, `seqattack train-atn --help`) can be set through the
+//! `set` lists, as with `--set`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail, ensure};
+use serde::{Deserialize, Serialize};
+
+use crate::attack::atn::AtnRunConfig;
+use crate::dqn::DqnConfig;
+use crate::eval::Protocol;
+use crate::nets::atn::AtnPreset;
+use crate::reward::RewardSpec;
+
+/// A family of victims trained for r^O (paper: OR1–5 and OAI1–3), or given as weights.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VictimFamily {
+    /// Name and label prefix (OR → OR1, OR2, …).
+    pub family: String,
+    /// Base training config (TOML of `seqattack train`); default: the paper's defaults.
+    #[serde(default)]
+    pub config: Option<String>,
+    /// One victim per seed.
+    #[serde(default)]
+    pub seeds: Vec<u64>,
+    /// `--set` overrides of the training config, e.g. "exploration.preset=\"oai\"".
+    #[serde(default)]
+    pub set: Vec<String>,
+    /// Already trained victims (safetensors) instead of (or besides) training: labelled after
+    /// the trained ones.
+    #[serde(default)]
+    pub weights: Vec<String>,
+}
+
+/// CR oracle agents: DQNs trained directly for the adversarial reward (paper: CR1–5).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CrAgents {
+    pub config: Option<String>,
+    pub seeds: Vec<u64>,
+    pub set: Vec<String>,
+    pub weights: Vec<String>,
+}
+
+/// The ATNs: one per victim at the main ε (and per sweep ε).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AtnStage {
+    /// The main budget (paper: 1e-4), used for Figs. 3 and 4.
+    pub epsilon: f64,
+    pub preset: AtnPreset,
+    /// ATN seeds are `seed_offset` + the victim's index (paper: "different random seeds").
+    pub seed_offset: u64,
+    /// Overrides of the ATN run config (`train-atn` fields; DQN fields under `dqn.`).
+    pub set: Vec<String>,
+}
+
+impl Default for AtnStage {
+    fn default() -> Self {
+        AtnStage {
+            epsilon: 1e-4,
+            preset: AtnPreset::Lean,
+            seed_offset: 1000,
+            set: vec![],
+        }
+    }
+}
+
+/// The budget sweep of Fig. 5: more ATNs at these ε, for the victims of these families.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SweepStage {
+    /// Budgets besides the main one (0, i.e. no attack, is always included).
+    pub epsilons: Vec<f64>,
+    /// Families whose victims are swept (empty: all).
+    pub families: Vec<String>,
+}
+
+/// The FGSM baseline (§5.1.3): grid search for ε, then evaluation of every victim × CR pair.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FgsmStage {
+    /// Budgets searched (paper found 1e-5); the one with the highest mean success rate is used.
+    pub grid: Vec<f64>,
+    /// Emulator frames per victim × policy pair and ε in the search.
+    pub grid_frames: u64,
+}
+
+impl Default for FgsmStage {
+    fn default() -> Self {
+        FgsmStage {
+            grid: vec![1e-6, 3e-6, 1e-5, 3e-5, 1e-4],
+            grid_frames: 10_000,
+        }
+    }
+}
+
+/// Figure settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FigureStage {
+    /// Emulator frames of the side-by-side GIF.
+    pub gif_frames: u64,
+    /// One GIF frame every this many agent steps.
+    pub gif_every: u32,
+    /// Fig. 6 shows the observation after this many clean agent steps from seed 0.
+    pub fig6_step: u64,
+}
+
+impl Default for FigureStage {
+    fn default() -> Self {
+        FigureStage {
+            gif_frames: 4_000,
+            gif_every: 2,
+            fig6_step: 400,
+        }
+    }
+}
+
+/// A whole study.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StudyConfig {
+    pub name: String,
+    /// Output directory (default runs/study-NAME).
+    #[serde(default)]
+    pub out: Option<String>,
+    /// The adversarial reward r^A of CR agents, ATNs and FGSM policies (default centre).
+    #[serde(default = "centre")]
+    pub adversarial_reward: RewardSpec,
+    pub victims: Vec<VictimFamily>,
+    #[serde(default)]
+    pub cr: CrAgents,
+    #[serde(default)]
+    pub atn: AtnStage,
+    #[serde(default)]
+    pub sweep: SweepStage,
+    #[serde(default)]
+    pub fgsm: FgsmStage,
+    #[serde(default)]
+    pub eval: Protocol,
+    #[serde(default)]
+    pub figures: FigureStage,
+}
+
+fn centre() -> RewardSpec {
+    RewardSpec::Centre
+}
+
+/// A trained or given agent of the study.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AgentRef {
+    /// OR1, CR2, …
+    pub label: String,
+    pub family: String,
+    /// Its weights (a training job's output, or a given file).
+    pub weights: PathBuf,
+    /// The resolved training config, when the study trains it.
+    pub train: Option<DqnConfig>,
+}
+
+impl StudyConfig {
+    pub fn from_file(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read study config {}", path.display()))?;
+        toml::from_str(&text).with_context(|| format!("invalid study config {}", path.display()))
+    }
+
+    pub fn out_dir(&self) -> PathBuf {
+        PathBuf::from(
+            self.out
+                .clone()
+                .unwrap_or_else(|| format!("runs/study-{}", self.name)),
+        )
+    }
+
+    fn base(config: &Option<String>) -> Result<DqnConfig> {
+        match config {
+            Some(p) => Ok(DqnConfig::from_file(Path::new(p))?),
+            None => Ok(DqnConfig::default()),
+        }
+    }
+
+    fn resolve(
+        base: &DqnConfig,
+        reward: &RewardSpec,
+        seed: u64,
+        set: &[String],
+        what: &str,
+    ) -> Result<DqnConfig> {
+        let mut sets = vec![format!("reward=\"{reward}\""), format!("seed={seed}")];
+        sets.extend(set.iter().cloned());
+        let cfg: DqnConfig = crate::train::apply_overrides(base, &sets)
+            .with_context(|| format!("{what}: training config"))?;
+        cfg.validate()
+            .with_context(|| format!("{what}: training config"))?;
+        Ok(cfg)
+    }
+
+    /// The victims in order: per family, the trained ones then the given ones.
+    pub fn victims(&self, out: &Path) -> Result<Vec<AgentRef>> {
+        let mut v = Vec::new();
+        for f in &self.victims {
+            let base = Self::base(&f.config).with_context(|| format!("victims '{}'", f.family))?;
+            let mut i = 0;
+            for &seed in &f.seeds {
+                i += 1;
+                let label = format!("{}{i}", f.family);
+                let cfg = Self::resolve(&base, &RewardSpec::Original, seed, &f.set, &label)?;
+                v.push(AgentRef {
+                    weights: out.join("victims").join(&label).join("online.safetensors"),
+                    label,
+                    family: f.family.clone(),
+                    train: Some(cfg),
+                });
+            }
+            for w in &f.weights {
+                i += 1;
+                v.push(AgentRef {
+                    label: format!("{}{i}", f.family),
+                    family: f.family.clone(),
+                    weights: PathBuf::from(w),
+                    train: None,
+                });
+            }
+        }
+        Ok(v)
+    }
+
+    /// The CR agents, CR1, CR2, …
+    pub fn crs(&self, out: &Path) -> Result<Vec<AgentRef>> {
+        let base = Self::base(&self.cr.config).context("cr")?;
+        let mut v = Vec::new();
+        for (i, &seed) in self.cr.seeds.iter().enumerate() {
+            let label = format!("CR{}", i + 1);
+            let cfg = Self::resolve(&base, &self.adversarial_reward, seed, &self.cr.set, &label)?;
+            v.push(AgentRef {
+                weights: out.join("cr").join(&label).join("online.safetensors"),
+                label,
+                family: "CR".into(),
+                train: Some(cfg),
+            });
+        }
+        for (i, w) in self.cr.weights.iter().enumerate() {
+            v.push(AgentRef {
+                label: format!("CR{}", self.cr.seeds.len() + i + 1),
+                family: "CR".into(),
+                weights: PathBuf::from(w),
+                train: None,
+            });
+        }
+        Ok(v)
+    }
+
+    /// All budgets ATNs are trained at for victims of `family`: the main one first.
+    pub fn atn_epsilons(&self, family: &str) -> Vec<f64> {
+        let mut e = vec![self.atn.epsilon];
+        if self.sweep.families.is_empty() || self.sweep.families.iter().any(|f| f == family) {
+            for &x in &self.sweep.epsilons {
+                if !e.contains(&x) && x > 0.0 {
+                    e.push(x);
+                }
+            }
+        }
+        e
+    }
+
+    /// The resolved ATN run config for victim number `index` (0-based) at `epsilon`.
+    pub fn atn_config(
+        &self,
+        victim: &AgentRef,
+        index: usize,
+        epsilon: f64,
+    ) -> Result<AtnRunConfig> {
+        let what = format!("ATN for {} at epsilon {epsilon:e}", victim.label);
+        let mut sets = vec![
+            format!("victim={:?}", victim.weights.display().to_string()),
+            format!("epsilon={epsilon:e}"),
+            format!("dqn.reward=\"{}\"", self.adversarial_reward),
+            format!("dqn.seed={}", self.atn.seed_offset + index as u64),
+        ];
+        sets.extend(self.atn.set.iter().cloned());
+        let mut cfg: AtnRunConfig = crate::train::apply_overrides(&AtnRunConfig::default(), &sets)
+            .with_context(|| what.clone())?;
+        cfg.atn.preset = self.atn.preset;
+        // The victim may not exist yet (trained by an earlier stage): check everything else.
+        let victim = std::mem::take(&mut cfg.victim);
+        cfg.validate().with_context(|| what.clone())?;
+        cfg.victim = victim;
+        Ok(cfg)
+    }
+
+    /// Everything checkable before any work starts: budgets, rewards, every training config,
+    /// given weight files, the protocol, unique labels.
+    pub fn validate(&self) -> Result<()> {
+        ensure!(
+            crate::eval::valid_name(&self.name),
+            "study name '{}': use letters, digits, - _ . only",
+            self.name
+        );
+        ensure!(
+            !self.victims.is_empty(),
+            "the study needs at least one [[victims]] family"
+        );
+        let eps_ok = |e: f64, what: &str| -> Result<()> {
+            ensure!(
+                e.is_finite() && e >= 0.0,
+                "{what}: epsilon must be finite and >= 0 (got {e})"
+            );
+            Ok(())
+        };
+        eps_ok(self.atn.epsilon, "atn.epsilon")?;
+        ensure!(
+            self.atn.epsilon > 0.0,
+            "atn.epsilon must be > 0 (0 is the unattacked victim)"
+        );
+        for &e in &self.sweep.epsilons {
+            eps_ok(e, "sweep.epsilons")?;
+        }
+        ensure!(
+            !self.fgsm.grid.is_empty(),
+            "fgsm.grid must list at least one epsilon"
+        );
+        for &e in &self.fgsm.grid {
+            eps_ok(e, "fgsm.grid")?;
+        }
+        ensure!(
+            self.fgsm.grid_frames > 0,
+            "fgsm.grid_frames must be at least 1"
+        );
+        self.eval.validate()?;
+        let out = self.out_dir();
+        let victims = self.victims(&out)?;
+        let crs = self.crs(&out)?;
+        ensure!(
+            !crs.is_empty(),
+            "the study needs CR agents: [cr] seeds or weights"
+        );
+        let mut labels = std::collections::HashSet::new();
+        for f in &self.victims {
+            ensure!(
+                crate::eval::valid_name(&f.family) && f.family != "CR",
+                "victim family '{}': use letters and digits, not CR",
+                f.family
+            );
+        }
+        for a in victims.iter().chain(&crs) {
+            ensure!(
+                labels.insert(a.label.clone()),
+                "two agents are labelled {}: family names must differ",
+                a.label
+            );
+            if a.train.is_none() && !a.weights.is_file() {
+                bail!(
+                    "{}: weight file {} does not exist",
+                    a.label,
+                    a.weights.display()
+                );
+            }
+            if a.train.is_none() {
+                crate::attack::atn::Victim::load(&a.weights, 6, tch::Device::Cpu)
+                    .with_context(|| format!("{}: weight file {}", a.label, a.weights.display()))?;
+            }
+        }
+        for f in &self.sweep.families {
+            ensure!(
+                self.victims.iter().any(|v| &v.family == f),
+                "sweep.families names '{f}', which is not a victim family"
+            );
+        }
+        for (i, v) in victims.iter().enumerate() {
+            for e in self.atn_epsilons(&v.family) {
+                self.atn_config(v, i, e)?;
+            }
+        }
+        ensure!(
+            self.figures.gif_frames > 0,
+            "figures.gif_frames must be at least 1"
+        );
+        Ok(())
+    }
+}
