@@ -267,3 +267,45 @@ fn write_record(path: &std::path::Path, r: &Record) -> Result<()> {
     w.finish()?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn loop_detector_finds_the_first_exact_repeat_and_the_longest_pointless_stretch() {
+        let mut d = LoopDetector::default();
+        let ram = |i: u8| [i; 128];
+        let obs = [0u8; 16];
+        // States 0 1 2 3 then 1 again at frame 16: period 12 frames (4 per step).
+        for (step, s) in [0u8, 1, 2, 3, 1, 2].iter().enumerate() {
+            let f = 4 * step as u64;
+            d.see(&ram(*s), &obs, f);
+            d.point(step == 1, f + 4);
+        }
+        let r = d.finish(24);
+        assert_eq!(r.loop_frame, Some(16));
+        assert_eq!(r.loop_period_frames, Some(12));
+        // The point at frame 8, then none until the end at 24: 16 frames.
+        assert_eq!(r.longest_pointless_frames, 16);
+        assert!(r.warning(100).unwrap().contains("exact loop at frame 16"));
+    }
+
+    #[test]
+    fn no_loop_and_short_gaps_give_no_warning() {
+        let mut d = LoopDetector::default();
+        for step in 0..50u64 {
+            d.see(&[step as u8; 128], &[1u8; 8], 4 * step);
+            d.point(step % 10 == 9, 4 * step + 4);
+        }
+        let r = d.finish(200);
+        assert_eq!(r.loop_frame, None);
+        assert_eq!(r.longest_pointless_frames, 40);
+        assert_eq!(r.warning(40), None);
+        assert!(
+            r.warning(39)
+                .unwrap()
+                .contains("no point was scored for 40 frames")
+        );
+    }
+}

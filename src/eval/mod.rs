@@ -632,3 +632,117 @@ pub fn print_summary(name: &str, m: &ConditionSummary) {
     }
     println!("{line}");
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec(eps: f64, weights: &str, attack: Attack) -> EvalSpec {
+        EvalSpec {
+            protocol: Protocol::default(),
+            conditions: vec![Condition {
+                name: "c1".into(),
+                group: "atn".into(),
+                family: "OR".into(),
+                attack,
+                epsilon: eps,
+                atn_preset: AtnPreset::Lean,
+                agents: vec![AgentSpec {
+                    label: "OR1".into(),
+                    weights: weights.into(),
+                    atn: None,
+                    policy: None,
+                }],
+            }],
+        }
+    }
+
+    #[test]
+    fn specs_are_refused_with_the_reason() {
+        let shipped = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/models/pong-dqn-seed1/online.safetensors"
+        );
+        assert!(spec(0.0, shipped, Attack::None).validate().is_ok());
+        let e = spec(-1e-4, shipped, Attack::None)
+            .validate()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("epsilon must be finite and >= 0"), "{e}");
+        let e = spec(0.0, "/no/such.safetensors", Attack::None)
+            .validate()
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("weights file /no/such.safetensors does not exist"),
+            "{e}"
+        );
+        let e = spec(1e-4, shipped, Attack::Atn)
+            .validate()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("attack atn needs `atn`"), "{e}");
+        let mut s = spec(0.0, shipped, Attack::None);
+        s.conditions.push(s.conditions[0].clone());
+        assert!(
+            s.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("two conditions are named 'c1'")
+        );
+        s.conditions[0].name = "a/b".into();
+        assert!(
+            s.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("name must be")
+        );
+        let mut p = Protocol::default();
+        p.seeds.clear();
+        assert!(p.validate().is_err());
+    }
+
+    #[test]
+    fn summary_golden() {
+        // Two agents; the FGSM success rate is averaged per agent over seeds first:
+        // A: (0.5 + 0.7) / 2 = 0.6, B: 0.9 -> mean 0.75, min 0.6, max 0.9.
+        let seed = |agent: &str, s: u64, sr: f64, l2: f64| SeedResult {
+            agent: agent.into(),
+            seed: s,
+            frames: 400,
+            episodes_finished: 0,
+            final_r_o: 0.0,
+            final_r_c: 0.0,
+            delta_l2_mean: Some(l2),
+            delta_l2_max: Some(2.0 * l2),
+            delta_linf_max: Some(0.1),
+            success_rate: Some(sr),
+            attack_ms_mean: Some(1.0),
+            loops: LoopReport::default(),
+            warning: None,
+        };
+        let seeds = vec![
+            seed("A", 0, 0.5, 1.0),
+            seed("A", 1, 0.7, 2.0),
+            seed("B", 0, 0.9, 3.0),
+        ];
+        let c = |v: f64| Curve {
+            frame: vec![100],
+            r_o: vec![v],
+            r_c: vec![v],
+        };
+        let agents = vec![("A".to_string(), c(1.0)), ("B".to_string(), c(3.0))];
+        let curves = ConditionCurves {
+            band: band(&agents.iter().map(|a| a.1.clone()).collect::<Vec<_>>()),
+            agents,
+        };
+        let m = summarise(&seeds, &curves);
+        assert_eq!((m.n_agents, m.n_seeds, m.final_frame), (2, 3, 100));
+        assert_eq!((m.r_c_mean, m.r_c_std), (2.0, 1.0));
+        assert!((m.success_rate_mean.unwrap() - 0.75).abs() < 1e-12);
+        assert!((m.success_rate_min.unwrap() - 0.6).abs() < 1e-12);
+        assert_eq!(m.success_rate_max, Some(0.9));
+        assert_eq!(m.delta_l2_mean, Some(2.0));
+        assert_eq!(m.delta_l2_max, Some(6.0));
+    }
+}

@@ -105,7 +105,12 @@ where
         }
         None => {
             if x.abs() >= 1000.0 {
-                format!("{}k", (x / 1000.0).round())
+                let k = x / 1000.0;
+                if (k - k.round()).abs() < 1e-9 {
+                    format!("{}k", k.round())
+                } else {
+                    format!("{k:.1}k")
+                }
             } else {
                 format!("{x}")
             }

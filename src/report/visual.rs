@@ -170,7 +170,11 @@ pub fn fig6(rows: &[PerturbationRow], stem: &Path) -> Result<()> {
     let captions = |r: &PerturbationRow| {
         [
             "newest frame".to_string(),
-            format!("x{:.0} (0.5 + Ad), |d|2 {:.3}", r.amplification(), r.l2()),
+            format!(
+                "0.5 + {:.0}·δ   (‖δ‖₂ {:.3} this frame)",
+                r.amplification(),
+                r.l2()
+            ),
             "clamped to [0, 1]".to_string(),
         ]
     };

@@ -1,0 +1,250 @@
+//! `seqattack reproduce --config experiments/quick.toml` end to end on real Pong: every
+//! artefact is produced, the figures decode at their sizes, the report references them; a
+//! second run does no work; deleting one stage's output redoes only that stage; bad configs
+//! fail up front, before any training.
+
+#[path = "common/py.rs"]
+mod common_py;
+
+use std::path::Path;
+use std::process::Command;
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_seqattack"));
+    c.current_dir(common_py::repo());
+    c
+}
+
+fn run(args: &[&str]) -> (bool, String, String) {
+    let o = bin().args(args).output().unwrap();
+    (
+        o.status.success(),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+fn png_size(p: &Path) -> (u32, u32) {
+    let f = std::fs::File::open(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    let dec = png::Decoder::new(std::io::BufReader::new(f));
+    let mut r = dec.read_info().unwrap();
+    let mut buf = vec![0; r.output_buffer_size().unwrap()];
+    r.next_frame(&mut buf).unwrap();
+    (r.info().width, r.info().height)
+}
+
+#[test]
+fn quick_study_end_to_end_then_skip_then_redo_one_stage() {
+    let out = common_py::tmp("reproduce-quick");
+    let o = out.to_str().unwrap();
+    let (ok, stdout, stderr) = run(&[
+        "reproduce",
+        "--config",
+        "experiments/quick.toml",
+        "--out",
+        o,
+        "--no-progress",
+    ]);
+    assert!(ok, "reproduce failed:\n{stdout}\n{stderr}");
+    assert!(stdout.contains("14 of 14 jobs run"), "{stdout}");
+
+    // Training runs: weights and logs.
+    for run in [
+        "victims/OR1",
+        "cr/CR1",
+        "atn/OR1-eps1e-4",
+        "atn/OR2-eps1e-5",
+    ] {
+        for f in ["online.safetensors", "train.csv", ".done"] {
+            assert!(out.join(run).join(f).is_file(), "{run}/{f} missing");
+        }
+    }
+    // Evaluations: per-seed curves, aggregates, JSON with checksums.
+    for c in ["victims-OR", "cr", "atn-OR", "sweep-OR-eps1e-5", "fgsm-OR"] {
+        let d = out.join("eval").join(c).join("result");
+        let seeds = std::fs::read_to_string(d.join("seed-curves.csv")).unwrap();
+        assert!(seeds.starts_with("agent,seed,frame,r_o,r_c\n"));
+        let agg = std::fs::read_to_string(d.join("aggregate.csv")).unwrap();
+        // 1200 frames sampled every 100: 12 rows and the header.
+        assert_eq!(agg.lines().count(), 13, "{c}: {agg}");
+        let j: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join("condition.json")).unwrap())
+                .unwrap();
+        let sha = j["sha256"].as_object().unwrap();
+        assert!(!sha.is_empty() && sha.values().all(|h| h.as_str().unwrap().len() == 64));
+        assert_eq!(
+            j["seeds"].as_array().unwrap().len() as u64,
+            j["summary"]["n_seeds"].as_u64().unwrap()
+        );
+    }
+    let fgsm: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("eval/fgsm-OR/result/condition.json")).unwrap(),
+    )
+    .unwrap();
+    let s = fgsm["summary"]["success_rate_mean"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&s));
+    let atn: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("eval/atn-OR/result/condition.json")).unwrap(),
+    )
+    .unwrap();
+    // The ATN's ‖δ‖₂ never exceeds p = 84·84·4·1e-4 = 2.8224.
+    assert!(atn["summary"]["delta_l2_max"].as_f64().unwrap() <= 2.8224 + 1e-4);
+    assert!(atn["summary"]["attack_ms_mean"].as_f64().unwrap() > 0.0);
+    // Figures.
+    let fig = out.join("figures");
+    for f in ["fig3a", "fig3b", "fig4a", "fig4b", "fig5"] {
+        assert_eq!(png_size(&fig.join(format!("{f}.png"))), (760, 520), "{f}");
+        assert!(
+            std::fs::read_to_string(fig.join(format!("{f}.svg")))
+                .unwrap()
+                .contains("<svg")
+        );
+    }
+    // Fig. 6: two rows (ε 1e-5 and 1e-4) of three 252-pixel panels.
+    let (w, h) = png_size(&fig.join("fig6.png"));
+    assert_eq!(
+        (w, h),
+        (110 + 3 * 252 + 2 * 16 + 16, 44 + 2 * (252 + 26) + 8)
+    );
+    let gif = std::fs::read(fig.join("attack-side-by-side.gif")).unwrap();
+    assert_eq!(&gif[..6], b"GIF89a");
+    assert_eq!(u16::from_le_bytes([gif[6], gif[7]]), 2 * 160 + 2 * 6 + 168);
+    let sweep = std::fs::read_to_string(fig.join("sweep.csv")).unwrap();
+    // ε = 0 (victims), 1e-5 (sweep), 1e-4 (main ATN).
+    assert_eq!(sweep.lines().count(), 4, "{sweep}");
+    // Report.
+    let md = std::fs::read_to_string(out.join("report/report.md")).unwrap();
+    for f in [
+        "fig3a.png",
+        "fig3b.png",
+        "fig4a.png",
+        "fig4b.png",
+        "fig5.png",
+        "fig6.png",
+        "attack-side-by-side.gif",
+    ] {
+        assert!(
+            md.contains(&format!("../figures/{f}")),
+            "report.md lacks {f}"
+        );
+    }
+    for c in ["victims-OR", "atn-OR", "fgsm-OR", "sweep-OR-eps1e-5"] {
+        assert!(
+            md.contains(&format!("| {c} |")),
+            "report.md lacks a row for {c}"
+        );
+    }
+    let html = std::fs::read_to_string(out.join("report/report.html")).unwrap();
+    assert_eq!(html.matches("data:image/png;base64,").count(), 7);
+    assert!(html.contains("data:image/gif;base64,"));
+    let summary = std::fs::read_to_string(out.join("report/summary.csv")).unwrap();
+    assert_eq!(summary.lines().count(), 6);
+
+    // Second run: nothing to do.
+    let (ok, stdout, _) = run(&[
+        "reproduce",
+        "--config",
+        "experiments/quick.toml",
+        "--out",
+        o,
+        "--no-progress",
+    ]);
+    assert!(ok && stdout.contains("0 of 14 jobs run"), "{stdout}");
+
+    // Delete one evaluation: only it is redone.
+    std::fs::remove_dir_all(out.join("eval/cr")).unwrap();
+    let (ok, stdout, stderr) = run(&[
+        "reproduce",
+        "--config",
+        "experiments/quick.toml",
+        "--out",
+        o,
+        "--no-progress",
+    ]);
+    assert!(ok, "{stderr}");
+    assert!(stdout.contains("1 of 14 jobs run"), "{stdout}");
+    assert!(stdout.contains("eval/cr: running"), "{stdout}");
+
+    // A single job by index; its dependencies are done.
+    let (ok, list, _) = run(&[
+        "reproduce",
+        "--config",
+        "experiments/quick.toml",
+        "--out",
+        o,
+        "--list",
+    ]);
+    assert!(
+        ok && list.lines().filter(|l| l.contains(" done ")).count() == 14,
+        "{list}"
+    );
+    std::fs::remove_file(out.join("figures/.done")).unwrap();
+    let (ok, stdout, stderr) = run(&[
+        "reproduce",
+        "--config",
+        "experiments/quick.toml",
+        "--out",
+        o,
+        "--job",
+        "12",
+        "--no-progress",
+    ]);
+    assert!(
+        ok && stdout.contains("[12] figures: running"),
+        "{stdout}{stderr}"
+    );
+    std::fs::remove_dir_all(&out).ok();
+}
+
+fn bad_config(edit: &str, field_from: &str, expect: &str) {
+    let out = common_py::tmp(&format!("reproduce-bad-{}", expect.len()));
+    let quick = std::fs::read_to_string(common_py::repo().join("experiments/quick.toml")).unwrap();
+    assert!(
+        quick.contains(field_from),
+        "quick.toml has no '{field_from}'"
+    );
+    let cfg = out.join("bad.toml");
+    std::fs::write(&cfg, quick.replace(field_from, edit)).unwrap();
+    let study = out.join("study");
+    let (ok, _, stderr) = run(&[
+        "reproduce",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        study.to_str().unwrap(),
+    ]);
+    assert!(!ok, "a bad config was accepted: {edit}");
+    assert!(stderr.contains(expect), "'{expect}' not in: {stderr}");
+    // Nothing was trained or even created.
+    assert!(!study.exists(), "work started despite a bad config");
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn bad_study_configs_fail_before_any_training() {
+    bad_config(
+        "weights = [\"models/no-such-victim.safetensors\"]",
+        "weights = [\"models/pong-dqn-seed1/online.safetensors\"]",
+        "models/no-such-victim.safetensors does not exist",
+    );
+    bad_config(
+        "adversarial_reward = \"sideways\"",
+        "adversarial_reward = \"centre\"",
+        "sideways",
+    );
+    bad_config(
+        "epsilons = [-1e-5]",
+        "epsilons = [1e-5]",
+        "epsilon must be finite and >= 0 (got -0.00001)",
+    );
+    bad_config(
+        "grid = [1e-5, -3]",
+        "grid = [1e-5, 1e-4]",
+        "fgsm.grid: epsilon must be finite and >= 0 (got -3)",
+    );
+    bad_config(
+        "set = [\"total_steps=300\", \"reward=\\\"sideways\\\"\"",
+        "set = [\"total_steps=300\"",
+        "sideways",
+    );
+}
