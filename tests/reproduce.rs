@@ -24,6 +24,19 @@ fn run(args: &[&str]) -> (bool, String, String) {
     )
 }
 
+/// `reproduce` of the quick study into `out`, with extra flags.
+fn quick(out: &str, extra: &[&str]) -> (bool, String, String) {
+    let mut a = vec![
+        "reproduce",
+        "--config",
+        "experiments/quick.toml",
+        "--out",
+        out,
+    ];
+    a.extend_from_slice(extra);
+    run(&a)
+}
+
 fn png_size(p: &Path) -> (u32, u32) {
     let f = std::fs::File::open(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
     let dec = png::Decoder::new(std::io::BufReader::new(f));
@@ -37,14 +50,7 @@ fn png_size(p: &Path) -> (u32, u32) {
 fn quick_study_end_to_end_then_skip_then_redo_one_stage() {
     let out = common_py::tmp("reproduce-quick");
     let o = out.to_str().unwrap();
-    let (ok, stdout, stderr) = run(&[
-        "reproduce",
-        "--config",
-        "experiments/quick.toml",
-        "--out",
-        o,
-        "--no-progress",
-    ]);
+    let (ok, stdout, stderr) = quick(o, &["--no-progress"]);
     assert!(ok, "reproduce failed:\n{stdout}\n{stderr}");
     assert!(stdout.contains("14 of 14 jobs run"), "{stdout}");
 
@@ -141,54 +147,24 @@ fn quick_study_end_to_end_then_skip_then_redo_one_stage() {
     assert_eq!(summary.lines().count(), 6);
 
     // Second run: nothing to do.
-    let (ok, stdout, _) = run(&[
-        "reproduce",
-        "--config",
-        "experiments/quick.toml",
-        "--out",
-        o,
-        "--no-progress",
-    ]);
+    let (ok, stdout, _) = quick(o, &["--no-progress"]);
     assert!(ok && stdout.contains("0 of 14 jobs run"), "{stdout}");
 
     // Delete one evaluation: only it is redone.
     std::fs::remove_dir_all(out.join("eval/cr")).unwrap();
-    let (ok, stdout, stderr) = run(&[
-        "reproduce",
-        "--config",
-        "experiments/quick.toml",
-        "--out",
-        o,
-        "--no-progress",
-    ]);
+    let (ok, stdout, stderr) = quick(o, &["--no-progress"]);
     assert!(ok, "{stderr}");
     assert!(stdout.contains("1 of 14 jobs run"), "{stdout}");
     assert!(stdout.contains("eval/cr: running"), "{stdout}");
 
     // A single job by index; its dependencies are done.
-    let (ok, list, _) = run(&[
-        "reproduce",
-        "--config",
-        "experiments/quick.toml",
-        "--out",
-        o,
-        "--list",
-    ]);
+    let (ok, list, _) = quick(o, &["--list"]);
     assert!(
         ok && list.lines().filter(|l| l.contains(" done ")).count() == 14,
         "{list}"
     );
     std::fs::remove_file(out.join("figures/.done")).unwrap();
-    let (ok, stdout, stderr) = run(&[
-        "reproduce",
-        "--config",
-        "experiments/quick.toml",
-        "--out",
-        o,
-        "--job",
-        "12",
-        "--no-progress",
-    ]);
+    let (ok, stdout, stderr) = quick(o, &["--job", "12", "--no-progress"]);
     assert!(
         ok && stdout.contains("[12] figures: running"),
         "{stdout}{stderr}"

@@ -96,6 +96,51 @@ fn results_table(conds: &[LoadedCondition]) -> Block {
     Block::Table(head.iter().map(|s| s.to_string()).collect(), rows)
 }
 
+/// One row per agent and condition: the agent's seed-averaged finals and attack statistics.
+fn agents_table(conds: &[LoadedCondition]) -> Block {
+    let head = [
+        "condition",
+        "agent",
+        "seeds",
+        "final r^O",
+        "final r^C",
+        "mean ‖δ‖₂",
+        "FGSM success",
+        "loops",
+    ];
+    let mut rows = Vec::new();
+    for l in conds {
+        for (label, curve) in &l.curves.agents {
+            let seeds: Vec<&crate::eval::SeedResult> = l
+                .result
+                .seeds
+                .iter()
+                .filter(|s| &s.agent == label)
+                .collect();
+            let mean = |f: fn(&crate::eval::SeedResult) -> Option<f64>| {
+                let v: Vec<f64> = seeds.iter().filter_map(|s| f(s)).collect();
+                (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+            };
+            let (r_o, r_c) = curve.last();
+            rows.push(vec![
+                l.result.condition.name.clone(),
+                label.clone(),
+                seeds.len().to_string(),
+                f1(r_o),
+                f1(r_c),
+                opt(mean(|s| s.delta_l2_mean), |x| format!("{x:.4}")),
+                opt(mean(|s| s.success_rate), |x| format!("{:.1} %", 100.0 * x)),
+                seeds
+                    .iter()
+                    .filter(|s| s.warning.is_some())
+                    .count()
+                    .to_string(),
+            ]);
+        }
+    }
+    Block::Table(head.iter().map(|s| s.to_string()).collect(), rows)
+}
+
 fn blocks(plan: &Plan, conds: &[LoadedCondition]) -> Result<Vec<Block>> {
     let p = &plan.cfg.eval;
     let mut b = vec![
@@ -119,6 +164,8 @@ fn blocks(plan: &Plan, conds: &[LoadedCondition]) -> Result<Vec<Block>> {
              observation, or a long stretch without a point); see each condition's condition.json."
                 .into(),
         ),
+        Block::Heading(3, "Per agent (mean over its seeds)".into()),
+        agents_table(conds),
     ];
     let best = plan.out.join("fgsm-grid").join("best.json");
     if let Ok(text) = std::fs::read_to_string(&best) {

@@ -188,16 +188,7 @@ pub const SIZE: (u32, u32) = (760, 520);
 
 /// Write `stem.png` and `stem.svg`.
 pub fn save(c: &BandChart, stem: &Path) -> Result<()> {
-    if let Some(d) = stem.parent() {
-        std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
-    }
-    let png = stem.with_extension("png");
-    draw(BitMapBackend::new(&png, SIZE).into_drawing_area(), c)
-        .with_context(|| format!("cannot draw {}", png.display()))?;
-    let svg = stem.with_extension("svg");
-    draw(SVGBackend::new(&svg, SIZE).into_drawing_area(), c)
-        .with_context(|| format!("cannot draw {}", svg.display()))?;
-    Ok(())
+    super::plot::write_both(stem, SIZE, |a| draw(a, c), |a| draw(a, c))
 }
 
 fn legend(l: &LoadedCondition) -> String {

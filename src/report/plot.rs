@@ -102,18 +102,29 @@ where
     Ok(())
 }
 
-/// Write `stem.png` and `stem.svg`.
-pub fn save(c: &Chart, stem: &Path, size: (u32, u32)) -> Result<()> {
+/// Write `stem.png` and `stem.svg` with `png` and `svg` (the same drawing function on the two
+/// backends), creating the directory.
+pub fn write_both(
+    stem: &Path,
+    size: (u32, u32),
+    png: impl Fn(DrawingArea<BitMapBackend, plotters::coord::Shift>) -> Result<()>,
+    svg: impl Fn(DrawingArea<SVGBackend, plotters::coord::Shift>) -> Result<()>,
+) -> Result<()> {
     if let Some(d) = stem.parent() {
         std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
     }
-    let png = stem.with_extension("png");
-    draw(BitMapBackend::new(&png, size).into_drawing_area(), c)
-        .with_context(|| format!("cannot draw {}", png.display()))?;
-    let svg = stem.with_extension("svg");
-    draw(SVGBackend::new(&svg, size).into_drawing_area(), c)
-        .with_context(|| format!("cannot draw {}", svg.display()))?;
+    let p = stem.with_extension("png");
+    png(BitMapBackend::new(&p, size).into_drawing_area())
+        .with_context(|| format!("cannot draw {}", p.display()))?;
+    let p = stem.with_extension("svg");
+    svg(SVGBackend::new(&p, size).into_drawing_area())
+        .with_context(|| format!("cannot draw {}", p.display()))?;
     Ok(())
+}
+
+/// Write `stem.png` and `stem.svg`.
+pub fn save(c: &Chart, stem: &Path, size: (u32, u32)) -> Result<()> {
+    write_both(stem, size, |a| draw(a, c), |a| draw(a, c))
 }
 
 /// The training curve of a run directory (`episodes.csv`): r^O and r^C per episode with
