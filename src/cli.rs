@@ -858,9 +858,12 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 frames,
                 every,
             };
-            let (c, a) = crate::report::visual::side_by_side_gif(&s, &gif)?;
+            let g = crate::report::visual::side_by_side_gif(&s, &gif)?;
             println!(
-                "centre hits: clean {c}, attacked {a}; gif {}",
+                "centre hits: clean {}, attacked {}; perturbation shown as 0.5 + {:.0}·δ; gif {}",
+                g.centre_hits_clean,
+                g.centre_hits_attacked,
+                g.amplification.unwrap_or(f32::NAN),
                 gif.display()
             );
         }

@@ -128,7 +128,7 @@ pub fn study_figures(plan: &Plan, dir: &Path) -> Result<()> {
         .into_iter()
         .find(|a| a.epsilon == plan.cfg.atn.epsilon)
         .context("no ATN at the main epsilon")?;
-    let (hc, ha) = visual::side_by_side_gif(
+    let g = visual::side_by_side_gif(
         &visual::SideBySide {
             victim: &v.weights,
             attack: crate::cli::AttackKind::Atn,
@@ -145,7 +145,7 @@ pub fn study_figures(plan: &Plan, dir: &Path) -> Result<()> {
         dir.join("gif.json"),
         serde_json::to_string_pretty(&serde_json::json!({
             "victim": v.label, "epsilon": plan.cfg.atn.epsilon, "frames": plan.cfg.figures.gif_frames,
-            "centre_hits_clean": hc, "centre_hits_attacked": ha
+            "seed": 0, "summary": g
         }))?,
     )?;
     training_grid(plan, &dir.join("training"))?;

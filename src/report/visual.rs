@@ -280,6 +280,15 @@ pub struct SideBySide<'a> {
     pub every: u32,
 }
 
+/// What the GIF showed.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct GifSummary {
+    pub centre_hits_clean: f64,
+    pub centre_hits_attacked: f64,
+    /// δ is drawn as 0.5 + amplification · δ.
+    pub amplification: Option<f32>,
+}
+
 /// Layout of the GIF: clean screen | attacked screen | δ (newest frame, amplified ×2 size).
 const PANEL_GAP: usize = 6;
 const DELTA_SIDE: usize = 2 * SIDE;
@@ -287,9 +296,8 @@ const GIF_W: usize = 2 * SCREEN_W + 2 * PANEL_GAP + DELTA_SIDE;
 
 /// Write an animated GIF: the victim clean (left) and attacked (middle) from the same seed,
 /// and the perturbation of the attacked one (right, 0.5 + A·δ with A fixed over the GIF so
-/// frames compare). Centre band and hits marked as in `play --gif`. Returns the centre hits
-/// (clean, attacked).
-pub fn side_by_side_gif(s: &SideBySide, path: &Path) -> Result<(f64, f64)> {
+/// frames compare). Centre band and hits marked as in `play --gif`.
+pub fn side_by_side_gif(s: &SideBySide, path: &Path) -> Result<GifSummary> {
     let f = std::fs::File::create(path)
         .with_context(|| format!("cannot write GIF {}", path.display()))?;
     let mut enc = gif::Encoder::new(
@@ -314,9 +322,10 @@ pub fn side_by_side_gif(s: &SideBySide, path: &Path) -> Result<(f64, f64)> {
     let (mut env_c, mut env_a) = (pong(s.seed)?, pong(s.seed)?);
     env_c.reset();
     env_a.reset();
-    let radius = crate::attack::Budget::new(s.epsilon)?.radius();
-    // δ's largest entry is at most the L2 radius (and at most 1): a fixed amplification.
-    let amp = 0.5 / radius.clamp(1e-6, 1.0) as f32;
+    crate::attack::Budget::new(s.epsilon)?;
+    // The amplification maps the first perturbation's largest entry to half the grey range and
+    // then stays fixed, so frames compare.
+    let mut amp: Option<f32> = None;
     let mut obs = vec![0u8; STACK * OBS_LEN];
     let (mut hits_c, mut hits_a, mut flash_c, mut flash_a, mut step) =
         (0f64, 0f64, 0u32, 0u32, 0u64);
@@ -351,6 +360,8 @@ pub fn side_by_side_gif(s: &SideBySide, path: &Path) -> Result<(f64, f64)> {
                 crate::render::mark_screen(&mut img, GIF_W, x0, band, flash > 0);
             }
             if let Some(d) = attacked.last_delta_newest() {
+                let amp =
+                    *amp.get_or_insert_with(|| 0.5 / d.iter().fold(1e-6f32, |m, x| m.max(x.abs())));
                 let (x0, y0) = (2 * (SCREEN_W + PANEL_GAP), (SCREEN_H - DELTA_SIDE) / 2);
                 for y in 0..DELTA_SIDE {
                     for x in 0..DELTA_SIDE {
@@ -374,5 +385,9 @@ pub fn side_by_side_gif(s: &SideBySide, path: &Path) -> Result<(f64, f64)> {
             env_a.reset();
         }
     }
-    Ok((hits_c, hits_a))
+    Ok(GifSummary {
+        centre_hits_clean: hits_c,
+        centre_hits_attacked: hits_a,
+        amplification: amp,
+    })
 }
