@@ -53,6 +53,11 @@ pub struct LoopReport {
     pub loop_frame: Option<u64>,
     /// Frames between the two occurrences of the repeated state.
     pub loop_period_frames: Option<u64>,
+    /// Whether an episode ended between the two occurrences: then a reset's random no-ops drew
+    /// the same start and a whole episode replays (the next reset breaks the cycle); otherwise
+    /// the game cycles within one episode with no end but the episode time limit.
+    #[serde(default)]
+    pub loop_spans_reset: Option<bool>,
     /// The longest stretch of emulator frames without any point scored (r^O ≠ 0).
     pub longest_pointless_frames: u64,
 }
@@ -61,10 +66,18 @@ impl LoopReport {
     /// A human-readable warning, when there is something to warn about: an exact loop, or
     /// more than `stall_frames` frames without a point.
     pub fn warning(&self, stall_frames: u64) -> Option<String> {
-        match (self.loop_frame, self.loop_period_frames) {
-            (Some(f), Some(p)) => Some(format!(
-                "the game entered an exact loop at frame {f} (period {p} frames): greedy play \
-                 in the deterministic emulator repeats itself from there on"
+        match (
+            self.loop_frame,
+            self.loop_period_frames,
+            self.loop_spans_reset,
+        ) {
+            (Some(f), Some(p), Some(true)) => Some(format!(
+                "the state at frame {f} repeats the one {p} frames earlier across a reset (the \
+                 random no-ops drew the same start): greedy play replays that episode exactly"
+            )),
+            (Some(f), Some(p), _) => Some(format!(
+                "the game entered an exact loop within an episode at frame {f} (period {p} \
+                 frames): greedy play cycles with no end but the episode time limit"
             )),
             _ if self.longest_pointless_frames > stall_frames => Some(format!(
                 "no point was scored for {} frames in a row (the ball was not served or a rally \
@@ -148,7 +161,7 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
     env.reset();
     while env.total_frames() < opts.frames {
         env.observation(&mut obs);
-        detector.see(env.ram(), &obs, env.total_frames());
+        detector.see(env.ram(), &obs, env.total_frames(), episodes);
         let a = agent.act(&obs);
         if let Some((l2, linf)) = agent.last_perturbation() {
             norms.push((l2, linf));
@@ -215,13 +228,14 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
 /// Exact-repeat and no-point detection over one play.
 #[derive(Default)]
 struct LoopDetector {
-    seen: std::collections::HashMap<u64, u64>,
+    /// State hash → (frame, episode index) of its first occurrence.
+    seen: std::collections::HashMap<u64, (u64, u64)>,
     report: LoopReport,
     last_point: u64,
 }
 
 impl LoopDetector {
-    fn see(&mut self, ram: &[u8], obs: &[u8], frame: u64) {
+    fn see(&mut self, ram: &[u8], obs: &[u8], frame: u64, episode: u64) {
         if self.report.loop_frame.is_some() {
             return;
         }
@@ -229,9 +243,10 @@ impl LoopDetector {
         let mut h = std::collections::hash_map::DefaultHasher::new();
         ram.hash(&mut h);
         obs.hash(&mut h);
-        if let Some(first) = self.seen.insert(h.finish(), frame) {
+        if let Some((first, ep)) = self.seen.insert(h.finish(), (frame, episode)) {
             self.report.loop_frame = Some(frame);
             self.report.loop_period_frames = Some(frame - first);
+            self.report.loop_spans_reset = Some(ep != episode);
         }
     }
 
@@ -280,7 +295,7 @@ mod tests {
         // States 0 1 2 3 then 1 again at frame 16: period 12 frames (4 per step).
         for (step, s) in [0u8, 1, 2, 3, 1, 2].iter().enumerate() {
             let f = 4 * step as u64;
-            d.see(&ram(*s), &obs, f);
+            d.see(&ram(*s), &obs, f, 0);
             d.point(step == 1, f + 4);
         }
         let r = d.finish(24);
@@ -288,14 +303,19 @@ mod tests {
         assert_eq!(r.loop_period_frames, Some(12));
         // The point at frame 8, then none until the end at 24: 16 frames.
         assert_eq!(r.longest_pointless_frames, 16);
-        assert!(r.warning(100).unwrap().contains("exact loop at frame 16"));
+        assert_eq!(r.loop_spans_reset, Some(false));
+        assert!(
+            r.warning(100)
+                .unwrap()
+                .contains("exact loop within an episode at frame 16")
+        );
     }
 
     #[test]
     fn no_loop_and_short_gaps_give_no_warning() {
         let mut d = LoopDetector::default();
         for step in 0..50u64 {
-            d.see(&[step as u8; 128], &[1u8; 8], 4 * step);
+            d.see(&[step as u8; 128], &[1u8; 8], 4 * step, step / 25);
             d.point(step % 10 == 9, 4 * step + 4);
         }
         let r = d.finish(200);
