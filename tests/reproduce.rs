@@ -169,6 +169,66 @@ fn quick_study_end_to_end_then_skip_then_redo_one_stage() {
         ok && stdout.contains("[12] figures: running"),
         "{stdout}{stderr}"
     );
+
+    // `sweep` and `eval` on the study's weights, outside the study.
+    let victim = "models/pong-dqn-seed1/online.safetensors";
+    let atn = |e: &str| {
+        out.join(format!("atn/OR2-eps{e}/online.safetensors"))
+            .display()
+            .to_string()
+    };
+    let spec = format!(
+        "[protocol]\nframes = 400\nseeds = [0]\ncurve_every = 100\n\n\
+         [[condition]]\nname = \"clean\"\ngroup = \"victim\"\nfamily = \"OR\"\n\
+         agents = [{{ label = \"OR2\", weights = \"{victim}\" }}]\n\n\
+         [[condition]]\nname = \"e5\"\ngroup = \"sweep\"\nfamily = \"OR\"\nattack = \"atn\"\nepsilon = 1e-5\n\
+         agents = [{{ label = \"OR2\", weights = \"{victim}\", atn = \"{}\" }}]\n\n\
+         [[condition]]\nname = \"e4\"\ngroup = \"atn\"\nfamily = \"OR\"\nattack = \"atn\"\nepsilon = 1e-4\n\
+         agents = [{{ label = \"OR2\", weights = \"{victim}\", atn = \"{}\" }}]\n",
+        atn("1e-5"),
+        atn("1e-4")
+    );
+    let spec_path = out.join("sweep.toml");
+    std::fs::write(&spec_path, spec).unwrap();
+    let sweep_dir = out.join("sweep-out");
+    let (ok, stdout, stderr) = run(&[
+        "sweep",
+        "--spec",
+        spec_path.to_str().unwrap(),
+        "--out",
+        sweep_dir.to_str().unwrap(),
+        "--no-progress",
+    ]);
+    assert!(ok, "{stdout}{stderr}");
+    let csv = std::fs::read_to_string(sweep_dir.join("sweep.csv")).unwrap();
+    let eps: Vec<&str> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(1).unwrap())
+        .collect();
+    assert_eq!(eps, vec!["0", "0.00001", "0.0001"], "{csv}");
+    assert_eq!(png_size(&sweep_dir.join("fig5.png")), (760, 520));
+    let eval_dir = out.join("eval-out");
+    let (ok, stdout, stderr) = run(&[
+        "eval",
+        "--agent",
+        "dqn",
+        "--weights",
+        victim,
+        "--frames",
+        "400",
+        "--seeds",
+        "0,1",
+        "--out",
+        eval_dir.to_str().unwrap(),
+        "--no-progress",
+    ]);
+    assert!(ok, "{stdout}{stderr}");
+    let summary = std::fs::read_to_string(eval_dir.join("summary.csv")).unwrap();
+    assert!(
+        summary.lines().nth(1).unwrap().starts_with("none,"),
+        "{summary}"
+    );
     std::fs::remove_dir_all(&out).ok();
 }
 
