@@ -459,6 +459,13 @@ pub struct DemoArgs {
     /// The agent: the shipped victim when present, else a random agent.
     #[arg(long, default_value = "models/pong-dqn-seed1/online.safetensors")]
     pub weights: PathBuf,
+    /// The attacker: the shipped ATN for the victim when present (then the victim also plays
+    /// attacked, and a side-by-side GIF is written).
+    #[arg(long, default_value = "models/atn-centre-eps1e-4/online.safetensors")]
+    pub atn: PathBuf,
+    /// The ATN's budget ε.
+    #[arg(long, default_value_t = 1e-4)]
+    pub epsilon: f64,
 }
 
 #[derive(Subcommand, Debug)]
@@ -626,6 +633,62 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 "gif {}  (centre band magenta at the left edge, yellow flash = centre hit)",
                 d.gif.display()
             );
+            let atn = if d.atn.is_relative() {
+                crate::bench::repo_root().join(&d.atn)
+            } else {
+                d.atn.clone()
+            };
+            if args.agent == AgentKind::Dqn && atn.exists() {
+                let attacked = AgentArgs {
+                    attack: AttackKind::Atn,
+                    atn: Some(atn.clone()),
+                    epsilon: d.epsilon,
+                    ..args.clone()
+                };
+                let mut agent = build_agent(&attacked, 0)?;
+                let out = play(
+                    agent.as_mut(),
+                    &PlayOptions {
+                        gif: None,
+                        ..opts.clone()
+                    },
+                )?;
+                println!(
+                    "attacked by the ATN {} (epsilon {:e}, r^A = r^C): r_o {:+}  r_c {}  mean ||d||_2 {:.3}  attack {:.2} ms/step",
+                    atn.display(),
+                    d.epsilon,
+                    out.r_o,
+                    out.r_c,
+                    out.delta_l2_mean.unwrap_or(0.0),
+                    out.attack_ms_mean.unwrap_or(0.0)
+                );
+                let side = d.gif.with_file_name("clean-vs-attacked.gif");
+                let w = args.weights.clone().expect("dqn agent has weights");
+                let g = crate::report::visual::side_by_side_gif(
+                    &crate::report::visual::SideBySide {
+                        victim: &w,
+                        attack: AttackKind::Atn,
+                        atn: Some(crate::report::visual::AtnAt {
+                            epsilon: d.epsilon,
+                            weights: atn,
+                            preset: crate::nets::atn::AtnPreset::Lean,
+                        }),
+                        policy: None,
+                        epsilon: d.epsilon,
+                        seed: 0,
+                        frames: d.frames.min(6_000),
+                        every: 2,
+                    },
+                    &side,
+                )?;
+                println!(
+                    "gif {}  (clean | attacked | perturbation ×{:.0}; centre hits {} vs {})",
+                    side.display(),
+                    g.amplification.unwrap_or(f32::NAN),
+                    g.centre_hits_clean,
+                    g.centre_hits_attacked
+                );
+            }
         }
         Cmd::Train(t) => {
             use crate::dqn::DqnConfig;
