@@ -87,3 +87,21 @@ fn play_prints_tallies_and_writes_gif_and_record() {
     );
     std::fs::remove_dir_all(d).ok();
 }
+
+#[test]
+fn demo_plays_the_shipped_victim_clean_and_attacked() {
+    let d = common_py::tmp("demo");
+    let gif = d.join("pong.gif");
+    let (rc, out, err) = seqattack(&["demo", "--frames", "800", "--gif", gif.to_str().unwrap()]);
+    assert_eq!(rc, 0, "{err}");
+    assert!(
+        out.contains("pong-dqn-seed1/online.safetensors (attack: none)"),
+        "{out}"
+    );
+    assert!(out.contains("attacked by the ATN"), "{out}");
+    for f in ["pong.gif", "clean-vs-attacked.gif"] {
+        let bytes = std::fs::read(d.join(f)).unwrap();
+        assert_eq!(&bytes[..6], b"GIF89a", "{f}");
+    }
+    std::fs::remove_dir_all(&d).ok();
+}

@@ -103,18 +103,7 @@ where
                 String::new()
             }
         }
-        None => {
-            if x.abs() >= 1000.0 {
-                let k = x / 1000.0;
-                if (k - k.round()).abs() < 1e-9 {
-                    format!("{}k", k.round())
-                } else {
-                    format!("{k:.1}k")
-                }
-            } else {
-                format!("{x}")
-            }
-        }
+        None => super::plot::si_label(*x),
     };
     let n_ticks = c.x_ticks.as_ref().map_or(8, |t| t.len() * 4 + 1);
     chart

@@ -22,6 +22,22 @@ pub struct Chart {
     pub series: Vec<Series>,
 }
 
+/// An axis label: 250000 → "250k", 1500 → "1.5k", 2500000 → "2.5M", 12 → "12".
+pub fn si_label(x: f64) -> String {
+    let (v, unit) = if x.abs() >= 1e6 {
+        (x / 1e6, "M")
+    } else if x.abs() >= 1e3 {
+        (x / 1e3, "k")
+    } else {
+        (x, "")
+    };
+    if (v - v.round()).abs() < 1e-9 {
+        format!("{}{unit}", v.round())
+    } else {
+        format!("{v:.1}{unit}")
+    }
+}
+
 /// Mean of the last `w` values at each point (fewer at the start).
 pub fn moving_average(points: &[(f64, f64)], w: usize) -> Vec<(f64, f64)> {
     let mut out = Vec::with_capacity(points.len());
@@ -61,6 +77,7 @@ where
         .configure_mesh()
         .x_desc(&c.x_label)
         .y_desc(&c.y_label)
+        .x_label_formatter(&|x| si_label(*x))
         .light_line_style(WHITE.mix(0.0))
         .label_style(("sans-serif", 15))
         .draw()
@@ -198,6 +215,15 @@ pub fn training_curve(run_dir: &Path, stem: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn si_labels() {
+        assert_eq!(si_label(250_000.0), "250k");
+        assert_eq!(si_label(1_500.0), "1.5k");
+        assert_eq!(si_label(2_500_000.0), "2.5M");
+        assert_eq!(si_label(12.0), "12");
+        assert_eq!(si_label(0.5), "0.5");
+    }
 
     #[test]
     fn moving_average_of_a_ramp() {
