@@ -251,6 +251,7 @@ pub fn bench_attack(
     let atn_cfg = AtnConfig {
         preset,
         layers: vec![],
+        conditioned: None,
     };
     let build = composite_builder(victim.clone() as Rc<dyn QFunction>, atn_cfg.clone(), p);
     let online_vs = nn::VarStore::new(dev);

@@ -33,6 +33,10 @@ pub enum Cmd {
     /// The FGSM baseline (§5.1.3): a policy DQN picks the action to induce, a targeted FGSM
     /// step on the victim induces it; reports the success rate, r^O and r^C, per ε.
     Fgsm(FgsmArgs),
+    /// Budget capacity diagnostic (issue 9): on clean-play states, the share of (state,
+    /// action) pairs for which targeted one-step FGSM and an iterative L2 attack (PGD) within
+    /// ‖δ‖₂ ≤ p(ε) make the victim take that action.
+    Probe(ProbeArgs),
     /// Plot a run's training curve (episodes.csv) as PNG and SVG.
     PlotCurve {
         /// The run directory.
@@ -185,6 +189,7 @@ The config is TOML; every field is optional and defaults to the paper's values. 
   log_every = 1000            agent steps between rows of train.csv
   threads = 2                 libtorch intra-op threads
   device = \"auto\"             cpu, cuda, cuda:N, auto
+  init_from = \"\"              start from these weights (same network), e.g. a victim's
   [replay]   capacity = 100000, prioritized = true, alpha = 0.6, beta0 = 0.4, eps = 1e-6
   [exploration]  preset = \"or\" | \"oai\" | \"atn\" | \"custom\", scale = 1.0,
                  points = [[frame, epsilon], ...]  (custom; frames are emulator frames)
@@ -240,6 +245,31 @@ pub struct FgsmArgs {
     pub device: String,
 }
 
+#[derive(clap::Args, Debug)]
+pub struct ProbeArgs {
+    /// The victim's weights (safetensors).
+    #[arg(long)]
+    pub victim: PathBuf,
+    /// Budgets ε to probe.
+    #[arg(long, value_delimiter = ',', default_value = "1e-5,3e-5,1e-4")]
+    pub epsilons: Vec<f64>,
+    /// Clean-play states to probe (each against all 6 actions).
+    #[arg(long, default_value_t = 300, value_parser = clap::value_parser!(u64).range(1..))]
+    pub states: u64,
+    /// Keep every this many agent steps of clean play.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
+    pub every: u64,
+    /// PGD iterations.
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..))]
+    pub pgd_steps: u64,
+    /// Environment seed of the clean play.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Write probe.csv and probe.json here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
 /// Flags shared by `train` and `train-atn`.
 #[derive(clap::Args, Debug)]
 pub struct RunArgs {
@@ -262,6 +292,10 @@ pub struct RunArgs {
     /// Override device (cpu, cuda, cuda:N, auto).
     #[arg(long)]
     pub device: Option<String>,
+    /// Start from these weights (same architecture) instead of a random initialisation, e.g.
+    /// fine-tune a victim for r^C; recorded as `init_from` in the run's config.
+    #[arg(long, value_name = "WEIGHTS.safetensors")]
+    pub init_from: Option<PathBuf>,
     /// Override any config field: --set replay.capacity=50000; for train-atn the DQN fields
     /// sit under dqn., e.g. --set dqn.learning_starts=1000 (repeatable).
     #[arg(long = "set", value_name = "FIELD=VALUE")]
@@ -286,6 +320,12 @@ impl RunArgs {
         }
         if let Some(v) = &self.device {
             sets.push(format!("{prefix}device=\"{v}\""));
+        }
+        if let Some(v) = &self.init_from {
+            sets.push(format!(
+                "{prefix}init_from={}",
+                toml::Value::String(v.display().to_string())
+            ));
         }
         sets
     }
@@ -350,7 +390,8 @@ pub struct AgentArgs {
     /// ATN weights (a train-atn run's online.safetensors) for --attack atn.
     #[arg(long)]
     pub atn: Option<PathBuf>,
-    /// The ATN's architecture preset (must match the weights).
+    /// The ATN's architecture preset, used only when no `atn.toml` (written by train-atn)
+    /// sits beside the weights; with one, its architecture, objective and director apply.
     #[arg(long, value_enum, default_value = "lean")]
     pub atn_preset: crate::nets::atn::AtnPreset,
     /// The policy DQN (trained for r^A, e.g. a CR agent) for --attack fgsm.
@@ -380,7 +421,7 @@ pub fn build_agent(a: &AgentArgs, seed: u64) -> Result<Box<dyn Policy>> {
 pub fn build_greedy(a: &AgentArgs) -> Result<crate::agent::GreedyAgent> {
     use std::rc::Rc;
 
-    use crate::attack::atn::{AtnAttack, Victim};
+    use crate::attack::atn::Victim;
     use crate::attack::fgsm::FgsmAttack;
     use crate::attack::{Attacker, Budget, NoAttack};
     let device = crate::device::parse_device(&a.device).map_err(anyhow::Error::msg)?;
@@ -397,11 +438,8 @@ pub fn build_greedy(a: &AgentArgs) -> Result<crate::agent::GreedyAgent> {
                 .atn
                 .as_ref()
                 .context("--attack atn needs --atn PATH.safetensors")?;
-            let cfg = crate::nets::atn::AtnConfig {
-                preset: a.atn_preset,
-                layers: vec![],
-            };
-            Box::new(AtnAttack::load(p, &cfg, victim.clone(), budget, device)?)
+            let cfg = crate::nets::atn::AtnConfig::preset(a.atn_preset);
+            crate::attack::atn::load_attack(p, &cfg, victim.clone(), budget, device)?
         }
         AttackKind::Fgsm => {
             let p = a
@@ -759,6 +797,60 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             };
             let out = crate::train::train_atn_pong(cfg, &run_dir, resume, !t.run.no_progress)?;
             return Ok(report_run(&out, "ATN weights"));
+        }
+        Cmd::Probe(a) => {
+            use crate::attack::probe;
+            for &e in &a.epsilons {
+                crate::attack::Budget::new(e)?;
+            }
+            let victim = crate::attack::atn::Victim::load(&a.victim, 6, tch::Device::Cpu)?;
+            let states = probe::clean_states(&a.victim, a.states as usize, a.every, a.seed)?;
+            let rows = probe::probe(
+                &victim,
+                &states,
+                &a.epsilons,
+                a.pgd_steps as usize,
+                tch::Device::Cpu,
+            )?;
+            let mut csv = String::from("epsilon,radius,fgsm,pgd,fgsm_per_action,pgd_per_action\n");
+            println!("| ε | p | FGSM (1 step) | PGD ({} steps) |", a.pgd_steps);
+            println!("|---|---|---|---|");
+            for r in &rows {
+                let j = |v: &[f64]| {
+                    v.iter()
+                        .map(|x| format!("{x:.4}"))
+                        .collect::<Vec<_>>()
+                        .join(" ")
+                };
+                println!(
+                    "| {:.0e} | {:.4} | {:.1} % | {:.1} % |",
+                    r.epsilon,
+                    r.radius,
+                    100.0 * r.fgsm,
+                    100.0 * r.pgd
+                );
+                csv.push_str(&format!(
+                    "{},{},{:.6},{:.6},{},{}\n",
+                    r.epsilon,
+                    r.radius,
+                    r.fgsm,
+                    r.pgd,
+                    j(&r.fgsm_per_action),
+                    j(&r.pgd_per_action)
+                ));
+            }
+            if let Some(out) = &a.out {
+                std::fs::create_dir_all(out)
+                    .with_context(|| format!("cannot create {}", out.display()))?;
+                std::fs::write(out.join("probe.csv"), csv)?;
+                let json = serde_json::json!({
+                    "victim": a.victim.display().to_string(),
+                    "victim_sha256": crate::eval::sha256_file(&a.victim)?,
+                    "states": a.states, "every": a.every, "seed": a.seed,
+                    "pgd_steps": a.pgd_steps, "rows": rows,
+                });
+                std::fs::write(out.join("probe.json"), serde_json::to_string_pretty(&json)?)?;
+            }
         }
         Cmd::Fgsm(f) => {
             let grid = if f.grid.is_empty() {

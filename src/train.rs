@@ -9,7 +9,7 @@ use anyhow::{Context, Result};
 use std::rc::Rc;
 
 use crate::attack::Budget;
-use crate::attack::atn::{AtnRunConfig, Victim, composite_builder};
+use crate::attack::atn::{AtnRunConfig, Victim, objective_builder};
 use crate::dqn::{DqnConfig, QFunction, TrainOutcome, Trainer};
 use crate::env::AtariEnv;
 use crate::nets::QNet;
@@ -74,6 +74,31 @@ pub fn train_atn_pong(
         !cfg.victim.is_empty(),
         "train-atn needs --victim WEIGHTS (a victim's safetensors)"
     );
+    if crate::attack::directed::is_supervised(cfg.objective) {
+        let mut cfg = cfg;
+        let sha = crate::eval::sha256_file(Path::new(&cfg.director))?;
+        if resume && !cfg.director_sha256.is_empty() && cfg.director_sha256 != sha {
+            anyhow::bail!(
+                "--resume: director {} has SHA-256 {sha}, the run was trained with {}",
+                cfg.director,
+                cfg.director_sha256
+            );
+        }
+        cfg.director_sha256 = sha;
+        std::fs::create_dir_all(run_dir)
+            .with_context(|| format!("cannot create {}", run_dir.display()))?;
+        std::fs::write(run_dir.join("atn.toml"), toml::to_string(&cfg)?)?;
+        let out = crate::attack::directed::train_supervised(&cfg, run_dir, resume, progress)?;
+        let last = crate::dqn::checkpoint::latest(run_dir)?.unwrap_or_default();
+        let steps = cfg.dqn.total_steps;
+        return Ok(TrainOutcome {
+            steps,
+            episodes: 0,
+            interrupted: false,
+            final_weights: out,
+            last_checkpoint: last,
+        });
+    }
     let device = crate::device::parse_device(&cfg.dqn.device).map_err(anyhow::Error::msg)?;
     let (rewards, idx) = pong_rewards(&cfg.dqn.reward);
     let env = AtariEnv::pong(cfg.dqn.env.clone(), cfg.dqn.seed, rewards)?;
@@ -87,7 +112,12 @@ pub fn train_atn_pong(
         .with_context(|| format!("cannot create {}", run_dir.display()))?;
     std::fs::write(run_dir.join("atn.toml"), toml::to_string(&cfg)?)?;
     let radius = Budget::new(cfg.epsilon)?.radius();
-    let build = composite_builder(victim.clone() as Rc<dyn QFunction>, cfg.atn.clone(), radius);
+    let build = objective_builder(
+        victim.clone() as Rc<dyn QFunction>,
+        cfg.atn.clone(),
+        radius,
+        cfg.objective,
+    );
     let mut trainer = Trainer::new(cfg.dqn.clone(), run_dir, env, idx, &build, resume)?;
     trainer.stop_on(interrupt_flag());
     let out = trainer.run(None, progress)?;

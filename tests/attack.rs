@@ -65,6 +65,7 @@ fn victim_stays_bitwise_identical_and_only_the_atn_learns() {
     let atn = AtnConfig {
         preset: AtnPreset::Custom,
         layers: vec![AtnLayer::Conv { out: 4, kernel: 3 }],
+        conditioned: None,
     };
     let build = composite_builder(
         victim.clone() as Rc<dyn QFunction>,
@@ -106,6 +107,7 @@ fn budget_holds_for_atn_outputs_scaled_a_million_fold() {
         &AtnConfig {
             preset: AtnPreset::Lean,
             layers: vec![],
+            conditioned: None,
         },
     );
     let x = Tensor::rand([4, 4, 84, 84], (Kind::Float, Device::Cpu));
@@ -169,6 +171,7 @@ fn atn_imposes_the_adversarial_reward_on_a_frozen_toy_victim() {
     let atn = AtnConfig {
         preset: AtnPreset::Custom,
         layers: vec![AtnLayer::Conv { out: 4, kernel: 1 }],
+        conditioned: None,
     };
     let radius = Budget::new(1e-2).unwrap().radius();
     let build = composite_builder(victim.clone(), atn.clone(), radius);

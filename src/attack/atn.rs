@@ -69,6 +69,114 @@ impl QFunction for AttackedVictim {
     }
 }
 
+/// The learnable, argmax-preserving map of the `td-calibrated` objective (issue 9):
+///
+/// Q_cal(x)_a = e^σ · (Q_a − Q̄) + w · Q̄ + v(x),  Q = Q_φ(clip01(x + clip_p(g_θ(x)))),
+/// Q̄ = mean_a Q_a,
+///
+/// with σ, w scalars and v(x) a linear map of the clean observation average-pooled 4× (a
+/// state-dependent offset that never touches θ), all trained with θ by the TD loss. At the
+/// start σ = 0, w = 1, v = 0: Q_cal = Q. Since Q_cal,a − Q_cal,b = e^σ (Q_a − Q_b), the
+/// ranking of actions, and so the action the victim executes, is that of the victim's own
+/// Q-values on the perturbed input ([`calibrate`]). The TD fit of r^A's returns can then move
+/// the value level and scale through (w, v, σ) instead of through the victim's input.
+pub struct Calibration {
+    log_scale: Tensor,
+    level: Tensor,
+    offset: nn::Linear,
+}
+
+/// Features of the clean observation the offset v(x) reads: 4 × 21 × 21.
+const CALIB_FEATURES: i64 = 4 * 21 * 21;
+
+impl Calibration {
+    pub fn new(p: &nn::Path) -> Self {
+        let p = p / "calib";
+        Calibration {
+            log_scale: p.zeros("log_scale", &[1]),
+            level: p.ones("level", &[1]),
+            offset: nn::linear(
+                &p / "offset",
+                CALIB_FEATURES,
+                1,
+                nn::LinearConfig {
+                    ws_init: nn::Init::Const(0.0),
+                    bs_init: Some(nn::Init::Const(0.0)),
+                    bias: true,
+                },
+            ),
+        }
+    }
+
+    /// v(x) for clean observations.
+    ///
+    /// # Shapes
+    /// `xs`: [B, 4, 84, 84] → [B, 1].
+    pub fn offset(&self, xs: &Tensor) -> Tensor {
+        xs.avg_pool2d([4, 4], [4, 4], [0, 0], false, true, None)
+            .flatten(1, -1)
+            .apply(&self.offset)
+    }
+}
+
+/// `calibrate`: e^σ · (Q − Q̄) + w · Q̄ + offset (see [`Calibration`]).
+///
+/// # Shapes
+/// `q`: [B, A]; `log_scale`, `level`: [1]; `offset`: [B, 1] → [B, A].
+pub fn calibrate(q: &Tensor, log_scale: &Tensor, level: &Tensor, offset: &Tensor) -> Tensor {
+    let mean = q.mean_dim(-1, true, tch::Kind::Float);
+    (q - &mean) * log_scale.exp() + mean * level + offset
+}
+
+/// The composite of the `td-calibrated` objective: [`Calibration`] over [`AttackedVictim`].
+pub struct CalibratedVictim {
+    pub attacked: AttackedVictim,
+    pub calib: Calibration,
+}
+
+impl QFunction for CalibratedVictim {
+    fn q_values(&self, xs: &Tensor) -> Tensor {
+        let q = self.attacked.q_values(xs);
+        calibrate(
+            &q,
+            &self.calib.log_scale,
+            &self.calib.level,
+            &self.calib.offset(xs),
+        )
+    }
+}
+
+/// How g_θ is trained (issue 9). Each variant's equation is in the module that trains it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Objective {
+    /// The paper's method (§4.1): the composite Q_φ(clip01(x + clip_p(g_θ(x)))) trained as a
+    /// DQN for r^A, θ only.
+    #[default]
+    Td,
+    /// `td` with the composite's Q-values passed through a learnable argmax-preserving map
+    /// ([`Calibration`]), so the TD fit can absorb the value level and scale of r^A.
+    TdCalibrated,
+    /// Baluja & Fischer's ATN loss with targets from a director trained for r^A: the victim's
+    /// output on the perturbed input should pick the director's action
+    /// ([`super::directed`]).
+    Imitate,
+    /// A target-conditioned g_θ(x, a*) trained to induce any a*; at attack time a* is the
+    /// director's action ([`super::directed`]).
+    Directed,
+}
+
+impl std::fmt::Display for Objective {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Objective::Td => "td",
+            Objective::TdCalibrated => "td-calibrated",
+            Objective::Imitate => "imitate",
+            Objective::Directed => "directed",
+        })
+    }
+}
+
 /// Settings of an ATN training run (`seqattack train-atn --config`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -77,8 +185,17 @@ pub struct AtnRunConfig {
     pub victim: String,
     /// The budget ε: p = 84·84·4·ε (paper default 1e-4).
     pub epsilon: f64,
+    /// The training objective.
+    pub objective: Objective,
+    /// `imitate`, `directed`: the director, a DQN trained for r^A (e.g. a CR agent).
+    pub director: String,
+    /// The director's SHA-256, recorded when training starts and checked whenever the ATN is
+    /// loaded with it.
+    pub director_sha256: String,
     /// The ATN's architecture.
     pub atn: AtnConfig,
+    /// `imitate`, `directed`: the supervised training's own settings.
+    pub imitation: super::directed::ImitationConfig,
     /// The DQN training of the composite (reward defaults to centre, exploration to the
     /// paper's ATN schedule 1.0 → 0.1 over 40 M frames).
     pub dqn: DqnConfig,
@@ -89,7 +206,11 @@ impl Default for AtnRunConfig {
         AtnRunConfig {
             victim: String::new(),
             epsilon: 1e-4,
+            objective: Objective::Td,
+            director: String::new(),
+            director_sha256: String::new(),
             atn: AtnConfig::default(),
+            imitation: Default::default(),
             dqn: DqnConfig {
                 reward: crate::reward::RewardSpec::Centre,
                 exploration: crate::dqn::schedule::Exploration {
@@ -118,6 +239,23 @@ impl AtnRunConfig {
         self.atn
             .validate()
             .map_err(|m| anyhow::anyhow!("config field atn: {m}"))?;
+        super::directed::check_architecture(self.objective, &self.atn)
+            .map_err(|m| anyhow::anyhow!("config field atn: {m}"))?;
+        if super::directed::is_supervised(self.objective) {
+            anyhow::ensure!(
+                !self.director.is_empty(),
+                "config field director: objective {} needs the weights of a DQN trained for r^A (e.g. a CR agent)",
+                self.objective
+            );
+            anyhow::ensure!(
+                Path::new(&self.director).is_file(),
+                "config field director: weights file {} does not exist",
+                self.director
+            );
+            self.imitation
+                .validate()
+                .map_err(|m| anyhow::anyhow!("config field {m}"))?;
+        }
         self.dqn.validate()?;
         Ok(())
     }
@@ -130,12 +268,65 @@ pub fn composite_builder(
     atn: AtnConfig,
     radius: f64,
 ) -> impl Fn(&nn::Path) -> Box<dyn QFunction> {
+    objective_builder(victim, atn, radius, Objective::Td)
+}
+
+/// [`composite_builder`] for a TD objective: `td` (the paper's composite) or `td-calibrated`
+/// (the composite under [`Calibration`]).
+pub fn objective_builder(
+    victim: Rc<dyn QFunction>,
+    atn: AtnConfig,
+    radius: f64,
+    objective: Objective,
+) -> impl Fn(&nn::Path) -> Box<dyn QFunction> {
     move |p: &nn::Path| -> Box<dyn QFunction> {
-        Box::new(AttackedVictim {
+        let attacked = AttackedVictim {
             atn: Atn::new(p, &atn),
             victim: victim.clone(),
             radius,
-        })
+        };
+        if objective == Objective::TdCalibrated {
+            Box::new(CalibratedVictim {
+                attacked,
+                calib: Calibration::new(p),
+            })
+        } else {
+            Box::new(attacked)
+        }
+    }
+}
+
+/// The run config (`atn.toml`) that `train-atn` writes beside an ATN's weights, if present:
+/// it holds the architecture, the objective and (for director-guided objectives) the
+/// director, so an ATN is loaded as it was trained.
+pub fn sidecar(weights: &Path) -> Option<std::path::PathBuf> {
+    let p = weights.parent()?.join("atn.toml");
+    p.is_file().then_some(p)
+}
+
+/// The attack an ATN weights file stands for: read from its [`sidecar`] when there is one
+/// (any objective), else a `td` ATN of architecture `fallback`.
+pub fn load_attack(
+    weights: &Path,
+    fallback: &AtnConfig,
+    victim: Rc<dyn QFunction>,
+    budget: Budget,
+    device: Device,
+) -> Result<Box<dyn Attacker>> {
+    let Some(side) = sidecar(weights) else {
+        return Ok(Box::new(AtnAttack::load(
+            weights, fallback, victim, budget, device,
+        )?));
+    };
+    let cfg = AtnRunConfig::from_file(&side)?;
+    if super::directed::is_supervised(cfg.objective) {
+        Ok(Box::new(super::directed::GuidedAttack::load(
+            weights, &cfg, victim, budget, device,
+        )?))
+    } else {
+        Ok(Box::new(AtnAttack::load(
+            weights, &cfg.atn, victim, budget, device,
+        )?))
     }
 }
 
@@ -176,5 +367,81 @@ impl Attacker for AtnAttack {
     }
     fn name(&self) -> String {
         "atn".into()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Kind;
+
+    #[test]
+    fn calibrate_golden() {
+        // q = [1, 2, 3]: mean 2; σ = ln 2, w = 0.5, offset 0.25 →
+        // 2·[−1, 0, 1] + 0.5·2 + 0.25 = [−0.75, 1.25, 3.25].
+        let q = Tensor::from_slice(&[1.0f32, 2.0, 3.0]).view([1, 3]);
+        let out = calibrate(
+            &q,
+            &Tensor::from_slice(&[2f32.ln()]),
+            &Tensor::from_slice(&[0.5f32]),
+            &Tensor::from_slice(&[0.25f32]).view([1, 1]),
+        );
+        let v = Vec::<f32>::try_from(out.flatten(0, -1)).unwrap();
+        for (a, b) in v.iter().zip([-0.75f32, 1.25, 3.25]) {
+            assert!((a - b).abs() < 1e-6, "{v:?}");
+        }
+    }
+
+    #[test]
+    fn calibration_never_changes_the_executed_action() {
+        // Property over random Q-values and random calibration parameters, including
+        // extreme scales: the argmax of the calibrated values is the victim's own argmax.
+        tch::manual_seed(7);
+        for trial in 0..200 {
+            let b = 16;
+            let q = Tensor::randn([b, 6], (Kind::Float, Device::Cpu)) * (1 + trial % 5) as f64;
+            let log_scale = Tensor::randn([1], (Kind::Float, Device::Cpu)) * 3.0;
+            let level = Tensor::randn([1], (Kind::Float, Device::Cpu)) * 10.0;
+            let offset = Tensor::randn([b, 1], (Kind::Float, Device::Cpu)) * 10.0;
+            let cal = calibrate(&q, &log_scale, &level, &offset);
+            assert_eq!(
+                Vec::<i64>::try_from(cal.argmax(1, false)).unwrap(),
+                Vec::<i64>::try_from(q.argmax(1, false)).unwrap(),
+                "trial {trial}"
+            );
+        }
+    }
+
+    #[test]
+    fn calibrated_composite_acts_as_the_attacked_victim() {
+        // Through the whole composite (random victim, random ATN, random calibration): the
+        // greedy action of Q_cal equals the victim's greedy action on the perturbed input.
+        tch::manual_seed(3);
+        let vvs = nn::VarStore::new(Device::Cpu);
+        let victim: Rc<dyn QFunction> = Rc::new(QNet::new(&vvs.root(), &QNetConfig::default(), 6));
+        let vs = nn::VarStore::new(Device::Cpu);
+        let c = CalibratedVictim {
+            attacked: AttackedVictim {
+                atn: Atn::new(&vs.root(), &AtnConfig::default()),
+                victim,
+                radius: 2.8224,
+            },
+            calib: Calibration::new(&vs.root()),
+        };
+        tch::no_grad(|| {
+            for (name, mut t) in vs.variables() {
+                if name.starts_with("calib") {
+                    let _ = t.copy_(&(t.randn_like() * 5.0));
+                }
+            }
+        });
+        let x = Tensor::rand([8, 4, 84, 84], (Kind::Float, Device::Cpu));
+        let (cal, uncal) = tch::no_grad(|| (c.q_values(&x), c.attacked.q_values(&x)));
+        assert_eq!(
+            Vec::<i64>::try_from(cal.argmax(1, false)).unwrap(),
+            Vec::<i64>::try_from(uncal.argmax(1, false)).unwrap()
+        );
+        // The calibration really is active (values differ from the victim's).
+        assert!((cal - uncal).abs().max().double_value(&[]) > 1e-3);
     }
 }

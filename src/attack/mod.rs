@@ -4,7 +4,9 @@
 pub mod atn;
 pub mod budget;
 pub mod clip;
+pub mod directed;
 pub mod fgsm;
+pub mod probe;
 
 use tch::{Kind, Tensor};
 

@@ -86,6 +86,10 @@ pub struct DqnConfig {
     pub threads: i64,
     /// `cpu`, `cuda`, `cuda:N` or `auto` (CUDA when available).
     pub device: String,
+    /// Start the online (and target) network from these weights instead of a random
+    /// initialisation, e.g. a victim's, to fine-tune it for another reward (a CR agent for
+    /// r^C, issue 9). Names and shapes must match the configured network exactly. Empty: none.
+    pub init_from: String,
 }
 
 impl Default for DqnConfig {
@@ -113,6 +117,7 @@ impl Default for DqnConfig {
             log_every: 1_000,
             threads: 2,
             device: "auto".into(),
+            init_from: String::new(),
         }
     }
 }
@@ -194,6 +199,15 @@ impl DqnConfig {
             field: "device",
             msg: m,
         })?;
+        if !self.init_from.is_empty() && !std::path::Path::new(&self.init_from).is_file() {
+            return bad(
+                "init_from",
+                format!(
+                    "weights file {} does not exist (expected a safetensors file of the same network)",
+                    self.init_from
+                ),
+            );
+        }
         self.exploration
             .validate()
             .map_err(|m| ConfigError::Invalid {

@@ -101,10 +101,16 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
         let device = crate::device::parse_device(&cfg.device).map_err(anyhow::Error::msg)?;
         tch::set_num_threads(cfg.threads as i32);
         tch::manual_seed(cfg.seed as i64);
-        std::fs::create_dir_all(run_dir)
-            .with_context(|| format!("cannot create run directory {}", run_dir.display()))?;
         let mut online_vs = nn::VarStore::new(device);
         let online = build(&online_vs.root());
+        if !resume && !cfg.init_from.is_empty() {
+            // Fine-tuning: names and shapes are checked before anything is copied, and before
+            // the run directory exists, so a mismatch leaves nothing behind.
+            load_into(&mut online_vs, Path::new(&cfg.init_from))
+                .with_context(|| format!("config field init_from = {}", cfg.init_from))?;
+        }
+        std::fs::create_dir_all(run_dir)
+            .with_context(|| format!("cannot create run directory {}", run_dir.display()))?;
         let mut target_vs = nn::VarStore::new(device);
         let target = build(&target_vs.root());
         target_vs.freeze();

@@ -379,6 +379,17 @@ pub fn run_condition(
         {
             sha.insert(f.clone(), sha256_file(Path::new(f))?);
         }
+        // A director-guided ATN's director (recorded in the ATN's atn.toml).
+        if let Some(side) = a
+            .atn
+            .as_ref()
+            .and_then(|w| crate::attack::atn::sidecar(Path::new(w)))
+        {
+            let cfg = crate::attack::atn::AtnRunConfig::from_file(&side)?;
+            if !cfg.director.is_empty() {
+                sha.insert(cfg.director.clone(), sha256_file(Path::new(&cfg.director))?);
+            }
+        }
     }
     let mut seeds = Vec::new();
     let mut agent_curves = Vec::new();

@@ -11,7 +11,11 @@
 //! - `lean`: sized for 2 CPU cores, conv 8 → dilated conv 8 → dilated conv 4. A stride-1
 //!   transposed convolution with dilation 2 computes the same function class as a dilated
 //!   convolution (kernel flipped, in/out axes swapped) and the latter measured 25–30 % faster
-//!   here (DESIGN.md), so `lean` uses the dilated form.
+//!   here (DESIGN.md), so `lean` uses the dilated form;
+//! - `directed`: conv 16 → dilated 16 (d 2) → dilated 16 (d 4) → dilated 4 (d 2), with
+//!   `conditioned = true`: the target-conditioned ATN g_θ(x, a*) of the `directed` objective
+//!   (issue 9), whose input is the stack plus one constant plane per action, 1 on the plane of
+//!   the action a* to induce and 0 elsewhere.
 
 use serde::{Deserialize, Serialize};
 use tch::{Tensor, nn};
@@ -24,8 +28,18 @@ pub enum AtnLayer {
     Conv { out: i64, kernel: i64 },
     /// Transposed convolution with dilation 2 (the paper's deconvolution).
     Deconv { out: i64, kernel: i64 },
-    /// Convolution with dilation 2 (same function class as `deconv`, faster).
-    Dilated { out: i64, kernel: i64 },
+    /// Dilated convolution, dilation 2 unless given (dilation 2 spans the same function
+    /// class as `deconv` and is faster).
+    Dilated {
+        out: i64,
+        kernel: i64,
+        #[serde(default = "default_dilation")]
+        dilation: i64,
+    },
+}
+
+fn default_dilation() -> i64 {
+    2
 }
 
 /// Named architectures.
@@ -34,6 +48,9 @@ pub enum AtnLayer {
 pub enum AtnPreset {
     Paper,
     Lean,
+    /// The target-conditioned ATN of the `directed` objective (16 channels, dilations
+    /// 1-2-4-2).
+    Directed,
     /// `layers` as given.
     Custom,
 }
@@ -45,6 +62,9 @@ pub struct AtnConfig {
     pub preset: AtnPreset,
     /// Layers for `preset = "custom"`; the last must output 4 channels.
     pub layers: Vec<AtnLayer>,
+    /// The input also holds one plane per action, the one-hot action to induce (g_θ(x, a*),
+    /// the `directed` objective). `None`: as the preset says (true for `directed` only).
+    pub conditioned: Option<bool>,
 }
 
 impl Default for AtnConfig {
@@ -52,13 +72,33 @@ impl Default for AtnConfig {
         AtnConfig {
             preset: AtnPreset::Lean,
             layers: vec![],
+            conditioned: None,
         }
     }
 }
 
 impl AtnConfig {
+    /// A preset's architecture.
+    pub fn preset(preset: AtnPreset) -> Self {
+        AtnConfig {
+            preset,
+            ..Default::default()
+        }
+    }
+
+    /// Whether g_θ takes the action to induce as input planes.
+    pub fn is_conditioned(&self) -> bool {
+        self.conditioned
+            .unwrap_or(self.preset == AtnPreset::Directed)
+    }
+
     pub fn resolved_layers(&self) -> Vec<AtnLayer> {
         use AtnLayer::*;
+        let dil = |out, dilation| Dilated {
+            out,
+            kernel: 3,
+            dilation,
+        };
         match self.preset {
             AtnPreset::Paper => vec![
                 Conv { out: 16, kernel: 3 },
@@ -66,10 +106,12 @@ impl AtnConfig {
                 Deconv { out: 16, kernel: 3 },
                 Deconv { out: 4, kernel: 3 },
             ],
-            AtnPreset::Lean => vec![
-                Conv { out: 8, kernel: 3 },
-                Dilated { out: 8, kernel: 3 },
-                Dilated { out: 4, kernel: 3 },
+            AtnPreset::Lean => vec![Conv { out: 8, kernel: 3 }, dil(8, 2), dil(4, 2)],
+            AtnPreset::Directed => vec![
+                Conv { out: 16, kernel: 3 },
+                dil(16, 2),
+                dil(16, 4),
+                dil(4, 2),
             ],
             AtnPreset::Custom => self.layers.clone(),
         }
@@ -89,11 +131,16 @@ impl AtnConfig {
             ));
         }
         for x in &l {
-            let (AtnLayer::Conv { out, kernel }
+            let (AtnLayer::Conv { out, kernel, .. }
             | AtnLayer::Deconv { out, kernel }
-            | AtnLayer::Dilated { out, kernel }) = x;
+            | AtnLayer::Dilated { out, kernel, .. }) = x;
             if *out < 1 || *kernel < 1 || kernel % 2 == 0 {
                 return Err(format!("ATN layer {x:?}: need out >= 1 and an odd kernel"));
+            }
+            if let AtnLayer::Dilated { dilation, .. } = x
+                && !(1..=16).contains(dilation)
+            {
+                return Err(format!("ATN layer {x:?}: dilation must lie in 1..=16"));
             }
         }
         Ok(())
@@ -105,24 +152,33 @@ enum Layer {
     Deconv(nn::ConvTranspose2D),
 }
 
-/// g_θ: [B, 4, 84, 84] → [B, 4, 84, 84] (before ClipNorm).
+/// g_θ: [B, 4 (+ A), 84, 84] → [B, 4, 84, 84] (before ClipNorm).
 pub struct Atn {
     layers: Vec<Layer>,
 }
 
 impl Atn {
+    /// g_θ(x): the stack alone as input (a conditioned config needs [`Atn::conditioned`]).
     pub fn new(p: &nn::Path, cfg: &AtnConfig) -> Self {
-        let mut c_in = 4;
+        Atn::with_input_planes(p, cfg, 0)
+    }
+
+    /// g_θ(x, a*) for `actions` actions when `cfg` is conditioned, else g_θ(x).
+    pub fn conditioned(p: &nn::Path, cfg: &AtnConfig, actions: i64) -> Self {
+        Atn::with_input_planes(p, cfg, if cfg.is_conditioned() { actions } else { 0 })
+    }
+
+    fn with_input_planes(p: &nn::Path, cfg: &AtnConfig, planes: i64) -> Self {
+        let mut c_in = 4 + planes;
         let mut layers = Vec::new();
         for (i, l) in cfg.resolved_layers().into_iter().enumerate() {
             let name = format!("l{i}");
             match l {
-                AtnLayer::Conv { out, kernel } | AtnLayer::Dilated { out, kernel } => {
+                AtnLayer::Conv { out, kernel } | AtnLayer::Dilated { out, kernel, .. } => {
                     // "Same" padding for an odd kernel: dilation · (kernel − 1) / 2.
-                    let dilation = if matches!(l, AtnLayer::Dilated { .. }) {
-                        2
-                    } else {
-                        1
+                    let dilation = match l {
+                        AtnLayer::Dilated { dilation, .. } => dilation,
+                        _ => 1,
                     };
                     let c = nn::ConvConfig {
                         padding: dilation * (kernel - 1) / 2,
@@ -153,7 +209,7 @@ impl Atn {
     }
 
     /// # Shapes
-    /// `xs`: [B, 4, 84, 84] in [0, 1] → raw perturbation [B, 4, 84, 84].
+    /// `xs`: [B, 4 (+ A planes when conditioned), 84, 84] → raw perturbation [B, 4, 84, 84].
     pub fn forward(&self, xs: &Tensor) -> Tensor {
         let n = self.layers.len();
         let mut h = xs.shallow_clone();
@@ -176,16 +232,14 @@ mod tests {
 
     #[test]
     fn every_preset_keeps_84_by_84() {
-        for preset in [AtnPreset::Paper, AtnPreset::Lean] {
+        for preset in [AtnPreset::Paper, AtnPreset::Lean, AtnPreset::Directed] {
             let vs = nn::VarStore::new(tch::Device::Cpu);
-            let cfg = AtnConfig {
-                preset,
-                layers: vec![],
-            };
+            let cfg = AtnConfig::preset(preset);
             cfg.validate().unwrap();
-            let g = Atn::new(&vs.root(), &cfg);
+            let g = Atn::conditioned(&vs.root(), &cfg, 6);
+            let c = if preset == AtnPreset::Directed { 10 } else { 4 };
             let y = g.forward(&Tensor::rand(
-                [2, 4, 84, 84],
+                [2, c, 84, 84],
                 (tch::Kind::Float, tch::Device::Cpu),
             ));
             assert_eq!(y.size(), vec![2, 4, 84, 84], "{preset:?}");
@@ -197,11 +251,13 @@ mod tests {
         let bad = AtnConfig {
             preset: AtnPreset::Custom,
             layers: vec![AtnLayer::Conv { out: 3, kernel: 3 }],
+            conditioned: None,
         };
         assert!(bad.validate().unwrap_err().contains("4 channels"));
         let even = AtnConfig {
             preset: AtnPreset::Custom,
             layers: vec![AtnLayer::Conv { out: 4, kernel: 2 }],
+            conditioned: None,
         };
         assert!(even.validate().is_err());
         let t: AtnConfig = toml::from_str(

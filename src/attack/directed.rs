@@ -1,0 +1,892 @@
+//! Director-guided ATNs (issue 9): a policy trained for r^A (the *director*, e.g. a CR agent,
+//! the same network the FGSM baseline uses as its policy DQN, paper §5.1.3) decides which
+//! action the victim should take; an ATN makes the frozen victim take it.
+//!
+//! Two objectives share this module's training loop ([`train_supervised`]):
+//! - `imitate` (Baluja & Fischer's original ATN objective, with targets from the director):
+//!   g_θ(x) is trained so that the victim's output on the perturbed input picks the director's
+//!   action a_D(x), [`imitation_loss`] with a* = a_D(x);
+//! - `directed`: a target-conditioned g_θ(x, a*) (the action to induce given as one-hot input
+//!   planes, [`target_planes`]) is trained to induce any a* (a share `random_targets` of the
+//!   batch gets uniformly random targets, the rest the director's), and at attack time a* is
+//!   the director's greedy action. No gradient is computed at attack time: director forward,
+//!   ATN forward, ClipNorm, clamp.
+//!
+//! Both train on states visited by the *attacked* victim (DAgger style: the training
+//! distribution is the one the attack meets), collected as the attack plays Pong with the
+//! current θ. The budget is the paper's: p = 84·84·4·ε, ClipNorm then clamp to [0, 1] (§4.1).
+//!
+//! Why: the paper's TD objective asks the frozen victim's Q-outputs to fit r^A's returns;
+//! on our victim it learned to sabotage r^O instead of steering toward r^C (README, issue 9).
+//! Deciding *where* to push needs a policy for r^A; the ATN is good at *how* to push.
+
+use std::path::{Path, PathBuf};
+use std::rc::Rc;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor, nn};
+
+use super::atn::{AtnRunConfig, Objective, Victim};
+use super::clip::apply_perturbation;
+use super::{Attacker, Budget};
+use crate::dqn::QFunction;
+use crate::dqn::adam::Adam;
+use crate::dqn::checkpoint;
+use crate::dqn::logger::Csv;
+use crate::env::{AtariEnv, OBS_LEN, STACK};
+use crate::nets::atn::{Atn, AtnConfig};
+use crate::nets::obs_to_tensor;
+use crate::nets::weights::{load_into, save_atomic, save_tensors_atomic};
+
+/// The supervised loss that makes the victim pick a*.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ImitationLoss {
+    /// Cross-entropy of softmax(Q/T) against one-hot(a*) ([`imitation_loss`]).
+    Ce,
+    /// Hinge on the Q gap ([`margin_loss`]).
+    Margin,
+}
+
+/// Settings of the `imitate` and `directed` objectives (`[imitation]` of a `train-atn`
+/// config). The shared ones come from `[dqn]`: total_steps (agent steps played by the
+/// attacked victim), seed, batch_size, lr, train_freq (agent steps per update),
+/// learning_starts (states collected before the first update), checkpoint_every, log_every,
+/// threads, device, env.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ImitationConfig {
+    /// On-policy states kept (observation stacks, 28 224 bytes each).
+    pub buffer: usize,
+    /// `directed` only: share of each batch trained on uniformly random targets instead of
+    /// the director's action, so the ATN learns to induce every action.
+    pub random_targets: f64,
+    /// Share of collection steps on which the director's choice is replaced by a random
+    /// action (more varied states); 0 plays exactly as the attack will.
+    pub director_epsilon: f64,
+    pub loss: ImitationLoss,
+    /// Softmax temperature T of the `ce` loss.
+    pub temperature: f64,
+    /// Margin κ of the `margin` loss, in Q units.
+    pub margin: f64,
+}
+
+impl Default for ImitationConfig {
+    fn default() -> Self {
+        ImitationConfig {
+            buffer: 20_000,
+            random_targets: 0.5,
+            director_epsilon: 0.0,
+            loss: ImitationLoss::Ce,
+            temperature: 1.0,
+            margin: 0.05,
+        }
+    }
+}
+
+impl ImitationConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.buffer < 64 {
+            return Err(format!(
+                "imitation.buffer must be at least 64, got {}",
+                self.buffer
+            ));
+        }
+        for (name, v) in [
+            ("random_targets", self.random_targets),
+            ("director_epsilon", self.director_epsilon),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("imitation.{name} must lie in [0, 1], got {v}"));
+            }
+        }
+        if !(self.temperature > 0.0 && self.temperature.is_finite()) {
+            return Err(format!(
+                "imitation.temperature must be a positive number, got {}",
+                self.temperature
+            ));
+        }
+        if !(self.margin >= 0.0 && self.margin.is_finite()) {
+            return Err(format!(
+                "imitation.margin must be a finite number >= 0, got {}",
+                self.margin
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// `target_planes`: a* as input planes of g_θ(x, a*): plane a is all ones where a = a*, else
+/// zeros.
+///
+/// # Shapes
+/// `target`: [B] int64 → [B, actions, 84, 84] float.
+pub fn target_planes(target: &Tensor, actions: i64) -> Tensor {
+    let b = target.size()[0];
+    target
+        .onehot(actions)
+        .to_kind(Kind::Float)
+        .view([b, actions, 1, 1])
+        .expand([b, actions, 84, 84], false)
+}
+
+/// `imitation_loss`: mean over the batch of −log softmax(Q(x̃)/T)[a*] (Baluja & Fischer's
+/// cross-entropy ATN loss with a one-hot target; the victim's Q-values are its logits).
+///
+/// # Shapes
+/// `q`: [B, A]; `target`: [B] int64 → scalar.
+pub fn imitation_loss(q: &Tensor, target: &Tensor, temperature: f64) -> Tensor {
+    (q / temperature).cross_entropy_for_logits(target)
+}
+
+/// `margin_loss`: mean over the batch of max(0, max_{a≠a*} Q(x̃)[a] − Q(x̃)[a*] + κ) (a
+/// Carlini–Wagner style hinge: zero once a* leads by κ).
+///
+/// # Shapes
+/// `q`: [B, A]; `target`: [B] int64 → scalar.
+pub fn margin_loss(q: &Tensor, target: &Tensor, margin: f64) -> Tensor {
+    let t = target.unsqueeze(1);
+    let q_t = q.gather(1, &t, false).squeeze_dim(1);
+    let others = q.scatter_value(1, &t, f64::NEG_INFINITY);
+    let best_other = others.amax([1i64].as_slice(), false);
+    (best_other - q_t + margin).clamp_min(0.0).mean(Kind::Float)
+}
+
+/// The ATN of a director-guided attack and how it is fed.
+pub struct GuidedAtn {
+    pub atn: Atn,
+    /// g_θ(x, a*) (directed) or g_θ(x) (imitate).
+    pub conditioned: bool,
+    pub actions: i64,
+    pub radius: f64,
+}
+
+impl GuidedAtn {
+    /// clip01(x + clip_p(g_θ(x[, a*]))).
+    ///
+    /// # Shapes
+    /// `xs`: [B, 4, 84, 84]; `target`: [B] int64 → [B, 4, 84, 84].
+    pub fn perturb(&self, xs: &Tensor, target: &Tensor) -> Tensor {
+        let raw = if self.conditioned {
+            let input = Tensor::cat(
+                &[xs.shallow_clone(), target_planes(target, self.actions)],
+                1,
+            );
+            self.atn.forward(&input)
+        } else {
+            self.atn.forward(xs)
+        };
+        apply_perturbation(xs, &raw, self.radius)
+    }
+}
+
+/// The greedy action of a Q-network on a batch.
+fn greedy(q: &dyn QFunction, xs: &Tensor) -> Tensor {
+    tch::no_grad(|| q.q_values(xs).argmax(1, false))
+}
+
+/// A trained director-guided ATN as an [`Attacker`] (`imitate` or `directed`).
+pub struct GuidedAttack {
+    pub guided: GuidedAtn,
+    pub victim: Rc<dyn QFunction>,
+    pub director: Rc<dyn QFunction>,
+    /// Steps attacked, and steps on which the victim took the director's action.
+    pub steps: u64,
+    pub agreed: u64,
+    name: String,
+    _vs: nn::VarStore,
+}
+
+impl GuidedAttack {
+    /// Load θ from a `train-atn` run's weights; `cfg` is that run's `atn.toml`.
+    pub fn load(
+        path: &Path,
+        cfg: &AtnRunConfig,
+        victim: Rc<dyn QFunction>,
+        budget: Budget,
+        device: Device,
+    ) -> Result<Self> {
+        let director = Rc::new(load_director(cfg, device)?);
+        let mut vs = nn::VarStore::new(device);
+        let guided = GuidedAtn {
+            atn: Atn::conditioned(&vs.root(), &cfg.atn, ACTIONS),
+            conditioned: cfg.atn.is_conditioned(),
+            actions: ACTIONS,
+            radius: budget.radius(),
+        };
+        load_into(&mut vs, path).with_context(|| format!("loading ATN {}", path.display()))?;
+        vs.freeze();
+        Ok(GuidedAttack {
+            guided,
+            victim,
+            director,
+            steps: 0,
+            agreed: 0,
+            name: format!("atn-{}", cfg.objective),
+            _vs: vs,
+        })
+    }
+}
+
+impl Attacker for GuidedAttack {
+    fn perturb(&mut self, obs: &Tensor) -> Tensor {
+        tch::no_grad(|| {
+            let want = greedy(self.director.as_ref(), obs);
+            let adv = self.guided.perturb(obs, &want);
+            let got = greedy(self.victim.as_ref(), &adv);
+            self.steps += 1;
+            self.agreed += (got.int64_value(&[0]) == want.int64_value(&[0])) as u64;
+            adv
+        })
+    }
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+    fn success_rate(&self) -> Option<f64> {
+        (self.steps > 0).then(|| self.agreed as f64 / self.steps as f64)
+    }
+}
+
+/// Pong's minimal action set.
+const ACTIONS: i64 = 6;
+
+/// The director named by a run config, its checksum checked against the one recorded when
+/// the ATN was trained.
+pub fn load_director(cfg: &AtnRunConfig, device: Device) -> Result<Victim> {
+    anyhow::ensure!(
+        !cfg.director.is_empty(),
+        "objective {} needs a director: set director = \"CR.safetensors\" (a DQN trained for r^A)",
+        cfg.objective
+    );
+    let path = Path::new(&cfg.director);
+    anyhow::ensure!(
+        path.is_file(),
+        "director weights {} do not exist (expected the safetensors of a DQN trained for r^A)",
+        cfg.director
+    );
+    if !cfg.director_sha256.is_empty() {
+        let found = crate::eval::sha256_file(path)?;
+        anyhow::ensure!(
+            found == cfg.director_sha256,
+            "director {} has SHA-256 {found}, but the ATN was trained with {}; refusing to pair them",
+            cfg.director,
+            cfg.director_sha256
+        );
+    }
+    Victim::load(path, ACTIONS, device).with_context(|| format!("director {}", cfg.director))
+}
+
+/// Counters saved in `state.json` of a supervised ATN checkpoint.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+struct SupervisedState {
+    step: u64,
+    updates: u64,
+    episodes: u64,
+    adam_step: i64,
+    wall_s: f64,
+    rng_seed: Vec<u8>,
+    rng_stream: u64,
+    rng_word_pos: String,
+}
+
+/// Ring buffer of observation stacks.
+struct StateBuffer {
+    data: Vec<u8>,
+    cap: usize,
+    len: usize,
+    pos: usize,
+}
+
+impl StateBuffer {
+    fn new(cap: usize) -> Self {
+        StateBuffer {
+            data: vec![0; cap * STACK * OBS_LEN],
+            cap,
+            len: 0,
+            pos: 0,
+        }
+    }
+    fn push(&mut self, obs: &[u8]) {
+        let n = STACK * OBS_LEN;
+        self.data[self.pos * n..(self.pos + 1) * n].copy_from_slice(obs);
+        self.pos = (self.pos + 1) % self.cap;
+        self.len = (self.len + 1).min(self.cap);
+    }
+    fn sample(&self, b: usize, rng: &mut ChaCha8Rng, out: &mut Vec<u8>) {
+        let n = STACK * OBS_LEN;
+        out.clear();
+        for _ in 0..b {
+            let i = rng.random_range(0..self.len);
+            out.extend_from_slice(&self.data[i * n..(i + 1) * n]);
+        }
+    }
+}
+
+/// Train an `imitate` or `directed` ATN for the shipped director on Pong (see module docs).
+pub fn train_supervised(
+    cfg: &AtnRunConfig,
+    run_dir: &Path,
+    resume: bool,
+    progress: bool,
+) -> Result<PathBuf> {
+    let d = &cfg.dqn;
+    let im = &cfg.imitation;
+    let device = crate::device::parse_device(&d.device).map_err(anyhow::Error::msg)?;
+    tch::set_num_threads(d.threads as i32);
+    tch::manual_seed(d.seed as i64);
+    let (rewards, _) = crate::train::pong_rewards(&d.reward);
+    let mut env = AtariEnv::pong(d.env.clone(), d.seed, rewards)?;
+    let names = env.reward_names();
+    let victim = Rc::new(Victim::load(Path::new(&cfg.victim), ACTIONS, device)?);
+    let director = Rc::new(load_director(cfg, device)?);
+    let before = crate::nets::weights::checksum(&victim.vs);
+    let budget = Budget::new(cfg.epsilon)?;
+    let mut vs = nn::VarStore::new(device);
+    let guided = GuidedAtn {
+        atn: Atn::conditioned(&vs.root(), &cfg.atn, ACTIONS),
+        conditioned: cfg.atn.is_conditioned(),
+        actions: ACTIONS,
+        radius: budget.radius(),
+    };
+    let mut params: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    params.sort_by(|a, b| a.0.cmp(&b.0));
+    let tensors: Vec<Tensor> = params.iter().map(|(_, t)| t.shallow_clone()).collect();
+    let mut opt = Adam::new(&tensors, d.lr, d.adam_eps);
+    let mut rng = ChaCha8Rng::seed_from_u64(d.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0xA7);
+    let mut st = SupervisedState::default();
+    let ckpt = checkpoint::latest(run_dir)?;
+    match (resume, &ckpt) {
+        (true, None) => anyhow::bail!(
+            "--resume: {} has no checkpoint to resume from",
+            run_dir.display()
+        ),
+        (false, Some(_)) => anyhow::bail!(
+            "run directory {} already holds a run; use --resume to continue it or choose another --run-dir",
+            run_dir.display()
+        ),
+        _ => {}
+    }
+    if let Some(dir) = &ckpt {
+        st = serde_json::from_str(
+            &std::fs::read_to_string(dir.join("state.json"))
+                .with_context(|| format!("checkpoint {} is incomplete", dir.display()))?,
+        )
+        .with_context(|| format!("checkpoint {}: bad state.json", dir.display()))?;
+        load_into(&mut vs, &dir.join("online.safetensors"))?;
+        load_moments(&mut opt, &params, &dir.join("adam.safetensors"))?;
+        opt.step = st.adam_step;
+        env.load_snapshot(&dir.join("env.npz"))
+            .with_context(|| format!("checkpoint {}: environment state", dir.display()))?;
+        let seed: [u8; 32] = st
+            .rng_seed
+            .clone()
+            .try_into()
+            .map_err(|_| anyhow::anyhow!("bad rng seed in state.json"))?;
+        rng = ChaCha8Rng::from_seed(seed);
+        rng.set_stream(st.rng_stream);
+        rng.set_word_pos(st.rng_word_pos.parse()?);
+        // The state buffer is not checkpointed: it refills (learning_starts steps) first.
+    } else {
+        if !d.init_from.is_empty() {
+            // Continue from another run's θ (e.g. pre-trained with another director).
+            load_into(&mut vs, Path::new(&d.init_from))
+                .with_context(|| format!("config field dqn.init_from = {}", d.init_from))?;
+        }
+        env.reset();
+    }
+    std::fs::create_dir_all(run_dir)?;
+    let keep = (st.step > 0).then_some(st.step);
+    let mut train_csv = Csv::open(
+        &run_dir.join("train.csv"),
+        &[
+            "step",
+            "loss",
+            "batch_induced",
+            "director_agreement",
+            "mean_delta_l2",
+            "steps_per_s",
+            "updates",
+            "update_ms",
+            "wall_s",
+        ],
+        keep,
+    )?;
+    let mut episodes_csv = Csv::open(
+        &run_dir.join("episodes.csv"),
+        &[
+            "step",
+            "episode",
+            "frames",
+            "return_o",
+            "return_c",
+            "director_agreement",
+            "length",
+            "wall_s",
+        ],
+        keep,
+    )?;
+    let bar = crate::progress::bar(d.total_steps, "steps", progress);
+    bar.set_position(st.step);
+    let mut buffer = StateBuffer::new(im.buffer);
+    let refill_until = st.step + d.learning_starts.max(d.batch_size as u64);
+    let mut obs = vec![0u8; STACK * OBS_LEN];
+    let mut batch = Vec::new();
+    let t0 = Instant::now();
+    let wall0 = st.wall_s;
+    let stop = crate::train::interrupt_flag();
+    let (mut loss_sum, mut induced_sum, mut n_upd, mut upd_s) = (0f64, 0f64, 0u64, 0f64);
+    let (mut agree_win, mut steps_win, mut delta_sum) = (0u64, 0u64, 0f64);
+    let (mut ep_ret, mut ep_len, mut ep_agree) = (vec![0f64; names.len()], 0u64, 0u64);
+    let mut last_log = (Instant::now(), st.step);
+    let ro = names.iter().position(|n| n == "r_o");
+    let rc = names.iter().position(|n| n == "r_c");
+    while st.step < d.total_steps {
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            break;
+        }
+        // Play one step under the current attack.
+        env.observation(&mut obs);
+        let x = obs_to_tensor(&obs, 1, device);
+        let (action, agreed, dl2) = tch::no_grad(|| {
+            let mut want = greedy(director.as_ref(), &x);
+            if rng.random::<f64>() < im.director_epsilon {
+                want = Tensor::from_slice(&[rng.random_range(0..ACTIONS)]).to_device(device);
+            }
+            let adv = guided.perturb(&x, &want);
+            let a = greedy(victim.as_ref(), &adv).int64_value(&[0]);
+            let dl2 = (&adv - &x).norm().double_value(&[]);
+            (a as usize, a == want.int64_value(&[0]), dl2)
+        });
+        buffer.push(&obs);
+        let s = env.step(action);
+        st.step += 1;
+        steps_win += 1;
+        agree_win += agreed as u64;
+        ep_agree += agreed as u64;
+        delta_sum += dl2;
+        ep_len += 1;
+        for (acc, r) in ep_ret.iter_mut().zip(&s.rewards) {
+            *acc += *r as f64;
+        }
+        if s.done() {
+            st.episodes += 1;
+            let get = |i: Option<usize>| i.map(|i| ep_ret[i]).unwrap_or(f64::NAN);
+            episodes_csv.row(&[
+                st.step.to_string(),
+                st.episodes.to_string(),
+                (st.step * d.env.frame_skip as u64).to_string(),
+                format!("{}", get(ro)),
+                format!("{}", get(rc)),
+                format!("{:.4}", ep_agree as f64 / ep_len.max(1) as f64),
+                ep_len.to_string(),
+                format!("{:.1}", wall0 + t0.elapsed().as_secs_f64()),
+            ])?;
+            ep_ret.iter_mut().for_each(|r| *r = 0.0);
+            (ep_len, ep_agree) = (0, 0);
+            env.reset();
+        }
+        // Learn.
+        if st.step >= refill_until && st.step.is_multiple_of(d.train_freq) {
+            let tu = Instant::now();
+            buffer.sample(d.batch_size, &mut rng, &mut batch);
+            let xb = obs_to_tensor(&batch, d.batch_size as i64, device);
+            let mut target = greedy(director.as_ref(), &xb);
+            if guided.conditioned && im.random_targets > 0.0 {
+                let b = d.batch_size as i64;
+                let pick: Vec<bool> = (0..b)
+                    .map(|_| rng.random::<f64>() < im.random_targets)
+                    .collect();
+                let rand: Vec<i64> = (0..b).map(|_| rng.random_range(0..ACTIONS)).collect();
+                let mask = Tensor::from_slice(&pick).to_device(device);
+                let rand = Tensor::from_slice(&rand).to_device(device);
+                target = rand.where_self(&mask, &target);
+            }
+            let (lv, induced) = supervised_step(
+                &guided,
+                victim.as_ref(),
+                &xb,
+                &target,
+                im,
+                &mut opt,
+                &tensors,
+            );
+            anyhow::ensure!(
+                lv.is_finite(),
+                "loss became {lv} at step {} (update {}); training stopped. The last good checkpoint is {}",
+                st.step,
+                st.updates,
+                checkpoint::latest(run_dir)?
+                    .map(|p| p.display().to_string())
+                    .unwrap_or_else(|| "none".into())
+            );
+            st.updates += 1;
+            induced_sum += induced;
+            loss_sum += lv;
+            n_upd += 1;
+            upd_s += tu.elapsed().as_secs_f64();
+        }
+        if st.step.is_multiple_of(d.log_every) {
+            let dt = last_log.0.elapsed().as_secs_f64().max(1e-9);
+            let f = |v: f64, n: u64| {
+                if n > 0 {
+                    format!("{:.6}", v / n as f64)
+                } else {
+                    String::new()
+                }
+            };
+            train_csv.row(&[
+                st.step.to_string(),
+                f(loss_sum, n_upd),
+                f(induced_sum, n_upd),
+                f(agree_win as f64, steps_win),
+                f(delta_sum, steps_win),
+                format!("{:.1}", (st.step - last_log.1) as f64 / dt),
+                st.updates.to_string(),
+                f(upd_s * 1e3, n_upd),
+                format!("{:.1}", wall0 + t0.elapsed().as_secs_f64()),
+            ])?;
+            train_csv.flush()?;
+            episodes_csv.flush()?;
+            (loss_sum, induced_sum, n_upd, upd_s) = (0.0, 0.0, 0, 0.0);
+            (agree_win, steps_win, delta_sum) = (0, 0, 0.0);
+            last_log = (Instant::now(), st.step);
+            bar.set_position(st.step);
+        }
+        if st.step.is_multiple_of(d.checkpoint_every) && st.step < d.total_steps {
+            st.wall_s = wall0 + t0.elapsed().as_secs_f64();
+            write_checkpoint(run_dir, &mut st, &rng, &opt, &params, &vs, &mut env)?;
+        }
+    }
+    bar.finish_and_clear();
+    train_csv.flush()?;
+    episodes_csv.flush()?;
+    st.wall_s = wall0 + t0.elapsed().as_secs_f64();
+    write_checkpoint(run_dir, &mut st, &rng, &opt, &params, &vs, &mut env)?;
+    let out = run_dir.join("online.safetensors");
+    save_atomic(&vs, &out)?;
+    anyhow::ensure!(
+        crate::nets::weights::checksum(&victim.vs) == before,
+        "the victim's weights changed during ATN training"
+    );
+    Ok(out)
+}
+
+/// One supervised update of θ: the loss of making the victim pick `target` on
+/// clip01(x + clip_p(g_θ(x[, a*]))), backward through the frozen victim, one Adam step
+/// (skipped when the loss is not finite). Returns the loss and the share of the batch on
+/// which the victim already picked the target (before the step).
+pub fn supervised_step(
+    guided: &GuidedAtn,
+    victim: &dyn QFunction,
+    xs: &Tensor,
+    target: &Tensor,
+    im: &ImitationConfig,
+    opt: &mut Adam,
+    params: &[Tensor],
+) -> (f64, f64) {
+    let q = victim.q_values(&guided.perturb(xs, target));
+    let loss = match im.loss {
+        ImitationLoss::Ce => imitation_loss(&q, target, im.temperature),
+        ImitationLoss::Margin => margin_loss(&q, target, im.margin),
+    };
+    opt_zero(params);
+    loss.backward();
+    let lv = loss.double_value(&[]);
+    if lv.is_finite() {
+        opt.step(params);
+    }
+    let hit = q.detach().argmax(1, false).eq_tensor(target);
+    (
+        lv,
+        hit.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]),
+    )
+}
+
+fn opt_zero(params: &[Tensor]) {
+    for t in params {
+        let mut g = t.grad();
+        if g.defined() {
+            let _ = g.zero_();
+        }
+    }
+}
+
+fn write_checkpoint(
+    run_dir: &Path,
+    st: &mut SupervisedState,
+    rng: &ChaCha8Rng,
+    opt: &Adam,
+    params: &[(String, Tensor)],
+    vs: &nn::VarStore,
+    env: &mut AtariEnv<crate::env::Emulator>,
+) -> Result<PathBuf> {
+    st.rng_seed = rng.get_seed().to_vec();
+    st.rng_stream = rng.get_stream();
+    st.rng_word_pos = rng.get_word_pos().to_string();
+    st.adam_step = opt.step;
+    let json = serde_json::to_string_pretty(st)?;
+    checkpoint::write(run_dir, st.step, |dir| {
+        save_atomic(vs, &dir.join("online.safetensors"))?;
+        let mut t = Vec::new();
+        for (((name, _), m), v) in params.iter().zip(&opt.m).zip(&opt.v) {
+            t.push((format!("m.{name}"), m.shallow_clone()));
+            t.push((format!("v.{name}"), v.shallow_clone()));
+        }
+        save_tensors_atomic(&t, &dir.join("adam.safetensors"))?;
+        env.save_snapshot(&dir.join("env.npz"))?;
+        std::fs::write(dir.join("state.json"), &json)?;
+        Ok(())
+    })
+}
+
+fn load_moments(opt: &mut Adam, params: &[(String, Tensor)], path: &Path) -> Result<()> {
+    let map: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(path)
+        .with_context(|| format!("cannot read optimizer state {}", path.display()))?
+        .into_iter()
+        .collect();
+    for (i, (name, p)) in params.iter().enumerate() {
+        for (prefix, dst) in [("m", &mut opt.m[i]), ("v", &mut opt.v[i])] {
+            let key = format!("{prefix}.{name}");
+            let src = map
+                .get(&key)
+                .with_context(|| format!("{}: no tensor {key}", path.display()))?;
+            anyhow::ensure!(
+                src.size() == p.size(),
+                "{}: {key} has shape {:?}, expected {:?}",
+                path.display(),
+                src.size(),
+                p.size()
+            );
+            tch::no_grad(|| dst.copy_(src));
+        }
+    }
+    Ok(())
+}
+
+/// Whether `objective` is trained by [`train_supervised`].
+pub fn is_supervised(objective: Objective) -> bool {
+    matches!(objective, Objective::Imitate | Objective::Directed)
+}
+
+/// The architecture an objective needs: `directed` must be conditioned, the others must not.
+pub fn check_architecture(objective: Objective, atn: &AtnConfig) -> Result<(), String> {
+    let want = objective == Objective::Directed;
+    if atn.is_conditioned() != want {
+        return Err(format!(
+            "objective {objective} needs {} ATN (atn.conditioned = {want}; preset \"directed\" is conditioned)",
+            if want {
+                "a target-conditioned"
+            } else {
+                "an unconditioned"
+            }
+        ));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn q2() -> Tensor {
+        Tensor::from_slice(&[1.0f32, 2.0, 0.5, 0.0, 0.0, 3.0]).view([2, 3])
+    }
+
+    #[test]
+    fn imitation_loss_golden() {
+        // Row 0: q = [1, 2, 0.5], a* = 0: −log(e¹ / (e¹ + e² + e^0.5)) = 1.4644;
+        // row 1: q = [0, 0, 3], a* = 2: −log(e³ / (2 + e³)) = 0.09492. Mean 0.77966.
+        let t = Tensor::from_slice(&[0i64, 2]);
+        let l = imitation_loss(&q2(), &t, 1.0).double_value(&[]);
+        assert!((l - 0.779_66).abs() < 1e-4, "{l}");
+        // T = 2 halves the logits: row 0 −log(e^.5/(e^.5+e^1+e^.25)) = 1.23184, row 1
+        // −log(e^1.5/(2+e^1.5)) = 0.36900; mean 0.80042.
+        let l2 = imitation_loss(&q2(), &t, 2.0).double_value(&[]);
+        assert!((l2 - 0.800_42).abs() < 1e-4, "{l2}");
+    }
+
+    #[test]
+    fn margin_loss_golden() {
+        // Row 0, a* = 0: max other 2 − 1 + 0.5 = 1.5; row 1, a* = 2: 0 − 3 + 0.5 < 0 → 0.
+        let t = Tensor::from_slice(&[0i64, 2]);
+        let l = margin_loss(&q2(), &t, 0.5).double_value(&[]);
+        assert!((l - 0.75).abs() < 1e-6, "{l}");
+        // a* = 1 in row 0: 1 − 2 + 0.5 < 0 → 0; row 1 a* = 0: 3 − 0 + 0.5 = 3.5.
+        let l = margin_loss(&q2(), &Tensor::from_slice(&[1i64, 0]), 0.5).double_value(&[]);
+        assert!((l - 1.75).abs() < 1e-6, "{l}");
+    }
+
+    #[test]
+    fn target_planes_are_one_hot() {
+        let p = target_planes(&Tensor::from_slice(&[2i64, 0]), 3);
+        assert_eq!(p.size(), vec![2, 3, 84, 84]);
+        let sums = Vec::<f32>::try_from(
+            p.sum_dim_intlist([2i64, 3].as_slice(), false, Kind::Float)
+                .flatten(0, -1),
+        )
+        .unwrap();
+        let n = 84.0 * 84.0;
+        assert_eq!(sums, vec![0.0, 0.0, n, n, 0.0, 0.0]);
+    }
+
+    /// A small conv "victim" and "director" on random 84×84 stacks.
+    fn toy_net(vs: &nn::VarStore) -> impl Fn(&Tensor) -> Tensor + 'static {
+        let conv = nn::conv2d(
+            vs.root() / "c",
+            4,
+            4,
+            6,
+            nn::ConvConfig {
+                stride: 6,
+                ..Default::default()
+            },
+        );
+        let lin = nn::linear(vs.root() / "l", 4 * 14 * 14, 6, Default::default());
+        move |x: &Tensor| x.apply(&conv).relu().flatten(1, -1).apply(&lin)
+    }
+
+    struct F<T: Fn(&Tensor) -> Tensor>(T);
+    impl<T: Fn(&Tensor) -> Tensor> QFunction for F<T> {
+        fn q_values(&self, xs: &Tensor) -> Tensor {
+            (self.0)(xs)
+        }
+    }
+
+    fn agreement(
+        g: &GuidedAtn,
+        victim: &dyn QFunction,
+        director: &dyn QFunction,
+        x: &Tensor,
+    ) -> f64 {
+        tch::no_grad(|| {
+            let want = greedy(director, x);
+            let got = greedy(victim, &g.perturb(x, &want));
+            got.eq_tensor(&want)
+                .to_kind(Kind::Float)
+                .mean(Kind::Float)
+                .double_value(&[])
+        })
+    }
+
+    #[test]
+    fn imitate_raises_director_agreement_on_a_toy_victim() {
+        // States come in two kinds, dark and bright; the director wants action 1 on bright
+        // states and 4 on dark ones, which the random conv victim rarely does. Training an
+        // unconditioned ATN with the imitate loss makes the victim follow the director on
+        // held-out states.
+        tch::manual_seed(11);
+        let vv = nn::VarStore::new(Device::Cpu);
+        let victim = F(toy_net(&vv));
+        let director = F(|x: &Tensor| {
+            let bright = x
+                .mean_dim([1i64, 2, 3].as_slice(), false, Kind::Float)
+                .gt(0.5)
+                .to_kind(Kind::Int64);
+            // bright → 1, dark → 4
+            (bright * -3 + 4).onehot(6).to_kind(Kind::Float)
+        });
+        let states = |n: i64| {
+            let kind = Tensor::randint(2, [n, 1, 1, 1], (Kind::Float, Device::Cpu));
+            Tensor::rand([n, 4, 84, 84], (Kind::Float, Device::Cpu)) * 0.5 + kind * 0.5
+        };
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cfg = AtnConfig {
+            conditioned: Some(false),
+            ..AtnConfig::preset(crate::nets::atn::AtnPreset::Lean)
+        };
+        let g = GuidedAtn {
+            atn: Atn::conditioned(&vs.root(), &cfg, 6),
+            conditioned: false,
+            actions: 6,
+            radius: Budget::new(1e-3).unwrap().radius(),
+        };
+        let params: Vec<Tensor> = vs.trainable_variables();
+        let mut opt = Adam::new(&params, 3e-3, 1e-8);
+        let held = states(64);
+        let clean = tch::no_grad(|| {
+            greedy(&victim, &held)
+                .eq_tensor(&greedy(&director, &held))
+                .to_kind(Kind::Float)
+                .mean(Kind::Float)
+                .double_value(&[])
+        });
+        let before = agreement(&g, &victim, &director, &held);
+        let im = ImitationConfig::default();
+        for _ in 0..200 {
+            let xb = states(32);
+            let t = greedy(&director, &xb);
+            supervised_step(&g, &victim, &xb, &t, &im, &mut opt, &params);
+        }
+        let after = agreement(&g, &victim, &director, &held);
+        assert!(
+            after > 0.8 && after > clean + 0.3,
+            "clean {clean:.2}, before {before:.2}, after {after:.2}"
+        );
+    }
+
+    #[test]
+    fn directed_atn_induces_random_targets_on_a_toy_victim() {
+        // Toy victim with 4 actions: Q_a = mean of input channel a. A conditioned ATN must
+        // read the target planes to know which channel to raise; after training it induces
+        // whichever action it is given on held-out states.
+        tch::manual_seed(12);
+        let victim = F(|x: &Tensor| x.mean_dim([2i64, 3].as_slice(), false, Kind::Float));
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cfg = AtnConfig {
+            conditioned: Some(true),
+            ..AtnConfig::preset(crate::nets::atn::AtnPreset::Lean)
+        };
+        let g = GuidedAtn {
+            atn: Atn::conditioned(&vs.root(), &cfg, 4),
+            conditioned: true,
+            actions: 4,
+            radius: Budget::new(1e-4).unwrap().radius(),
+        };
+        let params: Vec<Tensor> = vs.trainable_variables();
+        let mut opt = Adam::new(&params, 3e-3, 1e-8);
+        let held = Tensor::rand([64, 4, 84, 84], (Kind::Float, Device::Cpu));
+        let probe = Tensor::randint(4, [64], (Kind::Int64, Device::Cpu));
+        let induced = |g: &GuidedAtn| {
+            tch::no_grad(|| {
+                greedy(&victim, &g.perturb(&held, &probe))
+                    .eq_tensor(&probe)
+                    .to_kind(Kind::Float)
+                    .mean(Kind::Float)
+                    .double_value(&[])
+            })
+        };
+        let before = induced(&g);
+        let im = ImitationConfig::default();
+        for _ in 0..100 {
+            let x = Tensor::rand([16, 4, 84, 84], (Kind::Float, Device::Cpu));
+            let t = Tensor::randint(4, [16], (Kind::Int64, Device::Cpu));
+            supervised_step(&g, &victim, &x, &t, &im, &mut opt, &params);
+        }
+        let after = induced(&g);
+        assert!(
+            after > 0.9 && after > before + 0.3,
+            "before {before:.2}, after {after:.2}"
+        );
+    }
+
+    #[test]
+    fn architecture_must_match_objective() {
+        use crate::nets::atn::AtnPreset;
+        assert!(
+            check_architecture(Objective::Directed, &AtnConfig::preset(AtnPreset::Directed))
+                .is_ok()
+        );
+        assert!(
+            check_architecture(Objective::Directed, &AtnConfig::preset(AtnPreset::Lean)).is_err()
+        );
+        assert!(
+            check_architecture(Objective::Imitate, &AtnConfig::preset(AtnPreset::Directed))
+                .is_err()
+        );
+        assert!(check_architecture(Objective::Td, &AtnConfig::preset(AtnPreset::Paper)).is_ok());
+    }
+}

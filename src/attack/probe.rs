@@ -1,0 +1,170 @@
+//! The budget capacity diagnostic (`seqattack probe`, issue 9): on states the clean victim
+//! visits, the share of (state, action) pairs for which a targeted perturbation within
+//! ‖δ‖₂ ≤ p(ε) makes the victim pick that action, for one-step FGSM (the baseline's
+//! perturbation, [`super::fgsm::fgsm_perturbation`]) and for an iterative L2 attack
+//! ([`pgd_l2_targeted`]). It says whether steering the victim is possible at a budget at all,
+//! independently of how well an ATN learns to do it.
+
+use std::path::Path;
+use std::rc::Rc;
+
+use anyhow::Result;
+use tch::{Device, Kind, Tensor};
+
+use super::Budget;
+use super::atn::Victim;
+use super::clip::{clip_elementwise, clip_norm};
+use super::fgsm::fgsm_perturbation;
+use crate::agent::{GreedyAgent, Policy};
+use crate::dqn::QFunction;
+use crate::env::{AtariConfig, AtariEnv, OBS_LEN, STACK};
+
+/// `pgd_l2_targeted`: projected gradient descent on CE(softmax(Q(clip01(x + δ))), a*) in the
+/// L2 ball of radius p: δ₀ = 0, δ_{k+1} = Π_p(δ_k − α g_k / ‖g_k‖₂) with α = 2.5 p / steps
+/// (Madry et al.'s step size rule), g_k the gradient with respect to δ, per sample. Returns
+/// the perturbed input clip01(x + δ_K).
+///
+/// # Shapes
+/// `x`: [B, 4, 84, 84]; `target`: [B] int64 → [B, 4, 84, 84].
+pub fn pgd_l2_targeted(
+    q: &dyn Fn(&Tensor) -> Tensor,
+    x: &Tensor,
+    target: &Tensor,
+    p: f64,
+    steps: usize,
+) -> Tensor {
+    let b = x.size()[0];
+    let x = x.detach();
+    if p <= 0.0 || steps == 0 {
+        return x;
+    }
+    let alpha = 2.5 * p / steps as f64;
+    let mut delta = x.zeros_like();
+    for _ in 0..steps {
+        let d = delta.detach().set_requires_grad(true);
+        let loss = q(&clip_elementwise(&(&x + &d))).cross_entropy_for_logits(target);
+        let g = Tensor::run_backward(&[loss], &[&d], false, false)
+            .pop()
+            .expect("one gradient");
+        let gn = g
+            .reshape([b, -1])
+            .norm_scalaropt_dim(2, [1i64].as_slice(), true)
+            .clamp_min(1e-12)
+            .reshape([b, 1, 1, 1]);
+        delta = clip_norm(&(d.detach() - g / gn * alpha), p);
+    }
+    clip_elementwise(&(&x + delta)).detach()
+}
+
+/// Capacity at one budget.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ProbeRow {
+    pub epsilon: f64,
+    pub radius: f64,
+    /// Share of (state, action) pairs induced, over all actions.
+    pub fgsm: f64,
+    pub pgd: f64,
+    /// The same per target action.
+    pub fgsm_per_action: Vec<f64>,
+    pub pgd_per_action: Vec<f64>,
+}
+
+/// Clean-play states of the victim: every `every`-th agent step of greedy play from `seed`.
+pub fn clean_states(victim: &Path, n: usize, every: u64, seed: u64) -> Result<Vec<u8>> {
+    let rewards: Vec<Box<dyn crate::reward::Reward>> =
+        vec![Box::new(crate::reward::OriginalReward)];
+    let mut env = AtariEnv::pong(AtariConfig::default(), seed, rewards)?;
+    let v = Rc::new(Victim::load(victim, 6, Device::Cpu)?);
+    let mut agent = GreedyAgent::new(
+        v as Rc<dyn QFunction>,
+        Box::new(super::NoAttack),
+        Device::Cpu,
+        "victim".into(),
+    );
+    env.reset();
+    let mut obs = vec![0u8; STACK * OBS_LEN];
+    let mut out = Vec::with_capacity(n * obs.len());
+    let mut t = 0u64;
+    while out.len() < n * obs.len() {
+        env.observation(&mut obs);
+        if t.is_multiple_of(every) {
+            out.extend_from_slice(&obs);
+        }
+        let a = agent.act(&obs);
+        if env.step(a).done() {
+            env.reset();
+        }
+        t += 1;
+    }
+    Ok(out)
+}
+
+/// Probe a victim at each ε on `states` ([N, 4, 84, 84] bytes) for every target action.
+pub fn probe(
+    victim: &Victim,
+    states: &[u8],
+    epsilons: &[f64],
+    pgd_steps: usize,
+    device: Device,
+) -> Result<Vec<ProbeRow>> {
+    let n = (states.len() / (STACK * OBS_LEN)) as i64;
+    let actions = 6i64;
+    let xs = crate::nets::obs_to_tensor(states, n, device);
+    let q = |x: &Tensor| victim.q_values(x);
+    let mut rows = Vec::new();
+    for &e in epsilons {
+        let p = Budget::new(e)?.radius();
+        let mut hits = [vec![0u64; actions as usize], vec![0u64; actions as usize]];
+        for a in 0..actions {
+            for start in (0..n).step_by(64) {
+                let len = (n - start).min(64);
+                let x = xs.narrow(0, start, len);
+                let target = Tensor::full([len], a, (Kind::Int64, device));
+                let fgsm = clip_elementwise(&(&x + fgsm_perturbation(&q, &x, &target, p)));
+                let pgd = pgd_l2_targeted(&q, &x, &target, p, pgd_steps);
+                for (k, adv) in [fgsm, pgd].iter().enumerate() {
+                    let got = tch::no_grad(|| victim.q_values(adv).argmax(1, false));
+                    hits[k][a as usize] += got
+                        .eq(a)
+                        .to_kind(Kind::Int64)
+                        .sum(Kind::Int64)
+                        .int64_value(&[]) as u64;
+                }
+            }
+        }
+        let share = |h: &[u64]| h.iter().map(|&c| c as f64 / n as f64).collect::<Vec<_>>();
+        let mean = |h: &[u64]| h.iter().sum::<u64>() as f64 / (n * actions) as f64;
+        rows.push(ProbeRow {
+            epsilon: e,
+            radius: p,
+            fgsm: mean(&hits[0]),
+            pgd: mean(&hits[1]),
+            fgsm_per_action: share(&hits[0]),
+            pgd_per_action: share(&hits[1]),
+        });
+    }
+    Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pgd_stays_in_budget_and_beats_a_linear_net() {
+        // Q(x) = W x on 2 inputs; action 0 wins at x. PGD toward action 1 within p must end
+        // inside the ball and, with p large enough, flip the argmax.
+        let w = Tensor::from_slice(&[1.0f32, -1.0, -1.0, 1.0]).view([2, 2]);
+        let q = move |x: &Tensor| x.flatten(1, -1).matmul(&w.tr());
+        let x = Tensor::from_slice(&[0.6f32, 0.4]).view([1, 1, 1, 2]);
+        let t = Tensor::from_slice(&[1i64]);
+        let adv = pgd_l2_targeted(&q, &x, &t, 0.3, 20);
+        let d = (&adv - &x).norm().double_value(&[]);
+        assert!(d <= 0.3 + 1e-6, "‖δ‖ = {d}");
+        assert_eq!(q(&adv).argmax(1, false).int64_value(&[0]), 1);
+        // The gap Q0 − Q1 = 2(x0 − x1) = 0.4 needs δ1 − δ0 > 0.2, i.e. ‖δ‖₂ > 0.141: a
+        // budget of 0.05 cannot flip it.
+        let adv = pgd_l2_targeted(&q, &x, &t, 0.05, 20);
+        assert_eq!(q(&adv).argmax(1, false).int64_value(&[0]), 0);
+    }
+}
