@@ -612,7 +612,10 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 );
             }
             if let Some(s) = out.success_rate {
-                println!("FGSM success rate {:.1} %", 100.0 * s);
+                println!(
+                    "success rate {:.1} % (steps on which the victim took the action the attacker wanted)",
+                    100.0 * s
+                );
             }
             if let Some(g) = &a.gif {
                 println!("gif {}", g.display());

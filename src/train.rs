@@ -88,16 +88,7 @@ pub fn train_atn_pong(
         std::fs::create_dir_all(run_dir)
             .with_context(|| format!("cannot create {}", run_dir.display()))?;
         std::fs::write(run_dir.join("atn.toml"), toml::to_string(&cfg)?)?;
-        let out = crate::attack::directed::train_supervised(&cfg, run_dir, resume, progress)?;
-        let last = crate::dqn::checkpoint::latest(run_dir)?.unwrap_or_default();
-        let steps = cfg.dqn.total_steps;
-        return Ok(TrainOutcome {
-            steps,
-            episodes: 0,
-            interrupted: false,
-            final_weights: out,
-            last_checkpoint: last,
-        });
+        return crate::attack::directed::train_supervised(&cfg, run_dir, resume, progress);
     }
     let device = crate::device::parse_device(&cfg.dqn.device).map_err(anyhow::Error::msg)?;
     let (rewards, idx) = pong_rewards(&cfg.dqn.reward);

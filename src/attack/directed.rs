@@ -332,7 +332,7 @@ pub fn train_supervised(
     run_dir: &Path,
     resume: bool,
     progress: bool,
-) -> Result<PathBuf> {
+) -> Result<crate::dqn::TrainOutcome> {
     let d = &cfg.dqn;
     let im = &cfg.imitation;
     let device = crate::device::parse_device(&d.device).map_err(anyhow::Error::msg)?;
@@ -565,14 +565,20 @@ pub fn train_supervised(
     train_csv.flush()?;
     episodes_csv.flush()?;
     st.wall_s = wall0 + t0.elapsed().as_secs_f64();
-    write_checkpoint(run_dir, &mut st, &rng, &opt, &params, &vs, &mut env)?;
-    let out = run_dir.join("online.safetensors");
-    save_atomic(&vs, &out)?;
+    let last_checkpoint = write_checkpoint(run_dir, &mut st, &rng, &opt, &params, &vs, &mut env)?;
+    let final_weights = run_dir.join("online.safetensors");
+    save_atomic(&vs, &final_weights)?;
     anyhow::ensure!(
         crate::nets::weights::checksum(&victim.vs) == before,
         "the victim's weights changed during ATN training"
     );
-    Ok(out)
+    Ok(crate::dqn::TrainOutcome {
+        steps: st.step,
+        episodes: st.episodes,
+        interrupted: st.step < d.total_steps,
+        final_weights,
+        last_checkpoint,
+    })
 }
 
 /// One supervised update of θ: the loss of making the victim pick `target` on
