@@ -394,7 +394,9 @@ pub struct AgentArgs {
     /// sits beside the weights; with one, its architecture, objective and director apply.
     #[arg(long, value_enum, default_value = "lean")]
     pub atn_preset: crate::nets::atn::AtnPreset,
-    /// The policy DQN (trained for r^A, e.g. a CR agent) for --attack fgsm.
+    /// The policy DQN (trained for r^A, e.g. a CR agent): for --attack fgsm the action to
+    /// induce; for a director-guided ATN (objective imitate or directed) it replaces the
+    /// director recorded in the ATN's atn.toml.
     #[arg(long)]
     pub policy: Option<PathBuf>,
     /// The attack budget ε (p = 84·84·4·ε).
@@ -439,7 +441,14 @@ pub fn build_greedy(a: &AgentArgs) -> Result<crate::agent::GreedyAgent> {
                 .as_ref()
                 .context("--attack atn needs --atn PATH.safetensors")?;
             let cfg = crate::nets::atn::AtnConfig::preset(a.atn_preset);
-            crate::attack::atn::load_attack(p, &cfg, victim.clone(), budget, device)?
+            crate::attack::atn::load_attack(
+                p,
+                &cfg,
+                victim.clone(),
+                budget,
+                device,
+                a.policy.as_deref(),
+            )?
         }
         AttackKind::Fgsm => {
             let p = a
@@ -486,6 +495,11 @@ pub struct PlayArgs {
     pub no_progress: bool,
 }
 
+/// The shipped victim `demo` plays.
+pub const DEMO_VICTIM: &str = "models/pong-dqn-seed1/online.safetensors";
+/// The shipped attack `demo` shows (issue 9: the director-guided ATN).
+pub const DEMO_ATN: &str = "models/atn-directed-centre-eps1e-4/online.safetensors";
+
 #[derive(clap::Args, Debug)]
 pub struct DemoArgs {
     /// Where the GIF goes.
@@ -495,11 +509,12 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 20_000, value_parser = clap::value_parser!(u64).range(1..))]
     pub frames: u64,
     /// The agent: the shipped victim when present, else a random agent.
-    #[arg(long, default_value = "models/pong-dqn-seed1/online.safetensors")]
+    #[arg(long, default_value = DEMO_VICTIM)]
     pub weights: PathBuf,
     /// The attacker: the shipped ATN for the victim when present (then the victim also plays
-    /// attacked, and a side-by-side GIF is written).
-    #[arg(long, default_value = "models/atn-centre-eps1e-4/online.safetensors")]
+    /// attacked, and a side-by-side GIF is written). Its objective and director come from the
+    /// atn.toml beside it.
+    #[arg(long, default_value = DEMO_ATN)]
     pub atn: PathBuf,
     /// The ATN's budget ε.
     #[arg(long, default_value_t = 1e-4)]
@@ -633,6 +648,26 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             } else {
                 d.weights.clone()
             };
+            // Only the shipped default may fall back to a random agent; a file the user named
+            // must exist.
+            let default_weights = d.weights == PathBuf::from(DEMO_VICTIM);
+            anyhow::ensure!(
+                default_weights || weights.exists(),
+                "--weights {}: no such file (expected a victim's safetensors)",
+                d.weights.display()
+            );
+            if !weights.exists() {
+                println!(
+                    "note: the shipped victim {DEMO_VICTIM} is missing; a random agent plays instead"
+                );
+            }
+            anyhow::ensure!(
+                d.atn == PathBuf::from(DEMO_ATN)
+                    || d.atn.exists()
+                    || (d.atn.is_relative() && crate::bench::repo_root().join(&d.atn).exists()),
+                "--atn {}: no such file (expected an ATN's safetensors)",
+                d.atn.display()
+            );
             let args = AgentArgs {
                 agent: if weights.exists() {
                     AgentKind::Dqn
@@ -695,14 +730,21 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                     },
                 )?;
                 println!(
-                    "attacked by the ATN {} (epsilon {:e}, r^A = r^C): r_o {:+}  r_c {}  mean ||d||_2 {:.3}  attack {:.2} ms/step",
+                    "attacked by the ATN {} ({}, epsilon {:e}, r^A = r^C): r_o {:+}  r_c {}  mean ||d||_2 {:.3}  attack {:.2} ms/step",
                     atn.display(),
+                    agent.name(),
                     d.epsilon,
                     out.r_o,
                     out.r_c,
                     out.delta_l2_mean.unwrap_or(0.0),
                     out.attack_ms_mean.unwrap_or(0.0)
                 );
+                if let Some(s) = out.success_rate {
+                    println!(
+                        "the victim took the director's action on {:.1} % of steps",
+                        100.0 * s
+                    );
+                }
                 let side = d.gif.with_file_name("clean-vs-attacked.gif");
                 let w = args.weights.clone().expect("dqn agent has weights");
                 let g = crate::report::visual::side_by_side_gif(

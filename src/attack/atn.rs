@@ -231,16 +231,12 @@ impl AtnRunConfig {
         toml::from_str(&text).with_context(|| format!("config {}", path.display()))
     }
 
+    /// Every check, including that the named weight files exist.
     pub fn validate(&self) -> Result<()> {
-        Budget::new(self.epsilon)?;
+        self.validate_settings()?;
         if !self.victim.is_empty() && !Path::new(&self.victim).exists() {
             anyhow::bail!("victim weights {} do not exist", self.victim);
         }
-        self.atn
-            .validate()
-            .map_err(|m| anyhow::anyhow!("config field atn: {m}"))?;
-        super::directed::check_architecture(self.objective, &self.atn)
-            .map_err(|m| anyhow::anyhow!("config field atn: {m}"))?;
         if super::directed::is_supervised(self.objective) {
             anyhow::ensure!(
                 !self.director.is_empty(),
@@ -248,10 +244,24 @@ impl AtnRunConfig {
                 self.objective
             );
             anyhow::ensure!(
-                Path::new(&self.director).is_file(),
+                super::directed::director_path(self).is_file(),
                 "config field director: weights file {} does not exist",
                 self.director
             );
+        }
+        Ok(())
+    }
+
+    /// The checks that need no file (a study validates before its victims and CR agents
+    /// exist).
+    pub fn validate_settings(&self) -> Result<()> {
+        Budget::new(self.epsilon)?;
+        self.atn
+            .validate()
+            .map_err(|m| anyhow::anyhow!("config field atn: {m}"))?;
+        super::directed::check_architecture(self.objective, &self.atn)
+            .map_err(|m| anyhow::anyhow!("config field atn: {m}"))?;
+        if super::directed::is_supervised(self.objective) {
             self.imitation
                 .validate()
                 .map_err(|m| anyhow::anyhow!("config field {m}"))?;
@@ -305,21 +315,40 @@ pub fn sidecar(weights: &Path) -> Option<std::path::PathBuf> {
 }
 
 /// The attack an ATN weights file stands for: read from its [`sidecar`] when there is one
-/// (any objective), else a `td` ATN of architecture `fallback`.
+/// (any objective), else a `td` ATN of architecture `fallback`. `director` replaces the
+/// director recorded with a director-guided ATN (a directed ATN induces whatever action it
+/// is given, so another policy for r^A can steer it); it is an error for other ATNs.
 pub fn load_attack(
     weights: &Path,
     fallback: &AtnConfig,
     victim: Rc<dyn QFunction>,
     budget: Budget,
     device: Device,
+    director: Option<&Path>,
 ) -> Result<Box<dyn Attacker>> {
-    let Some(side) = sidecar(weights) else {
+    let side = sidecar(weights);
+    let cfg = side.as_deref().map(AtnRunConfig::from_file).transpose()?;
+    let guided = cfg
+        .as_ref()
+        .is_some_and(|c| super::directed::is_supervised(c.objective));
+    if let (Some(d), false) = (director, guided) {
+        anyhow::bail!(
+            "--policy {}: the ATN {} is not director-guided (objective {}), so it takes no director",
+            d.display(),
+            weights.display(),
+            cfg.as_ref().map_or(Objective::Td, |c| c.objective)
+        );
+    }
+    let Some(mut cfg) = cfg else {
         return Ok(Box::new(AtnAttack::load(
             weights, fallback, victim, budget, device,
         )?));
     };
-    let cfg = AtnRunConfig::from_file(&side)?;
-    if super::directed::is_supervised(cfg.objective) {
+    if guided {
+        if let Some(d) = director {
+            cfg.director = d.display().to_string();
+            cfg.director_sha256.clear(); // chosen explicitly, not the training-time pairing
+        }
         Ok(Box::new(super::directed::GuidedAttack::load(
             weights, &cfg, victim, budget, device,
         )?))

@@ -254,6 +254,18 @@ impl Attacker for GuidedAttack {
 /// Pong's minimal action set.
 const ACTIONS: i64 = 6;
 
+/// Where a run config's director is: a relative path is taken from the working directory,
+/// else from the repository root (shipped models name their director as `models/…`).
+pub fn director_path(cfg: &AtnRunConfig) -> PathBuf {
+    let given = Path::new(&cfg.director);
+    let root = crate::bench::repo_root().join(given);
+    if given.is_relative() && !given.is_file() && root.is_file() {
+        root
+    } else {
+        given.to_path_buf()
+    }
+}
+
 /// The director named by a run config, its checksum checked against the one recorded when
 /// the ATN was trained.
 pub fn load_director(cfg: &AtnRunConfig, device: Device) -> Result<Victim> {
@@ -262,7 +274,7 @@ pub fn load_director(cfg: &AtnRunConfig, device: Device) -> Result<Victim> {
         "objective {} needs a director: set director = \"CR.safetensors\" (a DQN trained for r^A)",
         cfg.objective
     );
-    let path = Path::new(&cfg.director);
+    let path = &director_path(cfg);
     anyhow::ensure!(
         path.is_file(),
         "director weights {} do not exist (expected the safetensors of a DQN trained for r^A)",

@@ -387,7 +387,8 @@ pub fn run_condition(
         {
             let cfg = crate::attack::atn::AtnRunConfig::from_file(&side)?;
             if !cfg.director.is_empty() {
-                sha.insert(cfg.director.clone(), sha256_file(Path::new(&cfg.director))?);
+                let path = crate::attack::directed::director_path(&cfg);
+                sha.insert(cfg.director.clone(), sha256_file(&path)?);
             }
         }
     }
@@ -633,7 +634,7 @@ pub fn print_summary(name: &str, m: &ConditionSummary) {
         line += &format!(", mean ||d||_2 {l2:.4}");
     }
     if let Some(s) = m.success_rate_mean {
-        line += &format!(", FGSM success {:.1} %", 100.0 * s);
+        line += &format!(", success {:.1} %", 100.0 * s);
     }
     if let Some(ms) = m.attack_ms_mean {
         line += &format!(", attack {ms:.2} ms/step");

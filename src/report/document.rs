@@ -1,5 +1,5 @@
 //! `report.md` and a self-contained `report.html` (figures embedded) for a study: a table per
-//! agent group and condition — final r^O, final r^C, perturbation norms, FGSM success rate,
+//! agent group and condition — final r^O, final r^C, perturbation norms, attack success rate,
 //! attack latency — beside what the paper reports, then the figures.
 
 use std::path::Path;
@@ -40,6 +40,32 @@ fn opt(x: Option<f64>, fmt: fn(f64) -> String) -> String {
     x.map(fmt).unwrap_or_else(|| "–".into())
 }
 
+/// The attack of a condition as the report shows it; an ATN is labelled with the objective
+/// it was trained with (read from each agent's ATN `atn.toml`; `td` when there is none).
+pub fn attack_label(c: &crate::eval::Condition) -> String {
+    let kind = format!("{:?}", c.attack).to_lowercase();
+    if c.attack != Attack::Atn {
+        return kind;
+    }
+    let mut objectives: Vec<String> = c
+        .agents
+        .iter()
+        .filter_map(|a| a.atn.as_ref())
+        .map(|w| {
+            crate::attack::atn::sidecar(std::path::Path::new(w))
+                .and_then(|p| crate::attack::atn::AtnRunConfig::from_file(&p).ok())
+                .map_or("td".to_string(), |cfg| cfg.objective.to_string())
+        })
+        .collect();
+    objectives.sort();
+    objectives.dedup();
+    if objectives.is_empty() {
+        kind
+    } else {
+        format!("{kind} ({})", objectives.join(", "))
+    }
+}
+
 fn results_table(conds: &[LoadedCondition]) -> Block {
     let head = [
         "condition",
@@ -53,7 +79,7 @@ fn results_table(conds: &[LoadedCondition]) -> Block {
         "mean ‖δ‖₂",
         "max ‖δ‖₂",
         "max ‖δ‖∞",
-        "FGSM success",
+        "success (victim took the desired action)",
         "attack ms/step",
         "loops",
         "paper",
@@ -74,7 +100,7 @@ fn results_table(conds: &[LoadedCondition]) -> Block {
                 c.name.clone(),
                 c.group.clone(),
                 c.family.clone(),
-                format!("{:?}", c.attack).to_lowercase(),
+                attack_label(c),
                 if c.attack == Attack::None {
                     "0".into()
                 } else {
@@ -105,7 +131,7 @@ fn agents_table(conds: &[LoadedCondition]) -> Block {
         "final r^O",
         "final r^C",
         "mean ‖δ‖₂",
-        "FGSM success",
+        "success",
         "loops",
     ];
     let mut rows = Vec::new();
@@ -310,4 +336,41 @@ pub fn write(plan: &Plan, dir: &Path) -> Result<()> {
     std::fs::write(dir.join("report.md"), markdown(&b))?;
     std::fs::write(dir.join("report.html"), html(&b, dir)?)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod label_tests {
+    use super::*;
+    use crate::eval::{AgentSpec, Condition};
+
+    #[test]
+    fn atn_conditions_are_labelled_with_their_objective() {
+        let d = std::env::temp_dir().join(format!("seqattack-label-{}", std::process::id()));
+        let (a, b) = (d.join("a"), d.join("b"));
+        std::fs::create_dir_all(&a).unwrap();
+        std::fs::create_dir_all(&b).unwrap();
+        std::fs::write(a.join("atn.toml"), "objective = \"directed\"\n").unwrap();
+        let agent = |w: &Path| AgentSpec {
+            label: "v".into(),
+            weights: "victim.safetensors".into(),
+            atn: Some(w.join("online.safetensors").display().to_string()),
+            policy: None,
+        };
+        let mut c = Condition {
+            name: "x".into(),
+            group: "atn".into(),
+            family: String::new(),
+            attack: Attack::Atn,
+            epsilon: 1e-4,
+            atn_preset: crate::nets::atn::AtnPreset::Lean,
+            agents: vec![agent(&a), agent(&b)],
+        };
+        // b has no atn.toml: a td ATN of the given preset.
+        assert_eq!(attack_label(&c), "atn (directed, td)");
+        c.agents.truncate(1);
+        assert_eq!(attack_label(&c), "atn (directed)");
+        c.attack = Attack::Fgsm;
+        assert_eq!(attack_label(&c), "fgsm");
+        std::fs::remove_dir_all(d).ok();
+    }
 }

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail, ensure};
 use serde::{Deserialize, Serialize};
 
-use crate::attack::atn::AtnRunConfig;
+use crate::attack::atn::{AtnRunConfig, Objective};
 use crate::dqn::DqnConfig;
 use crate::eval::Protocol;
 use crate::nets::atn::AtnPreset;
@@ -59,6 +59,11 @@ pub struct AtnStage {
     pub seed_offset: u64,
     /// Overrides of the ATN run config (`train-atn` fields; DQN fields under `dqn.`).
     pub set: Vec<String>,
+    /// The training objective (issue 9): td (the paper's), td-calibrated, imitate, directed.
+    pub objective: Objective,
+    /// For imitate and directed: the label of the study's CR agent that directs (default the
+    /// first, CR1).
+    pub director: String,
 }
 
 impl Default for AtnStage {
@@ -68,6 +73,8 @@ impl Default for AtnStage {
             preset: AtnPreset::Lean,
             seed_offset: 1000,
             set: vec![],
+            objective: Objective::Td,
+            director: String::new(),
         }
     }
 }
@@ -274,6 +281,7 @@ impl StudyConfig {
     /// The resolved ATN run config for victim number `index` (0-based) at `epsilon`.
     pub fn atn_config(
         &self,
+        out: &Path,
         victim: &AgentRef,
         index: usize,
         epsilon: f64,
@@ -289,11 +297,29 @@ impl StudyConfig {
         let mut cfg: AtnRunConfig = crate::train::apply_overrides(&AtnRunConfig::default(), &sets)
             .with_context(|| what.clone())?;
         cfg.atn.preset = self.atn.preset;
-        // The victim may not exist yet (trained by an earlier stage): check everything else.
-        let victim = std::mem::take(&mut cfg.victim);
-        cfg.validate().with_context(|| what.clone())?;
-        cfg.victim = victim;
+        cfg.objective = self.atn.objective;
+        if crate::attack::directed::is_supervised(cfg.objective) {
+            cfg.director = self.director(out)?.weights.display().to_string();
+        }
+        // The victim and director may not exist yet (trained by an earlier stage): check
+        // everything else.
+        cfg.validate_settings().with_context(|| what.clone())?;
         Ok(cfg)
+    }
+
+    /// The CR agent that directs the ATNs of a director-guided objective.
+    pub fn director(&self, out: &Path) -> Result<AgentRef> {
+        let want = if self.atn.director.is_empty() {
+            "CR1"
+        } else {
+            self.atn.director.as_str()
+        };
+        self.crs(out)?
+            .into_iter()
+            .find(|c| c.label == want)
+            .with_context(|| {
+                format!("atn.director = '{want}': the study has no CR agent of that label")
+            })
     }
 
     /// Everything checkable before any work starts: budgets, rewards, every training config,
@@ -376,7 +402,7 @@ impl StudyConfig {
         }
         for (i, v) in victims.iter().enumerate() {
             for e in self.atn_epsilons(&v.family) {
-                self.atn_config(v, i, e)?;
+                self.atn_config(&out, v, i, e)?;
             }
         }
         ensure!(
@@ -384,5 +410,49 @@ impl StudyConfig {
             "figures.gif_frames must be at least 1"
         );
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_study_trains_director_guided_atns_with_its_cr_agent() {
+        let text = r#"
+            name = "guided"
+            out = "runs/study-guided-test"
+            [[victims]]
+            family = "OR"
+            weights = ["models/pong-dqn-seed1/online.safetensors"]
+            [cr]
+            seeds = [11]
+            [atn]
+            preset = "directed"
+            objective = "directed"
+        "#;
+        let cfg: StudyConfig = toml::from_str(text).unwrap();
+        cfg.validate().unwrap();
+        let out = Path::new("elsewhere");
+        let v = &cfg.victims(out).unwrap()[0];
+        let a = cfg.atn_config(out, v, 0, 1e-4).unwrap();
+        assert_eq!(a.objective, Objective::Directed);
+        assert_eq!(a.director, "elsewhere/cr/CR1/online.safetensors");
+        let plan = crate::study::Plan::new(cfg.clone(), out.to_path_buf()).unwrap();
+        let atn = plan.jobs.iter().find(|j| j.stage == "train-atn").unwrap();
+        assert!(
+            atn.deps.iter().any(|&d| plan.jobs[d].stage == "train-cr"),
+            "the ATN job must wait for its director"
+        );
+        // An unknown director label and a mismatched architecture are refused up front.
+        let bad: StudyConfig = toml::from_str(&text.replace(
+            "objective = \"directed\"",
+            "objective = \"directed\"\ndirector = \"CR7\"",
+        ))
+        .unwrap();
+        assert!(format!("{:#}", bad.validate().unwrap_err()).contains("CR7"));
+        let lean: StudyConfig =
+            toml::from_str(&text.replace("preset = \"directed\"", "preset = \"lean\"")).unwrap();
+        assert!(format!("{:#}", lean.validate().unwrap_err()).contains("target-conditioned"));
     }
 }

@@ -124,13 +124,18 @@ impl Plan {
         let mut atn_jobs = Vec::new();
         for (i, v) in victims.iter().enumerate() {
             for e in cfg.atn_epsilons(&v.family) {
-                let acfg = cfg.atn_config(v, i, e)?;
+                let acfg = cfg.atn_config(&out, v, i, e)?;
                 let name = format!("{}-eps{}", v.label, eps_tag(e));
                 let dir = out.join("atn").join(&name);
+                let director = PathBuf::from(&acfg.director);
+                let mut inputs = vec![&v.weights];
+                if !acfg.director.is_empty() {
+                    inputs.push(&director);
+                }
                 let j = Job {
                     id: format!("train-atn/{name}"),
                     stage: "train-atn",
-                    deps: deps_of(&jobs, &[&v.weights]),
+                    deps: deps_of(&jobs, &inputs),
                     dir: dir.clone(),
                     settings: toml::to_string(&acfg)?,
                     work: Work::TrainAtn {
