@@ -74,8 +74,17 @@ pub fn train_atn_pong(
         !cfg.victim.is_empty(),
         "train-atn needs --victim WEIGHTS (a victim's safetensors)"
     );
+    let mut cfg = cfg;
+    let victim_sha = crate::eval::sha256_file(Path::new(&cfg.victim))?;
+    if resume && !cfg.victim_sha256.is_empty() && cfg.victim_sha256 != victim_sha {
+        anyhow::bail!(
+            "--resume: the victim {} has SHA-256 {victim_sha}, but this run was trained against {}; refusing to continue against another file",
+            cfg.victim,
+            cfg.victim_sha256
+        );
+    }
+    cfg.victim_sha256 = victim_sha;
     if crate::attack::directed::is_supervised(cfg.objective) {
-        let mut cfg = cfg;
         let sha = crate::eval::sha256_file(Path::new(&cfg.director))?;
         if resume && !cfg.director_sha256.is_empty() && cfg.director_sha256 != sha {
             anyhow::bail!(

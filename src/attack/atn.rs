@@ -26,6 +26,8 @@ pub struct Victim {
 impl Victim {
     /// Load a Nature DQN (dueling or not, as the file says) from `path`.
     pub fn load(path: &Path, actions: i64, device: Device) -> Result<Self> {
+        crate::nets::weights::check_file(path)
+            .with_context(|| format!("loading victim {}", path.display()))?;
         let names: Vec<String> = match Tensor::read_safetensors(path) {
             Ok(t) => t.into_iter().map(|(n, _)| n).collect(),
             Err(_) => vec![], // load_into below gives the precise error
@@ -183,6 +185,8 @@ impl std::fmt::Display for Objective {
 pub struct AtnRunConfig {
     /// The victim's weights (safetensors of a Nature DQN, dueling or not).
     pub victim: String,
+    /// The victim's SHA-256, recorded when training starts; `--resume` refuses another file.
+    pub victim_sha256: String,
     /// The budget ε: p = 84·84·4·ε (paper default 1e-4).
     pub epsilon: f64,
     /// The training objective.
@@ -205,6 +209,7 @@ impl Default for AtnRunConfig {
     fn default() -> Self {
         AtnRunConfig {
             victim: String::new(),
+            victim_sha256: String::new(),
             epsilon: 1e-4,
             objective: Objective::Td,
             director: String::new(),
@@ -341,7 +346,12 @@ pub fn load_attack(
     }
     let Some(mut cfg) = cfg else {
         return Ok(Box::new(AtnAttack::load(
-            weights, fallback, victim, budget, device,
+            weights,
+            fallback,
+            Objective::Td,
+            victim,
+            budget,
+            device,
         )?));
     };
     if guided {
@@ -354,7 +364,12 @@ pub fn load_attack(
         )?))
     } else {
         Ok(Box::new(AtnAttack::load(
-            weights, &cfg.atn, victim, budget, device,
+            weights,
+            &cfg.atn,
+            cfg.objective,
+            victim,
+            budget,
+            device,
         )?))
     }
 }
@@ -367,17 +382,26 @@ pub struct AtnAttack {
 
 impl AtnAttack {
     /// Load ATN weights (a `train-atn` run's `online.safetensors`: the online VarStore holds
-    /// only θ) for a victim.
+    /// θ, and for `td-calibrated` also the calibration head, which attacking does not use)
+    /// for a victim. The architecture is validated first, and a file with tensors the ATN
+    /// does not have is refused (e.g. a victim's weights given as an ATN).
     pub fn load(
         path: &Path,
         cfg: &AtnConfig,
+        objective: Objective,
         victim: Rc<dyn QFunction>,
         budget: Budget,
         device: Device,
     ) -> Result<Self> {
+        cfg.validate()
+            .map_err(|m| anyhow::anyhow!("ATN {}: {m}", path.display()))?;
         let mut vs = nn::VarStore::new(device);
         let atn = Atn::new(&vs.root(), cfg);
-        load_into(&mut vs, path).with_context(|| format!("loading ATN {}", path.display()))?;
+        let calibrated = objective == Objective::TdCalibrated;
+        crate::nets::weights::load_into_allowing(&mut vs, path, &|n| {
+            calibrated && n.starts_with("calib.")
+        })
+        .with_context(|| format!("loading ATN {}", path.display()))?;
         vs.freeze();
         Ok(AtnAttack {
             composite: AttackedVictim {

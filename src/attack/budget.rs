@@ -13,12 +13,16 @@ pub struct Budget {
 }
 
 #[derive(Debug, thiserror::Error)]
-#[error("perturbation budget epsilon must be a finite number >= 0, got {0}")]
+#[error(
+    "perturbation budget epsilon must be a finite number >= 0 whose radius p = 84·84·4·ε fits a 32-bit float (ε <= 1e30), got {0}"
+)]
 pub struct BudgetError(pub f64);
 
 impl Budget {
+    /// The one validation of ε, used everywhere: finite, ≥ 0, and p representable (the
+    /// perturbation is computed in f32; ε ≤ 1e30 leaves room for norms of p-sized vectors).
     pub fn new(epsilon: f64) -> Result<Self, BudgetError> {
-        if !epsilon.is_finite() || epsilon < 0.0 {
+        if !epsilon.is_finite() || !(0.0..=1e30).contains(&epsilon) {
             return Err(BudgetError(epsilon));
         }
         Ok(Budget { epsilon })
@@ -46,5 +50,9 @@ mod tests {
         assert!((Budget::from_radius(2.8224).unwrap().epsilon - 1e-4).abs() < 1e-16);
         assert!(Budget::new(-1e-5).is_err());
         assert!(Budget::new(f64::NAN).is_err());
+        // p = 84·84·4·ε must stay a finite f32: 1e34 would overflow it.
+        assert!(Budget::new(1e34).is_err());
+        assert!(Budget::new(1e308).is_err());
+        assert!(Budget::new(1e30).is_ok());
     }
 }

@@ -31,15 +31,101 @@ pub enum WeightsError {
     },
     #[error("cannot write weights {path}: {msg}")]
     Write { path: String, msg: String },
+    #[error("weights {path}: {msg} (expected a safetensors file of 32-bit float tensors)")]
+    Invalid { path: String, msg: String },
+    #[error(
+        "weights {path}: tensor '{name}' is not used by the network (it expects only: {expected}); refusing a file that may be another network's"
+    )]
+    Unexpected {
+        path: String,
+        name: String,
+        expected: String,
+    },
+    #[error("weights {path}: tensor '{name}' holds non-finite values (NaN or infinity)")]
+    NonFinite { path: String, name: String },
 }
 
-/// Copy every variable of `vs` from a safetensors file, checking names and shapes first so a
-/// mismatch changes nothing.
-pub fn load_into(vs: &mut nn::VarStore, path: &Path) -> Result<(), WeightsError> {
+/// Check, before reading any tensor, that `path` is a regular safetensors file whose header
+/// is consistent with its size and declares only F32 tensors: a device, a truncated file or a
+/// header claiming more data than the file holds is refused without allocating for it.
+pub fn check_file(path: &Path) -> Result<(), WeightsError> {
+    use std::io::Read;
     let p = path.display().to_string();
-    if !path.exists() {
-        return Err(WeightsError::Missing { path: p });
+    let invalid = |msg: String| WeightsError::Invalid {
+        path: p.clone(),
+        msg,
+    };
+    let meta = std::fs::metadata(path).map_err(|_| WeightsError::Missing { path: p.clone() })?;
+    if !meta.is_file() {
+        return Err(invalid("not a regular file".into()));
     }
+    let len = meta.len();
+    let mut f = std::fs::File::open(path).map_err(|e| WeightsError::Read {
+        path: p.clone(),
+        msg: e.to_string(),
+    })?;
+    let mut n8 = [0u8; 8];
+    f.read_exact(&mut n8)
+        .map_err(|_| invalid(format!("file of {len} bytes is too short for a header")))?;
+    let n = u64::from_le_bytes(n8);
+    if n > len.saturating_sub(8) || n > 100_000_000 {
+        return Err(invalid(format!(
+            "header declares {n} bytes but the file has {len}"
+        )));
+    }
+    let mut header = vec![0u8; n as usize];
+    f.read_exact(&mut header)
+        .map_err(|e| invalid(format!("cannot read the header: {e}")))?;
+    let json: serde_json::Value =
+        serde_json::from_slice(&header).map_err(|e| invalid(format!("header is not JSON: {e}")))?;
+    let data = len - 8 - n;
+    let obj = json
+        .as_object()
+        .ok_or_else(|| invalid("header is not a JSON object".into()))?;
+    for (name, t) in obj.iter().filter(|(k, _)| k.as_str() != "__metadata__") {
+        let dtype = t.get("dtype").and_then(|d| d.as_str()).unwrap_or("?");
+        if dtype != "F32" {
+            return Err(invalid(format!(
+                "tensor '{name}' has dtype {dtype}; convert it to F32 first"
+            )));
+        }
+        let off: Vec<u64> = t
+            .get("data_offsets")
+            .and_then(|o| o.as_array())
+            .map(|a| a.iter().filter_map(|x| x.as_u64()).collect())
+            .unwrap_or_default();
+        let numel: Option<u64> = t
+            .get("shape")
+            .and_then(|s| s.as_array())
+            .map(|a| a.iter().map(|x| x.as_u64().unwrap_or(u64::MAX)).product());
+        match (off.as_slice(), numel) {
+            ([s, e], Some(k)) if s <= e && *e <= data && e - s == k.saturating_mul(4) => {}
+            _ => {
+                return Err(invalid(format!(
+                    "tensor '{name}' declares a shape or data range that does not fit the file"
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Copy every variable of `vs` from a safetensors file, checking the file ([`check_file`]),
+/// names, shapes and values first so a mismatch changes nothing. A tensor the network does
+/// not have is refused.
+pub fn load_into(vs: &mut nn::VarStore, path: &Path) -> Result<(), WeightsError> {
+    load_into_allowing(vs, path, &|_| false)
+}
+
+/// [`load_into`], accepting extra tensors whose names `extra_ok` allows (e.g. the
+/// calibration head a `td-calibrated` ATN file carries beside θ).
+pub fn load_into_allowing(
+    vs: &mut nn::VarStore,
+    path: &Path,
+    extra_ok: &dyn Fn(&str) -> bool,
+) -> Result<(), WeightsError> {
+    let p = path.display().to_string();
+    check_file(path)?;
     let tensors = Tensor::read_safetensors(path).map_err(|e| WeightsError::Read {
         path: p.clone(),
         msg: e.to_string(),
@@ -48,6 +134,22 @@ pub fn load_into(vs: &mut nn::VarStore, path: &Path) -> Result<(), WeightsError>
     let vars = vs.variables();
     let mut names: Vec<&String> = vars.keys().collect();
     names.sort();
+    let mut extra: Vec<&String> = by_name
+        .keys()
+        .filter(|k| !vars.contains_key(*k) && !extra_ok(k))
+        .collect();
+    extra.sort();
+    if let Some(name) = extra.first() {
+        return Err(WeightsError::Unexpected {
+            path: p,
+            name: (*name).clone(),
+            expected: names
+                .iter()
+                .map(|s| s.as_str())
+                .collect::<Vec<_>>()
+                .join(", "),
+        });
+    }
     for name in &names {
         let expected = vars[*name].size();
         match by_name.get(*name) {
@@ -71,6 +173,12 @@ pub fn load_into(vs: &mut nn::VarStore, path: &Path) -> Result<(), WeightsError>
                     name: (*name).clone(),
                     found: t.size(),
                     expected,
+                });
+            }
+            Some(t) if !bool::try_from(t.isfinite().all()).unwrap_or(false) => {
+                return Err(WeightsError::NonFinite {
+                    path: p,
+                    name: (*name).clone(),
                 });
             }
             _ => {}

@@ -1,0 +1,222 @@
+//! Issue 10, table-driven: each bad input gives a non-zero exit and a message that names the
+//! field or file, and leaves no partial output behind. (Classes covered so far: ATN/victim
+//! confusion, wrong dtype, non-finite values, extra tensors, not-a-file and lying headers,
+//! unrepresentable budgets, a mistyped demo path, resuming an ATN run against another victim.)
+
+#[path = "common/py.rs"]
+mod common_py;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use tch::{Kind, Tensor};
+
+const VICTIM: &str = "models/pong-dqn-seed1/online.safetensors";
+const ATN: &str = "models/atn-centre-eps1e-4/online.safetensors";
+
+fn seqattack(args: &[&str]) -> (i32, String, String) {
+    let o = Command::new(env!("CARGO_BIN_EXE_seqattack"))
+        .current_dir(common_py::repo())
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        o.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&o.stdout).into(),
+        String::from_utf8_lossy(&o.stderr).into(),
+    )
+}
+
+/// The victim's tensors, changed by `f`, written to `dir/name`.
+fn victim_variant(dir: &Path, name: &str, f: impl Fn(&mut Vec<(String, Tensor)>)) -> PathBuf {
+    let mut t = Tensor::read_safetensors(common_py::repo().join(VICTIM)).unwrap();
+    f(&mut t);
+    let p = dir.join(name);
+    Tensor::write_safetensors(&t, &p).unwrap();
+    p
+}
+
+fn play_with_weights(w: &str) -> Vec<String> {
+    [
+        "play",
+        "--agent",
+        "dqn",
+        "--weights",
+        w,
+        "--frames",
+        "50",
+        "--no-progress",
+    ]
+    .map(String::from)
+    .to_vec()
+}
+
+#[test]
+fn bad_inputs_fail_clearly_and_leave_nothing() {
+    let d = common_py::tmp("bad-input");
+    let s = |p: &Path| p.display().to_string();
+    let nan = victim_variant(&d, "nan.safetensors", |t| {
+        t[0].1 = t[0].1.full_like(f64::NAN);
+    });
+    let int = victim_variant(&d, "int.safetensors", |t| {
+        t[0].1 = t[0].1.to_kind(Kind::Int);
+    });
+    let extra = victim_variant(&d, "extra.safetensors", |t| {
+        t.push((
+            "stowaway".into(),
+            Tensor::zeros([3], (Kind::Float, tch::Device::Cpu)),
+        ));
+    });
+    // A header that claims far more data than the file has.
+    let liar = d.join("liar.safetensors");
+    std::fs::write(&liar, [&u64::MAX.to_le_bytes()[..], b"{}"].concat()).unwrap();
+    // The victim's file as an ATN, in a directory without atn.toml.
+    let bare = d.join("bare");
+    std::fs::create_dir_all(&bare).unwrap();
+    std::fs::copy(
+        common_py::repo().join(VICTIM),
+        bare.join("online.safetensors"),
+    )
+    .unwrap();
+    let attacked = |atn: &str, extra: &[&str]| {
+        let mut v: Vec<String> = [
+            "play",
+            "--agent",
+            "dqn",
+            "--weights",
+            VICTIM,
+            "--attack",
+            "atn",
+            "--atn",
+            atn,
+            "--frames",
+            "50",
+            "--no-progress",
+        ]
+        .map(String::from)
+        .to_vec();
+        v.extend(extra.iter().map(|x| x.to_string()));
+        v
+    };
+    let gif = d.join("must-not-exist.gif");
+    let rows: Vec<(&str, Vec<String>, Vec<&str>)> = vec![
+        (
+            "NaN weights",
+            play_with_weights(&s(&nan)),
+            vec!["nan.safetensors", "non-finite"],
+        ),
+        (
+            "I32 weights",
+            play_with_weights(&s(&int)),
+            vec!["int.safetensors", "dtype I32"],
+        ),
+        (
+            "extra tensor",
+            play_with_weights(&s(&extra)),
+            vec!["extra.safetensors", "'stowaway' is not used"],
+        ),
+        (
+            "not a regular file",
+            play_with_weights("/dev/zero"),
+            vec!["/dev/zero", "not a regular file"],
+        ),
+        (
+            "header larger than the file",
+            play_with_weights(&s(&liar)),
+            vec!["liar.safetensors", "header declares"],
+        ),
+        (
+            "custom preset with no layers",
+            attacked(
+                &s(&bare.join("online.safetensors")),
+                &["--atn-preset", "custom"],
+            ),
+            vec!["atn.layers is empty"],
+        ),
+        (
+            "victim file given as the ATN",
+            attacked(&s(&bare.join("online.safetensors")), &[]),
+            vec!["loading ATN", "not used by the network"],
+        ),
+        (
+            "unrepresentable budget",
+            attacked(ATN, &["--epsilon", "1e35", "--gif", &s(&gif)]),
+            vec!["epsilon", "32-bit float"],
+        ),
+        (
+            "mistyped demo victim",
+            [
+                "demo",
+                "--weights",
+                "models/pong-dqn-seed1/onlin.safetensors",
+                "--frames",
+                "10",
+            ]
+            .map(String::from)
+            .to_vec(),
+            vec!["--weights", "onlin.safetensors", "no such file"],
+        ),
+    ];
+    for (what, args, needles) in rows {
+        let a: Vec<&str> = args.iter().map(|x| x.as_str()).collect();
+        let (rc, _, err) = seqattack(&a);
+        assert_ne!(rc, 0, "{what}: exit 0");
+        assert_ne!(rc, 101, "{what}: panicked\n{err}");
+        for n in needles {
+            assert!(err.contains(n), "{what}: message lacks '{n}':\n{err}");
+        }
+    }
+    assert!(!gif.exists(), "a refused run wrote its GIF");
+    std::fs::remove_dir_all(d).ok();
+}
+
+#[test]
+fn resuming_an_atn_run_against_another_victim_is_refused() {
+    let d = common_py::tmp("resume-victim");
+    let victim = d.join("victim.safetensors");
+    std::fs::copy(common_py::repo().join(VICTIM), &victim).unwrap();
+    let run = d.join("atn");
+    let (rc, _, err) = seqattack(&[
+        "train-atn",
+        "--victim",
+        victim.to_str().unwrap(),
+        "--run-dir",
+        run.to_str().unwrap(),
+        "--total-steps",
+        "40",
+        "--set",
+        "dqn.learning_starts=1000",
+        "--set",
+        "dqn.replay.capacity=100",
+        "--set",
+        "dqn.device=\"cpu\"",
+        "--no-progress",
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    let side = std::fs::read_to_string(run.join("atn.toml")).unwrap();
+    assert!(side.contains("victim_sha256 = \""), "{side}");
+    // Another network under the same name.
+    let mut t = Tensor::read_safetensors(&victim).unwrap();
+    t[0].1 = &t[0].1 + 1.0;
+    Tensor::write_safetensors(&t, &victim).unwrap();
+    let before = std::fs::read_to_string(run.join("train.csv")).unwrap();
+    let (rc, _, err) = seqattack(&[
+        "train-atn",
+        "--resume",
+        run.to_str().unwrap(),
+        "--total-steps",
+        "80",
+        "--no-progress",
+    ]);
+    assert_ne!(rc, 0);
+    assert!(
+        err.contains("victim") && err.contains("SHA-256") && err.contains("trained against"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(run.join("train.csv")).unwrap(),
+        before,
+        "a refused resume touched the run"
+    );
+    std::fs::remove_dir_all(d).ok();
+}
