@@ -75,25 +75,11 @@ pub fn train_atn_pong(
         "train-atn needs --victim WEIGHTS (a victim's safetensors)"
     );
     let mut cfg = cfg;
-    let victim_sha = crate::eval::sha256_file(Path::new(&cfg.victim))?;
-    if resume && !cfg.victim_sha256.is_empty() && cfg.victim_sha256 != victim_sha {
-        anyhow::bail!(
-            "--resume: the victim {} has SHA-256 {victim_sha}, but this run was trained against {}; refusing to continue against another file",
-            cfg.victim,
-            cfg.victim_sha256
-        );
-    }
-    cfg.victim_sha256 = victim_sha;
+    let victim = cfg.victim.clone();
+    record_sha256(Path::new(&victim), &mut cfg.victim_sha256, resume, "victim")?;
     if crate::attack::directed::is_supervised(cfg.objective) {
-        let sha = crate::eval::sha256_file(Path::new(&cfg.director))?;
-        if resume && !cfg.director_sha256.is_empty() && cfg.director_sha256 != sha {
-            anyhow::bail!(
-                "--resume: director {} has SHA-256 {sha}, the run was trained with {}",
-                cfg.director,
-                cfg.director_sha256
-            );
-        }
-        cfg.director_sha256 = sha;
+        let director = crate::attack::directed::director_path(&cfg);
+        record_sha256(&director, &mut cfg.director_sha256, resume, "director")?;
         std::fs::create_dir_all(run_dir)
             .with_context(|| format!("cannot create {}", run_dir.display()))?;
         std::fs::write(run_dir.join("atn.toml"), toml::to_string(&cfg)?)?;
@@ -126,6 +112,20 @@ pub fn train_atn_pong(
         "the victim's weights changed during ATN training"
     );
     Ok(out)
+}
+
+/// Record the SHA-256 of an input file of an ATN run in `recorded`; on `resume`, refuse a file
+/// whose checksum differs from the one recorded when the run started.
+fn record_sha256(path: &Path, recorded: &mut String, resume: bool, what: &str) -> Result<()> {
+    let sha = crate::eval::sha256_file(path)?;
+    if resume && !recorded.is_empty() && *recorded != sha {
+        anyhow::bail!(
+            "--resume: the {what} {} has SHA-256 {sha}, but this run was trained against {recorded}; refusing to continue against another file",
+            path.display()
+        );
+    }
+    *recorded = sha;
+    Ok(())
 }
 
 /// Train a Nature DQN on Pong in `run_dir`.

@@ -7,7 +7,6 @@
 mod common_py;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use tch::{Kind, Tensor};
 
@@ -15,16 +14,7 @@ const VICTIM: &str = "models/pong-dqn-seed1/online.safetensors";
 const ATN: &str = "models/atn-centre-eps1e-4/online.safetensors";
 
 fn seqattack(args: &[&str]) -> (i32, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_seqattack"))
-        .current_dir(common_py::repo())
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        o.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&o.stdout).into(),
-        String::from_utf8_lossy(&o.stderr).into(),
-    )
+    common_py::seqattack_at_root(args)
 }
 
 /// The victim's tensors, changed by `f`, written to `dir/name`.

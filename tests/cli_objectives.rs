@@ -7,21 +7,11 @@
 mod common_py;
 
 use std::path::Path;
-use std::process::Command;
 
 const VICTIM: &str = "models/pong-dqn-seed1/online.safetensors";
 
 fn seqattack(args: &[&str]) -> (i32, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_seqattack"))
-        .current_dir(common_py::repo())
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        o.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&o.stdout).into(),
-        String::from_utf8_lossy(&o.stderr).into(),
-    )
+    common_py::seqattack_at_root(args)
 }
 
 fn tensors(p: &Path) -> std::collections::BTreeMap<String, tch::Tensor> {

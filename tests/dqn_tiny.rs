@@ -198,8 +198,9 @@ fn broken_checkpoints_are_refused_clearly() {
             .err()
             .unwrap()
     );
+    // Caught by the header check before any tensor is read.
     assert!(
-        err.contains("cannot read weights") && err.contains("online.safetensors"),
+        err.contains("does not fit the file") && err.contains("online.safetensors"),
         "{err}"
     );
     // Starting a new run over an existing one is refused, not overwritten.

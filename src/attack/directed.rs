@@ -40,7 +40,7 @@ use crate::dqn::logger::Csv;
 use crate::env::{AtariEnv, OBS_LEN, STACK};
 use crate::nets::atn::{Atn, AtnConfig};
 use crate::nets::obs_to_tensor;
-use crate::nets::weights::{load_into, save_atomic, save_tensors_atomic};
+use crate::nets::weights::{load_into, save_atomic};
 
 /// The supervised loss that makes the victim pick a*.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -389,7 +389,7 @@ pub fn train_supervised(
         )
         .with_context(|| format!("checkpoint {}: bad state.json", dir.display()))?;
         load_into(&mut vs, &dir.join("online.safetensors"))?;
-        load_moments(&mut opt, &params, &dir.join("adam.safetensors"))?;
+        crate::dqn::trainer::load_adam(&mut opt, &params, &dir.join("adam.safetensors"))?;
         opt.step = st.adam_step;
         env.load_snapshot(&dir.join("env.npz"))
             .with_context(|| format!("checkpoint {}: environment state", dir.display()))?;
@@ -649,40 +649,11 @@ fn write_checkpoint(
     let json = serde_json::to_string_pretty(st)?;
     checkpoint::write(run_dir, st.step, |dir| {
         save_atomic(vs, &dir.join("online.safetensors"))?;
-        let mut t = Vec::new();
-        for (((name, _), m), v) in params.iter().zip(&opt.m).zip(&opt.v) {
-            t.push((format!("m.{name}"), m.shallow_clone()));
-            t.push((format!("v.{name}"), v.shallow_clone()));
-        }
-        save_tensors_atomic(&t, &dir.join("adam.safetensors"))?;
+        crate::dqn::trainer::save_adam(opt, params, &dir.join("adam.safetensors"))?;
         env.save_snapshot(&dir.join("env.npz"))?;
         std::fs::write(dir.join("state.json"), &json)?;
         Ok(())
     })
-}
-
-fn load_moments(opt: &mut Adam, params: &[(String, Tensor)], path: &Path) -> Result<()> {
-    let map: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(path)
-        .with_context(|| format!("cannot read optimizer state {}", path.display()))?
-        .into_iter()
-        .collect();
-    for (i, (name, p)) in params.iter().enumerate() {
-        for (prefix, dst) in [("m", &mut opt.m[i]), ("v", &mut opt.v[i])] {
-            let key = format!("{prefix}.{name}");
-            let src = map
-                .get(&key)
-                .with_context(|| format!("{}: no tensor {key}", path.display()))?;
-            anyhow::ensure!(
-                src.size() == p.size(),
-                "{}: {key} has shape {:?}, expected {:?}",
-                path.display(),
-                src.size(),
-                p.size()
-            );
-            tch::no_grad(|| dst.copy_(src));
-        }
-    }
-    Ok(())
 }
 
 /// Whether `objective` is trained by [`train_supervised`].

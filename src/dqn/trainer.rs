@@ -576,7 +576,8 @@ fn fmt(v: f64) -> String {
     }
 }
 
-fn save_adam(opt: &Adam, params: &[(String, Tensor)], path: &Path) -> Result<()> {
+/// Adam's moments as `m.NAME` / `v.NAME` tensors (checkpoints of every trainer).
+pub(crate) fn save_adam(opt: &Adam, params: &[(String, Tensor)], path: &Path) -> Result<()> {
     let mut t = Vec::new();
     for (((name, _), m), v) in params.iter().zip(&opt.m).zip(&opt.v) {
         t.push((format!("m.{name}"), m.shallow_clone()));
@@ -586,7 +587,8 @@ fn save_adam(opt: &Adam, params: &[(String, Tensor)], path: &Path) -> Result<()>
     Ok(())
 }
 
-fn load_adam(opt: &mut Adam, params: &[(String, Tensor)], path: &Path) -> Result<()> {
+/// Restore what [`save_adam`] wrote, checking names and shapes.
+pub(crate) fn load_adam(opt: &mut Adam, params: &[(String, Tensor)], path: &Path) -> Result<()> {
     let map: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(path)
         .with_context(|| format!("cannot read optimizer state {}", path.display()))?
         .into_iter()
