@@ -650,7 +650,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             };
             // Only the shipped default may fall back to a random agent; a file the user named
             // must exist.
-            let default_weights = d.weights == PathBuf::from(DEMO_VICTIM);
+            let default_weights = d.weights.as_path() == std::path::Path::new(DEMO_VICTIM);
             anyhow::ensure!(
                 default_weights || weights.exists(),
                 "--weights {}: no such file (expected a victim's safetensors)",
@@ -662,7 +662,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 );
             }
             anyhow::ensure!(
-                d.atn == PathBuf::from(DEMO_ATN)
+                d.atn.as_path() == std::path::Path::new(DEMO_ATN)
                     || d.atn.exists()
                     || (d.atn.is_relative() && crate::bench::repo_root().join(&d.atn).exists()),
                 "--atn {}: no such file (expected an ATN's safetensors)",

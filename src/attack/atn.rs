@@ -484,7 +484,7 @@ mod tests {
         tch::no_grad(|| {
             for (name, mut t) in vs.variables() {
                 if name.starts_with("calib") {
-                    let _ = t.copy_(&(t.randn_like() * 5.0));
+                    t.copy_(&(t.randn_like() * 5.0));
                 }
             }
         });
