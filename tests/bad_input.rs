@@ -134,6 +134,19 @@ fn bad_inputs_fail_clearly_and_leave_nothing() {
             vec!["epsilon", "32-bit float"],
         ),
         (
+            "a network with no hidden units",
+            [
+                "train",
+                "--set",
+                "net.hidden=0",
+                "--run-dir",
+                &s(&d.join("nohidden")),
+            ]
+            .map(String::from)
+            .to_vec(),
+            vec!["net.hidden", "at least 1"],
+        ),
+        (
             "mistyped demo victim",
             [
                 "demo",
@@ -157,6 +170,10 @@ fn bad_inputs_fail_clearly_and_leave_nothing() {
         }
     }
     assert!(!gif.exists(), "a refused run wrote its GIF");
+    assert!(
+        !d.join("nohidden").exists(),
+        "a refused train created its run directory"
+    );
     std::fs::remove_dir_all(d).ok();
 }
 
@@ -208,5 +225,38 @@ fn resuming_an_atn_run_against_another_victim_is_refused() {
         before,
         "a refused resume touched the run"
     );
+    std::fs::remove_dir_all(d).ok();
+}
+
+#[test]
+fn plot_curve_skips_non_finite_values_instead_of_hanging() {
+    let d = common_py::tmp("plot-inf");
+    std::fs::write(
+        d.join("episodes.csv"),
+        "step,episode,frames,return_o,return_c\n100,1,400,-21,0\n200,2,800,inf,1\n300,3,1200,-19,NaN\n400,4,1600,-18,2\n",
+    )
+    .unwrap();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_seqattack"))
+        .args(["plot-curve", "--run-dir", d.to_str().unwrap(), "--out"])
+        .arg(d.join("curve"))
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if t.elapsed() > std::time::Duration::from_secs(60) {
+            child.kill().ok();
+            panic!("plot-curve still running after 60 s on non-finite values");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    assert!(status.success(), "{err}");
+    assert!(err.contains("non-finite"), "{err}");
+    assert!(d.join("curve.png").is_file() && d.join("curve.svg").is_file());
     std::fs::remove_dir_all(d).ok();
 }

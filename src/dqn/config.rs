@@ -192,6 +192,12 @@ impl DqnConfig {
                 format!("must be at least 1, got {}", self.threads),
             );
         }
+        if self.net.hidden < 1 {
+            return bad(
+                "net.hidden",
+                format!("must be at least 1, got {}", self.net.hidden),
+            );
+        }
         if self.env.frame_skip == 0 {
             return bad("env.frame_skip", "must be at least 1".into());
         }

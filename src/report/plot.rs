@@ -6,6 +6,7 @@ use anyhow::{Context, Result};
 use plotters::prelude::*;
 
 /// One curve: points and a legend label.
+#[derive(Clone)]
 pub struct Series {
     pub label: String,
     pub points: Vec<(f64, f64)>,
@@ -139,9 +140,28 @@ pub fn write_both(
     Ok(())
 }
 
-/// Write `stem.png` and `stem.svg`.
+/// Write `stem.png` and `stem.svg`. Points with a non-finite coordinate are left out (an
+/// axis range over them would never finish drawing); their number is printed.
 pub fn save(c: &Chart, stem: &Path, size: (u32, u32)) -> Result<()> {
-    write_both(stem, size, |a| draw(a, c), |a| draw(a, c))
+    let mut c = Chart {
+        title: c.title.clone(),
+        x_label: c.x_label.clone(),
+        y_label: c.y_label.clone(),
+        series: c.series.clone(),
+    };
+    let mut dropped = 0;
+    for s in &mut c.series {
+        let n = s.points.len();
+        s.points.retain(|(x, y)| x.is_finite() && y.is_finite());
+        dropped += n - s.points.len();
+    }
+    if dropped > 0 {
+        eprintln!(
+            "note: {}: left out {dropped} point(s) with a non-finite value",
+            stem.display()
+        );
+    }
+    write_both(stem, size, |a| draw(a, &c), |a| draw(a, &c))
 }
 
 /// The training curve of a run directory (`episodes.csv`): r^O and r^C per episode with
