@@ -4,18 +4,8 @@
 #[path = "common/py.rs"]
 mod common_py;
 
-use std::process::Command;
-
 fn seqattack(args: &[&str]) -> (i32, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_seqattack"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        o.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&o.stdout).into(),
-        String::from_utf8_lossy(&o.stderr).into(),
-    )
+    common_py::seqattack_at_root(args)
 }
 
 #[test]
@@ -76,7 +66,7 @@ fn play_prints_tallies_and_writes_gif_and_record() {
          assert z['r_o'].shape == (n,) and z['r_c'].shape == (n,); print(n)",
         rec.display()
     );
-    let o = Command::new(seqattack::bench::python())
+    let o = std::process::Command::new(seqattack::bench::python())
         .args(["-c", &check])
         .output()
         .unwrap();

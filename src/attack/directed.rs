@@ -300,9 +300,8 @@ struct SupervisedState {
     episodes: u64,
     adam_step: i64,
     wall_s: f64,
-    rng_seed: Vec<u8>,
-    rng_stream: u64,
-    rng_word_pos: String,
+    #[serde(flatten)]
+    rng: checkpoint::RngPosition,
 }
 
 /// Ring buffer of observation stacks.
@@ -393,14 +392,7 @@ pub fn train_supervised(
         opt.step = st.adam_step;
         env.load_snapshot(&dir.join("env.npz"))
             .with_context(|| format!("checkpoint {}: environment state", dir.display()))?;
-        let seed: [u8; 32] = st
-            .rng_seed
-            .clone()
-            .try_into()
-            .map_err(|_| anyhow::anyhow!("bad rng seed in state.json"))?;
-        rng = ChaCha8Rng::from_seed(seed);
-        rng.set_stream(st.rng_stream);
-        rng.set_word_pos(st.rng_word_pos.parse()?);
+        rng = st.rng.restore()?;
         // The state buffer is not checkpointed: it refills (learning_starts steps) first.
     } else {
         if !d.init_from.is_empty() {
@@ -642,9 +634,7 @@ fn write_checkpoint(
     vs: &nn::VarStore,
     env: &mut AtariEnv<crate::env::Emulator>,
 ) -> Result<PathBuf> {
-    st.rng_seed = rng.get_seed().to_vec();
-    st.rng_stream = rng.get_stream();
-    st.rng_word_pos = rng.get_word_pos().to_string();
+    st.rng = checkpoint::RngPosition::capture(rng);
     st.adam_step = opt.step;
     let json = serde_json::to_string_pretty(st)?;
     checkpoint::write(run_dir, st.step, |dir| {

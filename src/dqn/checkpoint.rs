@@ -5,6 +5,41 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// Where a ChaCha8 sampler stands, as a checkpoint's `state.json` stores it (flattened into
+/// each trainer's state, so the field names are those of every existing checkpoint).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct RngPosition {
+    pub rng_seed: Vec<u8>,
+    pub rng_stream: u64,
+    pub rng_word_pos: String,
+}
+
+impl RngPosition {
+    pub fn capture(rng: &ChaCha8Rng) -> Self {
+        RngPosition {
+            rng_seed: rng.get_seed().to_vec(),
+            rng_stream: rng.get_stream(),
+            rng_word_pos: rng.get_word_pos().to_string(),
+        }
+    }
+
+    /// The sampler exactly where it was captured.
+    pub fn restore(&self) -> Result<ChaCha8Rng> {
+        use rand::SeedableRng;
+        let seed: [u8; 32] = self
+            .rng_seed
+            .clone()
+            .try_into()
+            .map_err(|_| anyhow::anyhow!("bad rng seed in state.json"))?;
+        let mut rng = ChaCha8Rng::from_seed(seed);
+        rng.set_stream(self.rng_stream);
+        rng.set_word_pos(self.rng_word_pos.parse()?);
+        Ok(rng)
+    }
+}
 
 /// Checkpoints kept besides the newest.
 const KEEP_OLD: usize = 1;

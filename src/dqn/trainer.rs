@@ -45,9 +45,8 @@ struct LoopState {
     episode_returns: Vec<f64>,
     episode_len: u64,
     episode_start: bool,
-    rng_seed: Vec<u8>,
-    rng_stream: u64,
-    rng_word_pos: String,
+    #[serde(flatten)]
+    rng: checkpoint::RngPosition,
     adam_step: i64,
     wall_s: f64,
     replay_saved: bool,
@@ -147,9 +146,10 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
             episode_returns: vec![0.0; reward_names.len() + 1],
             episode_len: 0,
             episode_start: true,
-            rng_seed: vec![],
-            rng_stream: 0,
-            rng_word_pos: "0".into(),
+            rng: checkpoint::RngPosition {
+                rng_word_pos: "0".into(),
+                ..Default::default()
+            },
             adam_step: 0,
             wall_s: 0.0,
             replay_saved: false,
@@ -189,14 +189,7 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
             if s.replay_saved {
                 replay.load(&dir.join("replay.npz"))?;
             }
-            let seed: [u8; 32] = s
-                .rng_seed
-                .clone()
-                .try_into()
-                .map_err(|_| anyhow::anyhow!("bad rng seed in state.json"))?;
-            rng = ChaCha8Rng::from_seed(seed);
-            rng.set_stream(s.rng_stream);
-            rng.set_word_pos(s.rng_word_pos.parse()?);
+            rng = s.rng.restore()?;
             if s.config_toml != st.config_toml {
                 eprintln!("note: resuming with a config that differs from the checkpoint's");
             }
@@ -465,9 +458,7 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
 
     /// Write a checkpoint of everything needed to continue.
     pub fn checkpoint(&mut self) -> Result<PathBuf> {
-        self.st.rng_seed = self.rng.get_seed().to_vec();
-        self.st.rng_stream = self.rng.get_stream();
-        self.st.rng_word_pos = self.rng.get_word_pos().to_string();
+        self.st.rng = checkpoint::RngPosition::capture(&self.rng);
         self.st.adam_step = self.opt.step;
         self.st.replay_saved = self.cfg.save_replay;
         let st = serde_json::to_string_pretty(&self.st)?;
