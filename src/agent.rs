@@ -39,6 +39,9 @@ pub struct GreedyAgent {
     /// Keep δ of the newest frame each step (for visualisations).
     pub keep_delta: bool,
     last_delta: Option<Vec<f32>>,
+    /// Steps on which the attacker wanted an action, and those on which the victim took it.
+    wanted_steps: u64,
+    induced: u64,
 }
 
 impl GreedyAgent {
@@ -57,6 +60,8 @@ impl GreedyAgent {
             last_seconds: None,
             keep_delta: false,
             last_delta: None,
+            wanted_steps: 0,
+            induced: 0,
         }
     }
 }
@@ -77,12 +82,17 @@ impl Policy for GreedyAgent {
                 .flatten(0, -1);
             self.last_delta = Vec::<f32>::try_from(&d).ok();
         }
-        tch::no_grad(|| {
+        let action = tch::no_grad(|| {
             self.victim
                 .q_values(&adv)
                 .argmax(1, false)
-                .int64_value(&[0]) as usize
-        })
+                .int64_value(&[0])
+        });
+        if let Some(w) = self.attacker.wanted() {
+            self.wanted_steps += 1;
+            self.induced += (w == action) as u64;
+        }
+        action as usize
     }
     fn name(&self) -> String {
         format!("{} (attack: {})", self.label, self.attacker.name())
@@ -91,7 +101,7 @@ impl Policy for GreedyAgent {
         self.last
     }
     fn attack_success_rate(&self) -> Option<f64> {
-        self.attacker.success_rate()
+        (self.wanted_steps > 0).then(|| self.induced as f64 / self.wanted_steps as f64)
     }
     fn last_attack_seconds(&self) -> Option<f64> {
         self.last_seconds

@@ -194,9 +194,7 @@ pub struct GuidedAttack {
     pub guided: GuidedAtn,
     pub victim: Rc<dyn QFunction>,
     pub director: Rc<dyn QFunction>,
-    /// Steps attacked, and steps on which the victim took the director's action.
-    pub steps: u64,
-    pub agreed: u64,
+    wanted: Option<i64>,
     name: String,
     _vs: nn::VarStore,
 }
@@ -224,8 +222,7 @@ impl GuidedAttack {
             guided,
             victim,
             director,
-            steps: 0,
-            agreed: 0,
+            wanted: None,
             name: format!("atn-{}", cfg.objective),
             _vs: vs,
         })
@@ -236,18 +233,15 @@ impl Attacker for GuidedAttack {
     fn perturb(&mut self, obs: &Tensor) -> Tensor {
         tch::no_grad(|| {
             let want = greedy(self.director.as_ref(), obs);
-            let adv = self.guided.perturb(obs, &want);
-            let got = greedy(self.victim.as_ref(), &adv);
-            self.steps += 1;
-            self.agreed += (got.int64_value(&[0]) == want.int64_value(&[0])) as u64;
-            adv
+            self.wanted = Some(want.int64_value(&[0]));
+            self.guided.perturb(obs, &want)
         })
     }
     fn name(&self) -> String {
         self.name.clone()
     }
-    fn success_rate(&self) -> Option<f64> {
-        (self.steps > 0).then(|| self.agreed as f64 / self.steps as f64)
+    fn wanted(&self) -> Option<i64> {
+        self.wanted
     }
 }
 

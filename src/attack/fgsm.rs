@@ -47,9 +47,7 @@ pub struct FgsmAttack {
     pub victim: Rc<Victim>,
     pub policy: Rc<Victim>,
     pub radius: f64,
-    /// Steps attacked and steps on which the victim took the desired action.
-    pub steps: u64,
-    pub successes: u64,
+    wanted: Option<i64>,
 }
 
 impl FgsmAttack {
@@ -58,17 +56,7 @@ impl FgsmAttack {
             victim,
             policy,
             radius,
-            steps: 0,
-            successes: 0,
-        }
-    }
-
-    /// Share of attacked steps on which the victim's action equalled the desired one.
-    pub fn success_rate(&self) -> f64 {
-        if self.steps == 0 {
-            f64::NAN
-        } else {
-            self.successes as f64 / self.steps as f64
+            wanted: None,
         }
     }
 }
@@ -79,17 +67,14 @@ impl Attacker for FgsmAttack {
         let victim = self.victim.clone();
         let q = move |x: &Tensor| victim.q_values(x);
         let delta = fgsm_perturbation(&q, obs, &want, self.radius);
-        let adv = clip_elementwise(&(obs + delta)).detach();
-        let got = tch::no_grad(|| self.victim.q_values(&adv).argmax(1, false));
-        self.steps += 1;
-        self.successes += (got.int64_value(&[0]) == want.int64_value(&[0])) as u64;
-        adv
+        self.wanted = Some(want.int64_value(&[0]));
+        clip_elementwise(&(obs + delta)).detach()
     }
     fn name(&self) -> String {
         "fgsm".into()
     }
-    fn success_rate(&self) -> Option<f64> {
-        Some(FgsmAttack::success_rate(self))
+    fn wanted(&self) -> Option<i64> {
+        self.wanted
     }
 }
 

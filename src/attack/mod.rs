@@ -18,9 +18,11 @@ pub trait Attacker {
     /// `obs`: [1, 4, 84, 84] floats in [0, 1] → perturbed, same shape, in [0, 1].
     fn perturb(&mut self, obs: &Tensor) -> Tensor;
     fn name(&self) -> String;
-    /// For policy-induction attacks: the share of steps on which the victim took the desired
-    /// action.
-    fn success_rate(&self) -> Option<f64> {
+    /// For policy-induction attacks (FGSM, director-guided ATNs): the action the last
+    /// [`Attacker::perturb`] tried to induce. Whoever runs the victim on the perturbed input
+    /// counts the successes (`agent::GreedyAgent`), so no attacker pays an extra victim
+    /// forward for it.
+    fn wanted(&self) -> Option<i64> {
         None
     }
 }
