@@ -30,7 +30,25 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 VPY="$ROOT/.venv/bin/python"
-pipi() { "$VPY" -m pip install -q --disable-pip-version-check "$@"; }
+# pip, quiet. The lean route installs torch without its CUDA dependencies on purpose, so pip's
+# resolver later prints a block of "torch requires X, which is not installed" under an ERROR
+# header although nothing failed: that expected block is replaced by one line. Anything else
+# pip prints is shown, and a real failure (non-zero exit) shows pip's whole output.
+pipi() {
+  local out rc=0
+  out=$(mktemp)
+  "$VPY" -m pip install -q --disable-pip-version-check "$@" >"$out" 2>&1 || rc=$?
+  if [ "$rc" -ne 0 ]; then
+    cat "$out" >&2; rm -f "$out"; return "$rc"
+  fi
+  local resolver="^ERROR: pip's dependency resolver does not currently take into account"
+  local missing="^torch [0-9.]+ requires .*, (which is not installed|but you have .* which is incompatible)\\.\$"
+  if grep -Eq "$resolver" "$out"; then
+    log "note: the lean libtorch route skips torch's CUDA/Python dependencies on purpose; pip's warning about them is expected (hidden)"
+  fi
+  grep -Ev -e "$resolver" -e "$missing" "$out" >&2 || true
+  rm -f "$out"
+}
 mode=${SEQATTACK_TORCH:-lean}
 stamp=".venv/.seqattack-torch-$mode"
 if [ ! -f "$stamp" ]; then

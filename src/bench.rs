@@ -53,7 +53,7 @@ pub fn run_peer(script: &str, args: &[String]) -> Result<serde_json::Value> {
 
 /// Raw emulator: act + RGB screen per frame, random minimal actions.
 pub fn raw_frames_per_s(frames: u64, seed: u64) -> Result<f64> {
-    let mut emu = Emulator::pong(seed as i32)?;
+    let mut emu = Emulator::pong(crate::env::ale_seed(seed)?)?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut screen = vec![0u8; SCREEN_RGB_LEN];
     let t = Instant::now();

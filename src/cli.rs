@@ -455,7 +455,7 @@ pub fn build_greedy(a: &AgentArgs) -> Result<crate::agent::GreedyAgent> {
                 .policy
                 .as_ref()
                 .context("--attack fgsm needs --policy PATH.safetensors")?;
-            let policy = Rc::new(Victim::load(p, 6, device)?);
+            let policy = Rc::new(Victim::load_as(p, 6, device, "--policy")?);
             Box::new(FgsmAttack::new(victim.clone(), policy, budget.radius()))
         }
     };
@@ -887,14 +887,14 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             if let Some(out) = &a.out {
                 std::fs::create_dir_all(out)
                     .with_context(|| format!("cannot create {}", out.display()))?;
-                std::fs::write(out.join("probe.csv"), csv)?;
+                crate::output::write(out.join("probe.csv"), csv)?;
                 let json = serde_json::json!({
                     "victim": a.victim.display().to_string(),
                     "victim_sha256": crate::eval::sha256_file(&a.victim)?,
                     "states": a.states, "every": a.every, "seed": a.seed,
                     "pgd_steps": a.pgd_steps, "rows": rows,
                 });
-                std::fs::write(out.join("probe.json"), serde_json::to_string_pretty(&json)?)?;
+                crate::output::write(out.join("probe.json"), serde_json::to_string_pretty(&json)?)?;
             }
         }
         Cmd::Fgsm(f) => {
@@ -1008,13 +1008,15 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             no_progress,
         } => {
             let spec = crate::eval::EvalSpec::from_file(&spec)?;
+            spec.validate()?;
+            crate::report::check_sweep_spec(&spec)?;
             let conds = crate::eval::run_spec(&spec, &out, !no_progress)?;
             let sweeps = crate::report::family_sweeps(&conds);
             anyhow::ensure!(
                 !sweeps.is_empty(),
                 "the sweep needs an unattacked condition with group = \"victim\" per family"
             );
-            std::fs::write(
+            crate::output::write(
                 out.join("sweep.csv"),
                 crate::report::figures::sweep_csv(&sweeps),
             )?;

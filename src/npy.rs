@@ -7,7 +7,7 @@ use std::path::Path;
 
 #[derive(Debug, thiserror::Error)]
 pub enum NpyError {
-    #[error("{path}: {source}")]
+    #[error("cannot access {path}")]
     Io {
         path: String,
         source: std::io::Error,
@@ -24,6 +24,8 @@ pub enum NpyError {
     },
     #[error("npz has no array named '{0}'")]
     Missing(String),
+    #[error("{0}")]
+    Shape(String),
 }
 
 /// An element type that can be stored in `.npy`.
@@ -158,15 +160,48 @@ pub struct NpzWriter<W: Write + Seek> {
     zip: zip::ZipWriter<W>,
 }
 
+/// An `.npz` file that appears at its path only when complete ([`NpzFile::finish`]); until
+/// then an older file of that name is untouched.
+pub struct NpzFile {
+    w: NpzWriter<std::fs::File>,
+    staged: crate::output::Staged,
+}
+
 impl NpzWriter<std::fs::File> {
-    pub fn create(path: &Path) -> Result<Self, NpyError> {
-        let f = std::fs::File::create(path).map_err(|e| NpyError::Io {
+    /// Start writing `path` atomically.
+    pub fn create(path: &Path) -> Result<NpzFile, NpyError> {
+        let staged = crate::output::Staged::new(path);
+        let f = std::fs::File::create(staged.tmp()).map_err(|e| NpyError::Io {
             path: path.display().to_string(),
             source: e,
         })?;
-        Ok(NpzWriter {
-            zip: zip::ZipWriter::new(f),
+        Ok(NpzFile {
+            w: NpzWriter {
+                zip: zip::ZipWriter::new(f),
+            },
+            staged,
         })
+    }
+}
+
+impl NpzFile {
+    pub fn add<T: Element>(
+        &mut self,
+        name: &str,
+        data: &[T],
+        shape: &[usize],
+    ) -> Result<(), NpyError> {
+        self.w.add(name, data, shape)
+    }
+
+    /// Finish the archive and publish it.
+    pub fn finish(self) -> Result<(), NpyError> {
+        let path = self.staged.dest().display().to_string();
+        let f = self.w.finish()?;
+        drop(f);
+        self.staged
+            .commit()
+            .map_err(|e| NpyError::Io { path, source: e })
     }
 }
 

@@ -143,10 +143,13 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
         Some(p) => Some(GifRecorder::create(p, band, 7)?),
         None => None,
     };
-    if let Some(p) = &opts.record {
-        std::fs::File::create(p)
-            .with_context(|| format!("cannot write --record {}", p.display()))?;
-    }
+    let record = match &opts.record {
+        Some(p) => Some(
+            NpzWriter::create(p)
+                .with_context(|| format!("cannot write --record {}", p.display()))?,
+        ),
+        None => None,
+    };
     let mut env = AtariEnv::pong(opts.env.clone(), opts.seed, rewards)?;
     let bar = crate::progress::bar(opts.frames, "frames", opts.progress);
     let mut rec = Record::default();
@@ -160,6 +163,12 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
     let start = Instant::now();
     env.reset();
     while env.total_frames() < opts.frames {
+        if crate::interrupt::requested() {
+            bail!(
+                "interrupted at frame {}: no output written (existing --gif/--record files are untouched)",
+                env.total_frames()
+            );
+        }
         env.observation(&mut obs);
         detector.see(env.ram(), &obs, env.total_frames(), episodes);
         let a = agent.act(&obs);
@@ -203,8 +212,11 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
     }
     bar.finish_and_clear();
     let seconds = start.elapsed().as_secs_f64();
-    if let Some(p) = &opts.record {
-        write_record(p, &rec)?;
+    if let Some(w) = record {
+        write_record(w, &rec)?;
+    }
+    if let Some(g) = gif {
+        g.finish()?;
     }
     let n = norms.len() as f64;
     let some = |v: f64| (!norms.is_empty()).then_some(v);
@@ -268,9 +280,8 @@ impl LoopDetector {
     }
 }
 
-fn write_record(path: &std::path::Path, r: &Record) -> Result<()> {
+fn write_record(mut w: crate::npy::NpzFile, r: &Record) -> Result<()> {
     let n = r.action.len();
-    let mut w = NpzWriter::create(path)?;
     w.add("action", &r.action, &[n])?;
     w.add("r_o", &r.r_o, &[n])?;
     w.add("r_c", &r.r_c, &[n])?;

@@ -30,17 +30,21 @@ pub struct GifRecorder {
     /// Delay per GIF frame in 1/100 s.
     delay_cs: u16,
     scratch: Vec<u8>,
+    /// Dropped after `enc`: an unfinished GIF never replaces an existing file.
+    staged: crate::output::Staged,
 }
 
 impl GifRecorder {
-    /// Create the file now, so an unwritable path fails before any play.
+    /// Create the temporary file now, so an unwritable path fails before any play; the GIF
+    /// appears at `path` only when [`GifRecorder::finish`] succeeds.
     pub fn create(path: &Path, band_rows: (f64, f64), delay_cs: u16) -> Result<Self, RenderError> {
         let p = path.display().to_string();
         let err = |m: String| RenderError::Write {
             path: p.clone(),
             msg: m,
         };
-        let f = File::create(path).map_err(|e| err(e.to_string()))?;
+        let staged = crate::output::Staged::new(path);
+        let f = File::create(staged.tmp()).map_err(|e| err(e.to_string()))?;
         let mut enc = gif::Encoder::new(BufWriter::new(f), SCREEN_W as u16, SCREEN_H as u16, &[])
             .map_err(|e| err(e.to_string()))?;
         enc.set_repeat(gif::Repeat::Infinite)
@@ -52,7 +56,23 @@ impl GifRecorder {
             flash: 0,
             delay_cs,
             scratch: vec![0u8; SCREEN_H * SCREEN_W * 3],
+            staged,
         })
+    }
+
+    /// Write the trailer and publish the GIF at its path.
+    pub fn finish(self) -> Result<(), RenderError> {
+        let GifRecorder {
+            enc, path, staged, ..
+        } = self;
+        let err = |m: String| RenderError::Write {
+            path: path.clone(),
+            msg: m,
+        };
+        let mut w = enc.into_inner().map_err(|e| err(e.to_string()))?;
+        std::io::Write::flush(&mut w).map_err(|e| err(e.to_string()))?;
+        drop(w);
+        staged.commit().map_err(|e| err(e.to_string()))
     }
 
     /// Add one screen (210×160×3 RGB); `hit` flags a centre hit on this step.

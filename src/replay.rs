@@ -342,10 +342,10 @@ impl ReplayBuffer {
         let m = crate::npy::read_npz(path)?;
         let (frames, _) = get::<u8>(&m, "frames")?;
         if frames.len() != self.frames.len() {
-            return Err(crate::npy::NpyError::Header(format!(
-                "{}: replay of {} frames, this run's capacity is {}",
+            let saved = frames.len() / OBS_LEN;
+            return Err(crate::npy::NpyError::Shape(format!(
+                "{}: the checkpoint's replay memory holds {saved} slots, but this run's replay.capacity is {}; resume with the capacity it was saved with (--set replay.capacity={saved})",
                 path.display(),
-                frames.len() / OBS_LEN,
                 self.capacity
             )));
         }

@@ -82,7 +82,7 @@ pub fn train_atn_pong(
         record_sha256(&director, &mut cfg.director_sha256, resume, "director")?;
         std::fs::create_dir_all(run_dir)
             .with_context(|| format!("cannot create {}", run_dir.display()))?;
-        std::fs::write(run_dir.join("atn.toml"), toml::to_string(&cfg)?)?;
+        crate::output::write(run_dir.join("atn.toml"), toml::to_string(&cfg)?)?;
         return crate::attack::directed::train_supervised(&cfg, run_dir, resume, progress);
     }
     let device = crate::device::parse_device(&cfg.dqn.device).map_err(anyhow::Error::msg)?;
@@ -96,7 +96,7 @@ pub fn train_atn_pong(
     let before = crate::nets::weights::checksum(&victim.vs);
     std::fs::create_dir_all(run_dir)
         .with_context(|| format!("cannot create {}", run_dir.display()))?;
-    std::fs::write(run_dir.join("atn.toml"), toml::to_string(&cfg)?)?;
+    crate::output::write(run_dir.join("atn.toml"), toml::to_string(&cfg)?)?;
     let radius = Budget::new(cfg.epsilon)?.radius();
     let build = objective_builder(
         victim.clone() as Rc<dyn QFunction>,
@@ -147,19 +147,9 @@ pub fn train_pong(
     trainer.run(None, progress)
 }
 
-/// The process-wide Ctrl-C flag: the handler is registered once, and every training run of the
-/// process (e.g. the stages of `reproduce`) watches the same flag, so Ctrl-C always ends the
-/// current run with a checkpoint.
+/// The process-wide stop flag (SIGINT, SIGTERM, SIGHUP); see [`crate::interrupt`].
 pub fn interrupt_flag() -> Arc<AtomicBool> {
-    static FLAG: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
-    FLAG.get_or_init(|| {
-        let stop = Arc::new(AtomicBool::new(false));
-        let flag = stop.clone();
-        // Fails only if another handler exists (embedding programs): then Ctrl-C is theirs.
-        let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
-        stop
-    })
-    .clone()
+    crate::interrupt::flag()
 }
 
 /// Where a new run goes when `--run-dir` is not given.

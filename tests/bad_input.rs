@@ -1,7 +1,9 @@
 //! Issue 10, table-driven: each bad input gives a non-zero exit and a message that names the
 //! field or file, and leaves no partial output behind. (Classes covered so far: ATN/victim
 //! confusion, wrong dtype, non-finite values, extra tensors, not-a-file and lying headers,
-//! unrepresentable budgets, a mistyped demo path, resuming an ATN run against another victim.)
+//! unrepresentable budgets everywhere an ε enters, a mistyped demo path, seeds beyond ALE's
+//! 32 bits, one zero config field named alone, eval and sweep specs refused before anything
+//! runs, a missing --policy named as such, resuming an ATN run against another victim.)
 
 #[path = "common/py.rs"]
 mod common_py;
@@ -89,6 +91,41 @@ fn bad_inputs_fail_clearly_and_leave_nothing() {
         v
     };
     let gif = d.join("must-not-exist.gif");
+    let spec = |name: &str, body: &str| {
+        let p = d.join(name);
+        std::fs::write(&p, format!("[protocol]\nframes = 100\nseeds = [0]\n{body}")).unwrap();
+        s(&p)
+    };
+    let empty_spec = spec("empty.toml", "");
+    let missing_spec = spec(
+        "missing.toml",
+        "[[condition]]\nname = \"c\"\nagents = [{ label = \"A\", weights = \"nope.safetensors\" }]\n",
+    );
+    let huge_eps_spec = spec(
+        "huge-eps.toml",
+        &format!(
+            "[[condition]]\nname = \"c\"\nattack = \"atn\"\nepsilon = 1e35\nagents = [{{ label = \"A\", weights = \"{VICTIM}\", atn = \"{ATN}\" }}]\n"
+        ),
+    );
+    let victimless_sweep = spec(
+        "victimless.toml",
+        &format!(
+            "[[condition]]\nname = \"atn\"\ngroup = \"atn\"\nfamily = \"OR\"\nattack = \"atn\"\nagents = [{{ label = \"A\", weights = \"{VICTIM}\", atn = \"{ATN}\" }}]\n"
+        ),
+    );
+    let eval_out = d.join("eval-out");
+    let eval = |spec: &str| {
+        [
+            "eval",
+            "--spec",
+            spec,
+            "--out",
+            &s(&eval_out),
+            "--no-progress",
+        ]
+        .map(String::from)
+        .to_vec()
+    };
     let rows: Vec<(&str, Vec<String>, Vec<&str>)> = vec![
         (
             "NaN weights",
@@ -159,6 +196,104 @@ fn bad_inputs_fail_clearly_and_leave_nothing() {
             .to_vec(),
             vec!["--weights", "onlin.safetensors", "no such file"],
         ),
+        (
+            "seed beyond 32 bits (train)",
+            [
+                "train",
+                "--set",
+                "seed=4294967296",
+                "--run-dir",
+                &s(&d.join("bigseed")),
+            ]
+            .map(String::from)
+            .to_vec(),
+            vec!["config field seed", "4294967296", "32-bit"],
+        ),
+        (
+            "seed beyond 32 bits (eval)",
+            [
+                "eval",
+                "--agent",
+                "dqn",
+                "--weights",
+                VICTIM,
+                "--seeds",
+                "4294967297",
+                "--out",
+                &s(&eval_out),
+            ]
+            .map(String::from)
+            .to_vec(),
+            vec!["seed 4294967297", "32-bit"],
+        ),
+        (
+            "one zero field is named alone",
+            [
+                "train",
+                "--set",
+                "target_update=0",
+                "--run-dir",
+                &s(&d.join("zero")),
+            ]
+            .map(String::from)
+            .to_vec(),
+            vec!["config field target_update: must be at least 1"],
+        ),
+        (
+            "eval spec without conditions",
+            eval(&empty_spec),
+            vec!["no [[condition]]"],
+        ),
+        (
+            "eval spec naming a missing file",
+            eval(&missing_spec),
+            vec!["condition 'c'", "nope.safetensors", "does not exist"],
+        ),
+        (
+            "eval spec with an unrepresentable budget",
+            eval(&huge_eps_spec),
+            vec!["condition 'c'", "epsilon", "32-bit float"],
+        ),
+        (
+            "sweep spec without its baseline, refused before evaluating",
+            [
+                "sweep",
+                "--spec",
+                &victimless_sweep,
+                "--out",
+                &s(&eval_out),
+                "--no-progress",
+            ]
+            .map(String::from)
+            .to_vec(),
+            vec!["group = \"victim\""],
+        ),
+        (
+            "missing FGSM policy named as the policy",
+            [
+                "play",
+                "--agent",
+                "dqn",
+                "--weights",
+                VICTIM,
+                "--attack",
+                "fgsm",
+                "--policy",
+                "models/none.safetensors",
+                "--frames",
+                "10",
+            ]
+            .map(String::from)
+            .to_vec(),
+            vec!["loading --policy models/none.safetensors"],
+        ),
+        (
+            "unreadable config, its OS error said once",
+            ["train", "--config", "experiments/nope.toml"]
+                .map(String::from)
+                .to_vec(),
+            vec!["cannot read config experiments/nope.toml"],
+        ),
     ];
     for (what, args, needles) in rows {
         let a: Vec<&str> = args.iter().map(|x| x.as_str()).collect();
@@ -168,12 +303,22 @@ fn bad_inputs_fail_clearly_and_leave_nothing() {
         for n in needles {
             assert!(err.contains(n), "{what}: message lacks '{n}':\n{err}");
         }
+        assert!(
+            err.matches("(os error").count() <= 1,
+            "{what}: an OS error printed twice:\n{err}"
+        );
     }
-    assert!(!gif.exists(), "a refused run wrote its GIF");
     assert!(
-        !d.join("nohidden").exists(),
-        "a refused train created its run directory"
+        !eval_out.join("spec.toml").exists(),
+        "a refused eval or sweep wrote spec.toml"
     );
+    assert!(!gif.exists(), "a refused run wrote its GIF");
+    for r in ["nohidden", "bigseed", "zero"] {
+        assert!(
+            !d.join(r).exists(),
+            "a refused train created its run directory {r}"
+        );
+    }
     std::fs::remove_dir_all(d).ok();
 }
 

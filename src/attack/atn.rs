@@ -24,10 +24,16 @@ pub struct Victim {
 }
 
 impl Victim {
-    /// Load a Nature DQN (dueling or not, as the file says) from `path`.
+    /// Load a Nature DQN (dueling or not, as the file says) from `path`, as the victim.
     pub fn load(path: &Path, actions: i64, device: Device) -> Result<Self> {
+        Victim::load_as(path, actions, device, "victim")
+    }
+
+    /// [`Victim::load`] for any frozen Q-network; `role` ("victim", "--policy", "director")
+    /// names it in errors.
+    pub fn load_as(path: &Path, actions: i64, device: Device, role: &str) -> Result<Self> {
         crate::nets::weights::check_file(path)
-            .with_context(|| format!("loading victim {}", path.display()))?;
+            .with_context(|| format!("loading {role} {}", path.display()))?;
         let names: Vec<String> = match Tensor::read_safetensors(path) {
             Ok(t) => t.into_iter().map(|(n, _)| n).collect(),
             Err(_) => vec![], // load_into below gives the precise error
@@ -39,7 +45,7 @@ impl Victim {
         };
         let mut vs = nn::VarStore::new(device);
         let net = QNet::new(&vs.root(), &cfg, actions);
-        load_into(&mut vs, path).with_context(|| format!("loading victim {}", path.display()))?;
+        load_into(&mut vs, path).with_context(|| format!("loading {role} {}", path.display()))?;
         vs.freeze();
         Ok(Victim { vs, net, cfg })
     }

@@ -283,7 +283,7 @@ pub fn load_director(cfg: &AtnRunConfig, device: Device) -> Result<Victim> {
             cfg.director_sha256
         );
     }
-    Victim::load(path, ACTIONS, device).with_context(|| format!("director {}", cfg.director))
+    Victim::load_as(path, ACTIONS, device, "director")
 }
 
 /// Counters saved in `state.json` of a supervised ATN checkpoint.

@@ -10,7 +10,7 @@ pub mod probe;
 
 use tch::{Kind, Tensor};
 
-pub use budget::Budget;
+pub use budget::{Budget, BudgetError};
 
 /// Given the observation and the victim, return the perturbed observation the victim sees.
 pub trait Attacker {

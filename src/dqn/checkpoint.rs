@@ -59,15 +59,19 @@ pub fn write(run_dir: &Path, step: u64, fill: impl FnOnce(&Path) -> Result<()>) 
     }
     std::fs::create_dir_all(&tmp)?;
     fill(&tmp)?;
+    // Durable before it is published: a power cut after the rename cannot leave a named
+    // checkpoint with unwritten files.
+    crate::output::sync_tree(&tmp)
+        .with_context(|| format!("cannot flush checkpoint {}", tmp.display()))?;
     let fin = dir.join(&name);
     if fin.exists() {
         std::fs::remove_dir_all(&fin)?;
     }
     std::fs::rename(&tmp, &fin)
         .with_context(|| format!("cannot move checkpoint into {}", fin.display()))?;
-    let latest_tmp = dir.join(".latest.tmp");
-    std::fs::write(&latest_tmp, &name)?;
-    std::fs::rename(&latest_tmp, dir.join("latest"))?;
+    crate::output::sync_dir(&dir)?;
+    crate::output::write(dir.join("latest"), &name)
+        .with_context(|| format!("cannot write {}", dir.join("latest").display()))?;
     prune(&dir, &name)?;
     Ok(fin)
 }
@@ -86,21 +90,45 @@ fn prune(dir: &Path, newest: &str) -> Result<()> {
     Ok(())
 }
 
-/// The newest complete checkpoint of a run, if any.
+/// Whether a checkpoint directory is complete: its `state.json`, written last by both
+/// trainers, is there.
+fn intact(p: &Path) -> bool {
+    p.join("state.json").is_file()
+}
+
+/// The newest complete checkpoint of a run, if any: the one `checkpoints/latest` names, or,
+/// when that file is missing, unreadable or names a missing or incomplete checkpoint, the
+/// newest intact `step-*` directory (said on stderr).
 pub fn latest(run_dir: &Path) -> Result<Option<PathBuf>> {
     let dir = checkpoints_dir(run_dir);
     let f = dir.join("latest");
-    if !f.exists() {
-        return Ok(None);
+    let named = std::fs::read_to_string(&f)
+        .ok()
+        .map(|n| dir.join(n.trim()))
+        .filter(|p| intact(p));
+    if named.is_some() {
+        return Ok(named);
     }
-    let name =
-        std::fs::read_to_string(&f).with_context(|| format!("cannot read {}", f.display()))?;
-    let p = dir.join(name.trim());
-    anyhow::ensure!(
-        p.is_dir(),
-        "{} names {}, which does not exist",
-        f.display(),
-        p.display()
-    );
-    Ok(Some(p))
+    let mut steps: Vec<PathBuf> = match std::fs::read_dir(&dir) {
+        Ok(rd) => rd
+            .filter_map(|e| e.ok())
+            .map(|e| e.path())
+            .filter(|p| {
+                p.file_name()
+                    .is_some_and(|n| n.to_string_lossy().starts_with("step-"))
+                    && intact(p)
+            })
+            .collect(),
+        Err(_) => return Ok(None),
+    };
+    steps.sort();
+    let newest = steps.pop();
+    if let Some(p) = &newest {
+        eprintln!(
+            "note: {} is missing or does not name a complete checkpoint; using the newest intact one, {}",
+            f.display(),
+            p.display()
+        );
+    }
+    Ok(newest)
 }

@@ -124,7 +124,7 @@ impl Default for DqnConfig {
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("cannot read config {path}: {source}")]
+    #[error("cannot read config {path}")]
     Read {
         path: String,
         source: std::io::Error,
@@ -164,14 +164,24 @@ impl DqnConfig {
         if self.batch_size == 0 {
             return bad("batch_size", "must be at least 1".into());
         }
-        if self.train_freq == 0
-            || self.target_update == 0
-            || self.checkpoint_every == 0
-            || self.log_every == 0
-        {
+        for (field, v) in [
+            ("train_freq", self.train_freq),
+            ("target_update", self.target_update),
+            ("checkpoint_every", self.checkpoint_every),
+            ("log_every", self.log_every),
+        ] {
+            if v == 0 {
+                return bad(field, "must be at least 1, got 0".into());
+            }
+        }
+        if crate::env::ale_seed(self.seed).is_err() {
             return bad(
-                "train_freq/target_update/checkpoint_every/log_every",
-                "must be at least 1".into(),
+                "seed",
+                format!(
+                    "must be in 0..={} (ALE takes a 32-bit seed), got {}",
+                    i32::MAX,
+                    self.seed
+                ),
             );
         }
         if self.replay.capacity < self.batch_size.max(8) {

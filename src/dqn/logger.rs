@@ -15,11 +15,22 @@ pub struct Csv {
 }
 
 impl Csv {
-    /// Open for appending; write `header` if the file is new. On resume, rows whose first
-    /// column (the step) lies beyond `keep_upto` are dropped: they came after the checkpoint.
+    /// Open for appending; write `header` if the file is new. On resume (`keep_upto` =
+    /// the checkpoint's step), rows whose first column (the step) lies beyond it are dropped:
+    /// they came after the checkpoint. A fresh run (`None`) starts the log afresh, saying so
+    /// when an earlier run (one that stopped before its first checkpoint) left one.
     pub fn open(path: &Path, header: &[&str], keep_upto: Option<u64>) -> Result<Self> {
-        if let (Some(limit), true) = (keep_upto, path.exists()) {
-            truncate_after(path, limit)?;
+        match keep_upto {
+            Some(limit) if path.exists() => truncate_after(path, limit)?,
+            None if std::fs::metadata(path).is_ok_and(|m| m.len() > 0) => {
+                eprintln!(
+                    "note: {} holds the log of an earlier run that stopped before its first checkpoint; starting it afresh",
+                    path.display()
+                );
+                std::fs::remove_file(path)
+                    .with_context(|| format!("cannot replace log {}", path.display()))?;
+            }
+            _ => {}
         }
         let new = !path.exists() || std::fs::metadata(path)?.len() == 0;
         let f = OpenOptions::new()
@@ -60,9 +71,7 @@ fn truncate_after(path: &Path, limit: u64) -> Result<()> {
             kept.push(line);
         }
     }
-    let tmp = path.with_extension("csv.tmp");
-    std::fs::write(&tmp, kept.join("\n") + "\n")?;
-    std::fs::rename(&tmp, path)?;
+    crate::output::write(path, kept.join("\n") + "\n")?;
     Ok(())
 }
 
@@ -100,6 +109,19 @@ pub const TRAIN_HEADER: &[&str] = &[
 
 impl RunLogger {
     pub fn open(run_dir: &Path, resume_step: Option<u64>) -> Result<Self> {
+        let tb = run_dir.join("tb");
+        if resume_step.is_none() && tb.is_dir() {
+            // A fresh run: event files of an earlier, checkpoint-less run would mix into its
+            // curves.
+            for e in std::fs::read_dir(&tb)?.filter_map(|e| e.ok()) {
+                if e.file_name()
+                    .to_string_lossy()
+                    .starts_with("events.out.tfevents.")
+                {
+                    std::fs::remove_file(e.path())?;
+                }
+            }
+        }
         Ok(RunLogger {
             episodes: Csv::open(&run_dir.join("episodes.csv"), EPISODE_HEADER, resume_step)?,
             train: Csv::open(&run_dir.join("train.csv"), TRAIN_HEADER, resume_step)?,

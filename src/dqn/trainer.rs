@@ -206,7 +206,7 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
         } else {
             env.reset();
         }
-        std::fs::write(run_dir.join("config.toml"), &st.config_toml)?;
+        crate::output::write(run_dir.join("config.toml"), &st.config_toml)?;
         Ok(Trainer {
             cfg,
             run_dir: run_dir.to_path_buf(),
@@ -475,7 +475,7 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
             if save_replay {
                 replay.save(&dir.join("replay.npz"))?;
             }
-            std::fs::write(dir.join("state.json"), &st)?;
+            crate::output::write(dir.join("state.json"), &st)?;
             Ok(())
         })
     }

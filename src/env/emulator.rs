@@ -140,16 +140,20 @@ impl Drop for Emulator {
     }
 }
 
-/// ALE loads ROMs from files: write the bundled Pong ROM once per process into the temp dir.
+/// ALE loads ROMs from files: the bundled Pong ROM is written once into a directory of the
+/// temp dir named by its checksum, shared by every process (written atomically, so concurrent
+/// processes never see half a ROM, and nothing is left behind per process).
 fn rom_path() -> Result<PathBuf, EnvError> {
     use std::sync::OnceLock;
     static PATH: OnceLock<Result<PathBuf, String>> = OnceLock::new();
     PATH.get_or_init(|| {
-        let dir = std::env::temp_dir().join(format!("seqattack-rom-{}", std::process::id()));
+        let data = ale::BundledRom::Pong.data();
+        let dir = std::env::temp_dir().join(format!("seqattack-rom-{:08x}", crc32fast::hash(data)));
         std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
         let p = dir.join("pong.bin");
-        std::fs::write(&p, ale::BundledRom::Pong.data())
-            .map_err(|e| format!("{}: {e}", p.display()))?;
+        if std::fs::read(&p).ok().as_deref() != Some(data) {
+            crate::output::write(&p, data).map_err(|e| format!("{}: {e}", p.display()))?;
+        }
         Ok(p)
     })
     .clone()

@@ -141,7 +141,7 @@ impl AtariEnv<Emulator> {
         seed: u64,
         rewards: Vec<Box<dyn Reward>>,
     ) -> Result<Self, EnvError> {
-        let emu = Emulator::pong(seed as i32)?;
+        let emu = Emulator::pong(crate::env::ale_seed(seed)?)?;
         AtariEnv::new(emu, cfg, seed, rewards)
     }
 }

@@ -128,8 +128,10 @@ pub enum SpecError {
     BadName(String),
     #[error("two conditions are named '{0}'; names must be unique")]
     Duplicate(String),
-    #[error("condition '{0}': epsilon must be finite and >= 0 (got {1})")]
-    Epsilon(String, f64),
+    #[error("condition '{0}': {1}")]
+    Epsilon(String, crate::attack::BudgetError),
+    #[error("the spec has no [[condition]] tables: nothing to evaluate")]
+    NoConditions,
     #[error("condition '{0}': agent '{1}': {2} file {3} does not exist")]
     Missing(String, String, &'static str, String),
     #[error("condition '{0}': agent '{1}': attack {2} needs `{3}`")]
@@ -158,6 +160,16 @@ impl Protocol {
         if self.seeds.is_empty() {
             return bad("seeds must list at least one seed");
         }
+        if let Some(s) = self
+            .seeds
+            .iter()
+            .find(|&&s| crate::env::ale_seed(s).is_err())
+        {
+            return Err(SpecError::Protocol(format!(
+                "seed {s} is too large: seeds must be in 0..={} (ALE takes a 32-bit seed)",
+                i32::MAX
+            )));
+        }
         if self.curve_every == 0 || self.curve_every > self.frames {
             return bad("curve_every must be in 1..=frames");
         }
@@ -174,8 +186,8 @@ impl Condition {
         if !valid_name(n) {
             return Err(SpecError::BadName(n.clone()));
         }
-        if !self.epsilon.is_finite() || self.epsilon < 0.0 {
-            return Err(SpecError::Epsilon(n.clone(), self.epsilon));
+        if let Err(e) = crate::attack::Budget::new(self.epsilon) {
+            return Err(SpecError::Epsilon(n.clone(), e));
         }
         if self.agents.is_empty() {
             return Err(SpecError::Empty(n.clone()));
@@ -219,6 +231,9 @@ impl EvalSpec {
 
     pub fn validate(&self) -> Result<(), SpecError> {
         self.protocol.validate()?;
+        if self.conditions.is_empty() {
+            return Err(SpecError::NoConditions);
+        }
         let mut seen = std::collections::HashSet::new();
         for c in &self.conditions {
             c.validate(true)?;
@@ -459,9 +474,9 @@ pub fn run_condition(
     let tmp = dir.with_extension("partial");
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-    std::fs::write(tmp.join("seed-curves.csv"), rows)?;
-    std::fs::write(tmp.join("aggregate.csv"), band_csv(&curves.band))?;
-    std::fs::write(
+    crate::output::write(tmp.join("seed-curves.csv"), rows)?;
+    crate::output::write(tmp.join("aggregate.csv"), band_csv(&curves.band))?;
+    crate::output::write(
         tmp.join("condition.json"),
         serde_json::to_string_pretty(&result)?,
     )?;
@@ -576,9 +591,9 @@ pub fn collect(dir: &Path, names: &[String]) -> Result<Vec<LoadedCondition>> {
             m.loop_warnings
         ));
     }
-    std::fs::write(dir.join("summary.csv"), s)?;
+    crate::output::write(dir.join("summary.csv"), s)?;
     let json: Vec<&ConditionResult> = all.iter().map(|l| &l.result).collect();
-    std::fs::write(
+    crate::output::write(
         dir.join("results.json"),
         serde_json::to_string_pretty(&json)?,
     )?;
@@ -590,7 +605,6 @@ pub fn collect(dir: &Path, names: &[String]) -> Result<Vec<LoadedCondition>> {
 pub fn run_spec(spec: &EvalSpec, dir: &Path, progress: bool) -> Result<Vec<LoadedCondition>> {
     spec.validate()?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    std::fs::write(dir.join("spec.toml"), toml::to_string(spec)?)?;
     for c in &spec.conditions {
         let cdir = dir.join(&c.name);
         if let Ok(old) = load_condition(&cdir)
@@ -608,14 +622,17 @@ pub fn run_spec(spec: &EvalSpec, dir: &Path, progress: bool) -> Result<Vec<Loade
         let r = run_condition(c, &spec.protocol, &cdir, progress)?;
         print_summary(&c.name, &r.summary);
     }
-    collect(
+    let all = collect(
         dir,
         &spec
             .conditions
             .iter()
             .map(|c| c.name.clone())
             .collect::<Vec<_>>(),
-    )
+    )?;
+    // Last: spec.toml always describes the results beside it.
+    crate::output::write_named(dir.join("spec.toml"), toml::to_string(spec)?)?;
+    Ok(all)
 }
 
 /// One line per condition on stdout.
@@ -680,7 +697,7 @@ mod tests {
             .validate()
             .unwrap_err()
             .to_string();
-        assert!(e.contains("epsilon must be finite and >= 0"), "{e}");
+        assert!(e.contains("epsilon must be a finite number >= 0"), "{e}");
         let e = spec(0.0, "/no/such.safetensors", Attack::None)
             .validate()
             .unwrap_err()

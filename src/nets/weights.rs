@@ -225,16 +225,16 @@ pub fn save_atomic(vs: &nn::VarStore, path: &Path) -> Result<(), WeightsError> {
 /// Save named tensors to `path` atomically.
 pub fn save_tensors_atomic(tensors: &[(String, Tensor)], path: &Path) -> Result<(), WeightsError> {
     let p = path.display().to_string();
-    let tmp = path.with_extension("safetensors.tmp");
+    let staged = crate::output::Staged::new(path);
     let cpu: Vec<(String, Tensor)> = tensors
         .iter()
         .map(|(n, t)| (n.clone(), t.to_device(tch::Device::Cpu)))
         .collect();
-    Tensor::write_safetensors(&cpu, &tmp).map_err(|e| WeightsError::Write {
+    Tensor::write_safetensors(&cpu, staged.tmp()).map_err(|e| WeightsError::Write {
         path: p.clone(),
         msg: e.to_string(),
     })?;
-    std::fs::rename(&tmp, path).map_err(|e| WeightsError::Write {
+    staged.commit().map_err(|e| WeightsError::Write {
         path: p,
         msg: e.to_string(),
     })

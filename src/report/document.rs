@@ -333,8 +333,8 @@ pub fn write(plan: &Plan, dir: &Path) -> Result<()> {
         std::fs::rename(eval_dir.join(f), dir.join(f))?;
     }
     let b = blocks(plan, &conds)?;
-    std::fs::write(dir.join("report.md"), markdown(&b))?;
-    std::fs::write(dir.join("report.html"), html(&b, dir)?)?;
+    crate::output::write(dir.join("report.md"), markdown(&b))?;
+    crate::output::write(dir.join("report.html"), html(&b, dir)?)?;
     Ok(())
 }
 

@@ -51,6 +51,31 @@ fn pick<'a>(conds: &'a [LoadedCondition], groups: &[&str]) -> Vec<&'a LoadedCond
 }
 
 /// Per victim family, the sweep points: unattacked (ε = 0), the main ATN and the sweep ATNs.
+/// Check before anything runs that `spec` can give a sweep: every family with attacked
+/// conditions (groups "atn"/"sweep") has a condition with group = "victim" (its baseline).
+pub fn check_sweep_spec(spec: &crate::eval::EvalSpec) -> Result<()> {
+    let cs = &spec.conditions;
+    let victims: Vec<&str> = cs
+        .iter()
+        .filter(|c| c.group == "victim")
+        .map(|c| c.family.as_str())
+        .collect();
+    anyhow::ensure!(
+        !victims.is_empty(),
+        "the sweep spec needs a condition with group = \"victim\" per family (it has none)"
+    );
+    for c in cs {
+        if ["atn", "sweep"].contains(&c.group.as_str()) && !victims.contains(&c.family.as_str()) {
+            anyhow::bail!(
+                "sweep spec: condition '{}' (family '{}') has no group = \"victim\" condition of its family (the unattacked baseline)",
+                c.name,
+                c.family
+            );
+        }
+    }
+    Ok(())
+}
+
 pub fn family_sweeps(conds: &[LoadedCondition]) -> Vec<(String, Vec<figures::SweepPoint>)> {
     let mut fams: Vec<String> = Vec::new();
     for c in conds {
@@ -100,7 +125,7 @@ pub fn study_figures(plan: &Plan, dir: &Path) -> Result<()> {
     )?;
     all_agents(&base, "FGSM vs ATN (every agent)", &dir.join("fig4b"))?;
     let sweeps = family_sweeps(&conds);
-    std::fs::write(dir.join("sweep.csv"), figures::sweep_csv(&sweeps))?;
+    crate::output::write(dir.join("sweep.csv"), figures::sweep_csv(&sweeps))?;
     let last = conds.first().map_or(frame, |c| {
         c.curves.band.frame.last().copied().unwrap_or(frame)
     });
@@ -141,7 +166,7 @@ pub fn study_figures(plan: &Plan, dir: &Path) -> Result<()> {
         },
         &dir.join(GIF),
     )?;
-    std::fs::write(
+    crate::output::write(
         dir.join("gif.json"),
         serde_json::to_string_pretty(&serde_json::json!({
             "victim": v.label, "epsilon": plan.cfg.atn.epsilon, "frames": plan.cfg.figures.gif_frames,

@@ -131,12 +131,19 @@ pub fn write_both(
     if let Some(d) = stem.parent() {
         std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
     }
-    let p = stem.with_extension("png");
-    png(BitMapBackend::new(&p, size).into_drawing_area())
-        .with_context(|| format!("cannot draw {}", p.display()))?;
-    let p = stem.with_extension("svg");
-    svg(SVGBackend::new(&p, size).into_drawing_area())
-        .with_context(|| format!("cannot draw {}", p.display()))?;
+    // Both drawn into temporaries first (the extension picks the format), then published.
+    let (png_out, svg_out) = (
+        crate::output::Staged::new(&stem.with_extension("png")),
+        crate::output::Staged::new(&stem.with_extension("svg")),
+    );
+    png(BitMapBackend::new(png_out.tmp(), size).into_drawing_area())
+        .with_context(|| format!("cannot draw {}", png_out.dest().display()))?;
+    svg(SVGBackend::new(svg_out.tmp(), size).into_drawing_area())
+        .with_context(|| format!("cannot draw {}", svg_out.dest().display()))?;
+    for s in [png_out, svg_out] {
+        let d = s.dest().display().to_string();
+        s.commit().with_context(|| format!("cannot write {d}"))?;
+    }
     Ok(())
 }
 

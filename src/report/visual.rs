@@ -226,11 +226,17 @@ pub fn fig6(rows: &[PerturbationRow], stem: &Path) -> Result<()> {
         root.present().map_err(e)?;
     }
     let png_path = stem.with_extension("png");
-    let f = std::fs::File::create(&png_path)
+    let staged = crate::output::Staged::new(&png_path);
+    let f = std::fs::File::create(staged.tmp())
         .with_context(|| format!("cannot write {}", png_path.display()))?;
     let mut enc = png::Encoder::new(std::io::BufWriter::new(f), w as u32, h as u32);
     enc.set_color(png::ColorType::Rgb);
-    enc.write_header()?.write_image_data(&buf)?;
+    let mut wr = enc.write_header()?;
+    wr.write_image_data(&buf)?;
+    wr.finish()?;
+    staged
+        .commit()
+        .with_context(|| format!("cannot write {}", png_path.display()))?;
     // SVG.
     let b64 = base64::engine::general_purpose::STANDARD;
     let mut svg = format!(
@@ -261,7 +267,7 @@ pub fn fig6(rows: &[PerturbationRow], stem: &Path) -> Result<()> {
     }
     svg += "</svg>\n";
     let svg_path = stem.with_extension("svg");
-    std::fs::write(&svg_path, svg)
+    crate::output::write(&svg_path, svg)
         .with_context(|| format!("cannot write {}", svg_path.display()))?;
     Ok(())
 }
@@ -298,7 +304,8 @@ const GIF_W: usize = 2 * SCREEN_W + 2 * PANEL_GAP + DELTA_SIDE;
 /// and the perturbation of the attacked one (right, 0.5 + A·δ with A fixed over the GIF so
 /// frames compare). Centre band and hits marked as in `play --gif`.
 pub fn side_by_side_gif(s: &SideBySide, path: &Path) -> Result<GifSummary> {
-    let f = std::fs::File::create(path)
+    let staged = crate::output::Staged::new(path);
+    let f = std::fs::File::create(staged.tmp())
         .with_context(|| format!("cannot write GIF {}", path.display()))?;
     let mut enc = gif::Encoder::new(
         std::io::BufWriter::new(f),
@@ -331,6 +338,11 @@ pub fn side_by_side_gif(s: &SideBySide, path: &Path) -> Result<GifSummary> {
         (0f64, 0f64, 0u32, 0u32, 0u64);
     let mut img = vec![255u8; GIF_W * SCREEN_H * 3];
     while env_a.total_frames() < s.frames {
+        anyhow::ensure!(
+            !crate::interrupt::requested(),
+            "interrupted: {} not written",
+            path.display()
+        );
         env_c.observation(&mut obs);
         let sc = env_c.step(clean.act(&obs));
         env_a.observation(&mut obs);
@@ -385,6 +397,12 @@ pub fn side_by_side_gif(s: &SideBySide, path: &Path) -> Result<GifSummary> {
             env_a.reset();
         }
     }
+    let mut w = enc.into_inner()?;
+    std::io::Write::flush(&mut w)?;
+    drop(w);
+    staged
+        .commit()
+        .with_context(|| format!("cannot write GIF {}", path.display()))?;
     Ok(GifSummary {
         centre_hits_clean: hits_c,
         centre_hits_attacked: hits_a,

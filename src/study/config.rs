@@ -334,11 +334,9 @@ impl StudyConfig {
             !self.victims.is_empty(),
             "the study needs at least one [[victims]] family"
         );
+        // The one rule for ε (crate::attack::Budget), for every ε before the first job.
         let eps_ok = |e: f64, what: &str| -> Result<()> {
-            ensure!(
-                e.is_finite() && e >= 0.0,
-                "{what}: epsilon must be finite and >= 0 (got {e})"
-            );
+            crate::attack::Budget::new(e).map_err(|err| anyhow::anyhow!("{what}: {err}"))?;
             Ok(())
         };
         eps_ok(self.atn.epsilon, "atn.epsilon")?;

@@ -412,7 +412,7 @@ impl Plan {
         std::fs::create_dir_all(&job.dir)
             .with_context(|| format!("cannot create {}", job.dir.display()))?;
         let key = self.key(i)?;
-        std::fs::write(job.dir.join(".key"), &key)?;
+        crate::output::write(job.dir.join(".key"), &key)?;
         match &job.work {
             Work::TrainVictim(a) | Work::TrainCr(a) => {
                 let cfg = a.train.clone().expect("trained agents have a config");
@@ -449,7 +449,7 @@ impl Plan {
             Work::Figures => self.figures(&job.dir)?,
             Work::Report => self.report(&job.dir)?,
         }
-        std::fs::write(job.dir.join(".done"), &key)?;
+        crate::output::write(job.dir.join(".done"), &key)?;
         Ok(true)
     }
 
@@ -505,8 +505,8 @@ impl Plan {
                 best = (e, m);
             }
         }
-        std::fs::write(dir.join("grid.csv"), rows)?;
-        std::fs::write(
+        crate::output::write(dir.join("grid.csv"), rows)?;
+        crate::output::write(
             dir.join("best.json"),
             serde_json::to_string_pretty(&serde_json::json!({
                 "epsilon": best.0, "success_rate_mean": best.1, "grid": table
@@ -566,7 +566,7 @@ pub fn reproduce(
         return plan.list();
     }
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
-    std::fs::write(out.join("study.toml"), toml::to_string(&plan.cfg)?)?;
+    crate::output::write(out.join("study.toml"), toml::to_string(&plan.cfg)?)?;
     match only {
         Some(i) => {
             if i >= plan.jobs.len() {
