@@ -87,6 +87,26 @@ pub enum Cmd {
     /// Speed measured side by side with a Python peer.
     #[command(subcommand)]
     Bench(BenchCmd),
+    /// Bring your own victim: convert a CleanRL or Stable-Baselines3 DQN checkpoint into our
+    /// safetensors (a restricted reader: nothing in the pickle is run), recording where each
+    /// tensor came from and the preprocessing that codebase trains with.
+    Import(ImportArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ImportArgs {
+    /// Which codebase saved the checkpoint.
+    #[arg(long = "from", value_enum)]
+    pub from: crate::import::Source,
+    /// CleanRL: the `.cleanrl_model` file (`torch.save(q_network.state_dict())`); SB3: the
+    /// model `.zip` written by `model.save()`.
+    pub checkpoint: PathBuf,
+    /// The converted victim (safetensors).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The Gym environment the agent was trained on.
+    #[arg(long, default_value = "PongNoFrameskip-v4")]
+    pub env_id: String,
 }
 
 const EVAL_HELP: &str = "The paper's evaluation protocol (§5.2.3): each agent plays real Pong from every seed for
@@ -600,6 +620,12 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 seed: a.seed,
                 env: AtariConfig {
                     max_pool: a.max_pool,
+                    preprocess: match &a.agent.weights {
+                        Some(w) if a.agent.agent == AgentKind::Dqn => {
+                            crate::import::preprocess_of(w)?
+                        }
+                        _ => Default::default(),
+                    },
                     ..Default::default()
                 },
                 gif: a.gif.clone(),
@@ -1112,6 +1138,28 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             threads,
             no_peer,
         }) => crate::bench::bench_dqn(steps, learning_starts, dueling, threads, !no_peer)?,
+        Cmd::Import(a) => import_victim(&a)?,
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `seqattack import`: convert, write, and print the manifest.
+fn import_victim(a: &ImportArgs) -> Result<()> {
+    let m = crate::import::import(a.from, &a.checkpoint, &a.env_id, &a.out)?;
+    println!(
+        "imported {} checkpoint {} (sha256 {}) trained on {}",
+        m.source, m.checkpoint, m.checkpoint_sha256, m.env_id
+    );
+    for (ours, theirs, shape) in &m.tensors {
+        println!("  {ours:<11} <- {theirs} {shape:?}");
+    }
+    if !m.ignored.is_empty() {
+        println!("  left out: {} (not needed to act)", m.ignored.join(", "));
+    }
+    println!(
+        "preprocessing recorded: {:?} (play/eval/train-atn use it)\nwrote {}",
+        m.preprocess,
+        a.out.display()
+    );
+    Ok(())
 }

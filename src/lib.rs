@@ -9,6 +9,7 @@ pub mod device;
 pub mod dqn;
 pub mod env;
 pub mod eval;
+pub mod import;
 pub mod interrupt;
 pub mod nets;
 pub mod npy;

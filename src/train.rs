@@ -77,6 +77,19 @@ pub fn train_atn_pong(
     let mut cfg = cfg;
     let victim = cfg.victim.clone();
     record_sha256(Path::new(&victim), &mut cfg.victim_sha256, resume, "victim")?;
+    // Train against the victim as it sees the game: an imported victim records its wrappers.
+    let pre = crate::import::preprocess_of(Path::new(&victim))?;
+    if pre != cfg.dqn.env.preprocess {
+        anyhow::ensure!(
+            cfg.dqn.env.preprocess == crate::env::Preprocess::default(),
+            "config field dqn.env.preprocess = {:?}, but the victim {victim} was trained with {pre:?}",
+            cfg.dqn.env.preprocess
+        );
+        eprintln!(
+            "note: victim {victim} was trained with preprocessing {pre:?}; the ATN trains with it"
+        );
+        cfg.dqn.env.preprocess = pre;
+    }
     if crate::attack::directed::is_supervised(cfg.objective) {
         let director = crate::attack::directed::director_path(&cfg);
         record_sha256(&director, &mut cfg.director_sha256, resume, "director")?;

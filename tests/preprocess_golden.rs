@@ -46,3 +46,49 @@ fn warp_frame_matches_opencv_fixtures() {
     assert!(max_diff <= 1, "a pixel differs by {max_diff} grey levels");
     assert!(share > 0.999, "only {:.4} % exact", 100.0 * share);
 }
+
+#[path = "common/py.rs"]
+mod common_py;
+
+/// CleanRL's order (issue 14): resize the RGB screen, then grey, against cv2 run now.
+#[test]
+fn resize_then_grey_matches_opencv() {
+    let d = common_py::tmp("resize-then-grey");
+    let out = d.join("rg84.npz");
+    let o = std::process::Command::new(seqattack::bench::python())
+        .current_dir(common_py::repo())
+        .arg("scripts/resize_then_grey_ref.py")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let m = read_npz(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/warp_frames.npz"),
+    )
+    .unwrap();
+    let (rgb, shape) = get::<u8>(&m, "rgb").unwrap();
+    let (want, _) = get::<u8>(&read_npz(&out).unwrap(), "rg84").unwrap();
+    let (hw, o) = (210 * 160, 84 * 84);
+    let mut scratch = Vec::new();
+    let mut got = vec![0u8; o];
+    let mut wrong = 0usize;
+    for k in 0..shape[0] {
+        seqattack::env::preprocess::resize_then_grey(
+            &rgb[k * hw * 3..(k + 1) * hw * 3],
+            &mut scratch,
+            &mut got,
+        );
+        wrong += got
+            .iter()
+            .zip(&want[k * o..(k + 1) * o])
+            .filter(|(a, b)| a != b)
+            .count();
+    }
+    assert_eq!(
+        wrong,
+        0,
+        "{wrong} of {} pixels differ from cv2",
+        shape[0] * o
+    );
+    std::fs::remove_dir_all(d).ok();
+}

@@ -73,7 +73,11 @@ pub struct ProbeRow {
 pub fn clean_states(victim: &Path, n: usize, every: u64, seed: u64) -> Result<Vec<u8>> {
     let rewards: Vec<Box<dyn crate::reward::Reward>> =
         vec![Box::new(crate::reward::OriginalReward)];
-    let mut env = AtariEnv::pong(AtariConfig::default(), seed, rewards)?;
+    let env_cfg = AtariConfig {
+        preprocess: crate::import::preprocess_of(victim)?,
+        ..Default::default()
+    };
+    let mut env = AtariEnv::pong(env_cfg, seed, rewards)?;
     let v = Rc::new(Victim::load(victim, 6, Device::Cpu)?);
     let mut agent = GreedyAgent::new(
         v as Rc<dyn QFunction>,

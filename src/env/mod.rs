@@ -6,7 +6,7 @@ pub mod preprocess;
 pub mod wrappers;
 
 pub use emulator::{Console, Emulator, PONG_ACTION_NAMES, PONG_ACTIONS};
-pub use preprocess::{OBS_LEN, OBS_SIDE};
+pub use preprocess::{OBS_LEN, OBS_SIDE, Preprocess};
 pub use wrappers::{AtariConfig, AtariEnv, FrameStack, MaxPool, STACK, Step};
 
 #[derive(Debug, thiserror::Error)]

@@ -135,6 +135,57 @@ pub fn warp_frame(rgb: &[u8], scratch: &mut Vec<u8>, out: &mut [u8]) {
     resize_area(scratch, out);
 }
 
+/// The order of grey conversion and resize a victim was trained with.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preprocess {
+    /// baselines' / SB3's `WarpFrame` (the paper's): cv2 grey, then INTER_AREA to 84×84.
+    #[default]
+    GreyThenResize,
+    /// CleanRL's gymnasium 0.29 stack: `ResizeObservation` (cv2 INTER_AREA on the RGB
+    /// screen), then `GrayScaleObservation` (cv2 grey).
+    ResizeThenGrey,
+}
+
+impl Preprocess {
+    /// One RGB screen (210×160×3) to an 84×84 grey frame.
+    pub fn apply(self, rgb: &[u8], scratch: &mut Vec<u8>, out: &mut [u8]) {
+        match self {
+            Preprocess::GreyThenResize => warp_frame(rgb, scratch, out),
+            Preprocess::ResizeThenGrey => resize_then_grey(rgb, scratch, out),
+        }
+    }
+}
+
+/// `cv2.cvtColor(cv2.resize(rgb, (84, 84), interpolation=INTER_AREA), COLOR_RGB2GRAY)`:
+/// OpenCV resizes each channel with the same taps, so this is [`resize_area`] per plane, then
+/// [`gray_pixel`].
+pub fn resize_then_grey(rgb: &[u8], scratch: &mut Vec<u8>, out: &mut [u8]) {
+    let n = SCREEN_H * SCREEN_W;
+    assert_eq!(rgb.len(), 3 * n);
+    scratch.resize(n + 3 * OBS_LEN, 0);
+    let (plane, small) = scratch.split_at_mut(n);
+    for c in 0..3 {
+        for (p, px) in plane.iter_mut().zip(rgb.chunks_exact(3)) {
+            *p = px[c];
+        }
+        resize_area(plane, &mut small[c * OBS_LEN..(c + 1) * OBS_LEN]);
+    }
+    for (i, o) in out.iter_mut().enumerate() {
+        *o = gray_pixel(small[i], small[OBS_LEN + i], small[2 * OBS_LEN + i]);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

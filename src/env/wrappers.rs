@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::EnvError;
 use super::emulator::{Console, Emulator, PONG_ACTIONS, RAM_LEN, SCREEN_RGB_LEN};
-use super::preprocess::{OBS_LEN, warp_frame};
+use super::preprocess::{OBS_LEN, Preprocess};
 use crate::reward::{FrameInfo, Reward};
 
 /// Frames in the stack given to the network.
@@ -40,6 +40,9 @@ pub struct AtariConfig {
     pub max_pool: MaxPool,
     /// Gym's TimeLimit: an episode is cut after this many emulator frames.
     pub max_episode_frames: u64,
+    /// Grey conversion and resize, in the order the agent was trained with (CleanRL resizes
+    /// first; see [`crate::import`]).
+    pub preprocess: Preprocess,
 }
 
 impl Default for AtariConfig {
@@ -50,6 +53,7 @@ impl Default for AtariConfig {
             frame_skip: 4,
             max_pool: MaxPool::LastTwo,
             max_episode_frames: 400_000,
+            preprocess: Preprocess::GreyThenResize,
         }
     }
 }
@@ -302,7 +306,9 @@ impl<C: Console> AtariEnv<C> {
                 }
             }
         }
-        warp_frame(&self.screen, &mut self.gray, &mut self.warped);
+        self.cfg
+            .preprocess
+            .apply(&self.screen, &mut self.gray, &mut self.warped);
         self.stack.fill(&self.warped);
     }
 
@@ -315,7 +321,9 @@ impl<C: Console> AtariEnv<C> {
         );
         let mut rewards = vec![0f32; self.rewards.len()];
         let (done, terminated) = self.skip_step(action, Some(&mut rewards));
-        warp_frame(&self.screen, &mut self.gray, &mut self.warped);
+        self.cfg
+            .preprocess
+            .apply(&self.screen, &mut self.gray, &mut self.warped);
         self.stack.push(&self.warped);
         Step {
             rewards,

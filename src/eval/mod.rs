@@ -420,6 +420,8 @@ pub fn run_condition(
                 seed,
                 env: AtariConfig {
                     max_pool: protocol.max_pool,
+                    // The wrappers the victim was trained with (imported victims record theirs).
+                    preprocess: crate::import::preprocess_of(Path::new(&a.weights))?,
                     ..Default::default()
                 },
                 progress,

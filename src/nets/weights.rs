@@ -215,6 +215,86 @@ pub fn checksum(vs: &nn::VarStore) -> u32 {
     h.finalize()
 }
 
+/// The `__metadata__` strings of a safetensors file (empty when it has none).
+pub fn metadata(path: &Path) -> Result<std::collections::BTreeMap<String, String>, WeightsError> {
+    use std::io::Read;
+    check_file(path)?;
+    let p = path.display().to_string();
+    let read = |e: std::io::Error| WeightsError::Read {
+        path: p.clone(),
+        msg: e.to_string(),
+    };
+    let mut f = std::fs::File::open(path).map_err(read)?;
+    let mut n8 = [0u8; 8];
+    f.read_exact(&mut n8).map_err(read)?;
+    let mut header = vec![0u8; u64::from_le_bytes(n8) as usize];
+    f.read_exact(&mut header).map_err(read)?;
+    let json: serde_json::Value =
+        serde_json::from_slice(&header).map_err(|e| WeightsError::Invalid {
+            path: p.clone(),
+            msg: format!("header is not JSON: {e}"),
+        })?;
+    Ok(json
+        .get("__metadata__")
+        .and_then(|m| m.as_object())
+        .map(|m| {
+            m.iter()
+                .filter_map(|(k, v)| v.as_str().map(|s| (k.clone(), s.to_string())))
+                .collect()
+        })
+        .unwrap_or_default())
+}
+
+/// Write f32 `tensors` with `meta` as the safetensors `__metadata__`, atomically.
+pub fn save_with_metadata(
+    tensors: &[(String, Tensor)],
+    meta: &std::collections::BTreeMap<String, String>,
+    path: &Path,
+) -> Result<(), WeightsError> {
+    let p = path.display().to_string();
+    let mut header = serde_json::Map::new();
+    header.insert(
+        "__metadata__".into(),
+        serde_json::to_value(meta).unwrap_or_default(),
+    );
+    let mut data: Vec<u8> = Vec::new();
+    let mut sorted: Vec<&(String, Tensor)> = tensors.iter().collect();
+    sorted.sort_by(|a, b| a.0.cmp(&b.0));
+    for (name, t) in sorted {
+        let v = Vec::<f32>::try_from(
+            t.to_device(tch::Device::Cpu)
+                .to_kind(tch::Kind::Float)
+                .flatten(0, -1),
+        )
+        .map_err(|e| WeightsError::Write {
+            path: p.clone(),
+            msg: format!("tensor '{name}': {e}"),
+        })?;
+        let start = data.len();
+        for x in v {
+            data.extend_from_slice(&x.to_le_bytes());
+        }
+        header.insert(
+            name.clone(),
+            serde_json::json!({"dtype": "F32", "shape": t.size(), "data_offsets": [start, data.len()]}),
+        );
+    }
+    let mut h = serde_json::to_vec(&header).map_err(|e| WeightsError::Write {
+        path: p.clone(),
+        msg: e.to_string(),
+    })?;
+    while h.len() % 8 != 0 {
+        h.push(b' ');
+    }
+    let mut bytes = (h.len() as u64).to_le_bytes().to_vec();
+    bytes.extend_from_slice(&h);
+    bytes.extend_from_slice(&data);
+    crate::output::write(path, bytes).map_err(|e| WeightsError::Write {
+        path: p,
+        msg: e.to_string(),
+    })
+}
+
 /// Save all variables of `vs` to `path` atomically (temp file, then rename).
 pub fn save_atomic(vs: &nn::VarStore, path: &Path) -> Result<(), WeightsError> {
     let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();

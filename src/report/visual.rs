@@ -84,9 +84,14 @@ fn args(
     }
 }
 
-fn pong(seed: u64) -> Result<AtariEnv> {
+/// Pong for `victim`, with the preprocessing it was trained with.
+fn pong(seed: u64, victim: &Path) -> Result<AtariEnv> {
     let rewards: Vec<Box<dyn Reward>> = vec![Box::new(OriginalReward), Box::new(centre_reward())];
-    Ok(AtariEnv::pong(AtariConfig::default(), seed, rewards)?)
+    let cfg = AtariConfig {
+        preprocess: crate::import::preprocess_of(victim)?,
+        ..Default::default()
+    };
+    Ok(AtariEnv::pong(cfg, seed, rewards)?)
 }
 
 /// Play the clean victim `steps` agent steps from `seed`, then compute each ATN's δ on that
@@ -97,7 +102,7 @@ pub fn perturbation_rows(
     seed: u64,
     steps: u64,
 ) -> Result<Vec<PerturbationRow>> {
-    let mut env = pong(seed)?;
+    let mut env = pong(seed, victim)?;
     let mut clean_agent =
         crate::cli::build_greedy(&args(victim, AttackKind::None, None, None, 0.0))?;
     let mut obs = vec![0u8; STACK * OBS_LEN];
@@ -326,7 +331,7 @@ pub fn side_by_side_gif(s: &SideBySide, path: &Path) -> Result<GifSummary> {
     attacked.keep_delta = true;
     let band = centre_reward().rows();
     let band = (band.0.round() as usize, band.1.round() as usize);
-    let (mut env_c, mut env_a) = (pong(s.seed)?, pong(s.seed)?);
+    let (mut env_c, mut env_a) = (pong(s.seed, s.victim)?, pong(s.seed, s.victim)?);
     env_c.reset();
     env_a.reset();
     crate::attack::Budget::new(s.epsilon)?;
