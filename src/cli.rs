@@ -709,10 +709,17 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 device: "cpu".into(),
             };
             let mut agent = build_agent(&args, 0)?;
+            let preprocess = match (&args.weights, args.agent) {
+                (Some(w), AgentKind::Dqn) => crate::import::preprocess_of(w)?,
+                _ => Default::default(),
+            };
             let opts = PlayOptions {
                 frames: d.frames,
                 seed: 0,
-                env: AtariConfig::default(),
+                env: AtariConfig {
+                    preprocess,
+                    ..Default::default()
+                },
                 gif: Some(d.gif.clone()),
                 gif_every: 1,
                 record: None,
