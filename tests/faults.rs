@@ -258,3 +258,56 @@ fn the_rom_is_written_once_not_once_per_process() {
     assert_eq!(names(&d.join(&n[0])), vec!["pong.bin"]);
     std::fs::remove_dir_all(d).ok();
 }
+
+/// Issue 10 item 15: the lean route's expected pip resolver block becomes one line; a real
+/// pip failure still shows pip's output and fails.
+#[test]
+fn bootstrap_hides_the_expected_pip_resolver_block_but_not_real_errors() {
+    let d = common_py::tmp("pipi");
+    let fake = d.join("fake-python");
+    std::fs::write(
+        &fake,
+        "#!/bin/sh\n\
+         if [ \"$FAIL\" = 1 ]; then echo 'ERROR: No matching distribution found for nope' >&2; exit 1; fi\n\
+         echo \"ERROR: pip's dependency resolver does not currently take into account all the packages that are installed. This behaviour is the source of the following dependency conflicts.\" >&2\n\
+         echo 'torch 2.13.0 requires filelock, which is not installed.' >&2\n\
+         echo 'torch 2.13.0 requires setuptools>=77.0.3, but you have setuptools 65.5.0 which is incompatible.' >&2\n\
+         echo 'Something else worth seeing' >&2\n",
+    )
+    .unwrap();
+    Command::new("chmod").arg("+x").arg(&fake).status().unwrap();
+    let script = format!(
+        "log() {{ printf '[bootstrap] %s\\n' \"$*\" >&2; }}\n{}\nVPY={} pipi x",
+        {
+            let b =
+                std::fs::read_to_string(common_py::repo().join("scripts/bootstrap.sh")).unwrap();
+            let start = b.find("pipi() {").expect("pipi in bootstrap.sh");
+            let end = start + b[start..].find("\n}\n").unwrap() + 3;
+            b[start..end].to_string()
+        },
+        fake.display()
+    );
+    let run_it = |fail: &str| {
+        let o = Command::new("bash")
+            .args(["-c", &script])
+            .env("FAIL", fail)
+            .output()
+            .unwrap();
+        (
+            o.status.code().unwrap_or(-1),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    let (rc, err) = run_it("0");
+    assert_eq!(rc, 0, "{err}");
+    assert!(!err.contains("ERROR") && !err.contains("requires"), "{err}");
+    assert!(
+        err.contains("skips torch's CUDA/Python dependencies on purpose"),
+        "{err}"
+    );
+    assert!(err.contains("Something else worth seeing"), "{err}");
+    let (rc, err) = run_it("1");
+    assert_eq!(rc, 1);
+    assert!(err.contains("No matching distribution"), "{err}");
+    std::fs::remove_dir_all(d).ok();
+}
