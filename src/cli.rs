@@ -183,6 +183,17 @@ pub struct ReproduceArgs {
     /// Run only job N (its dependencies must be done).
     #[arg(long)]
     pub job: Option<usize>,
+    /// Write Slurm batch scripts into DIR instead of running: one array job per stage, with
+    /// `afterok` dependencies, and DIR/submit.sh (see docs/cluster.md).
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["list", "job"])]
+    pub slurm: Option<PathBuf>,
+    /// With --slurm: CPUs per task.
+    #[arg(long, default_value_t = 2, requires = "slurm")]
+    pub slurm_cpus: u32,
+    /// With --slurm: an extra sbatch option for every stage, e.g. --slurm-sbatch=--time=24:00:00
+    /// (repeatable).
+    #[arg(long, requires = "slurm", allow_hyphen_values = true)]
+    pub slurm_sbatch: Vec<String>,
     #[arg(long)]
     pub no_progress: bool,
 }
@@ -1102,6 +1113,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 gif.display()
             );
         }
+        Cmd::Reproduce(r) if r.slurm.is_some() => slurm_scripts(&r)?,
         Cmd::Reproduce(r) => {
             let cfg = crate::study::config::StudyConfig::from_file(&r.config)?;
             crate::study::reproduce(cfg, r.out.clone(), r.job, r.list, !r.no_progress)?;
@@ -1148,6 +1160,35 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Import(a) => import_victim(&a)?,
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `reproduce --slurm DIR`: the study as Slurm array jobs, nothing run here.
+fn slurm_scripts(r: &ReproduceArgs) -> Result<()> {
+    let dir = r.slurm.as_ref().context("--slurm DIR")?;
+    let cfg = crate::study::config::StudyConfig::from_file(&r.config)?;
+    cfg.validate()?;
+    let out = r.out.clone().unwrap_or_else(|| cfg.out_dir());
+    let plan = crate::study::Plan::new(cfg, out)?;
+    let opts = crate::study::slurm::SlurmOptions {
+        cpus: r.slurm_cpus,
+        extra: r.slurm_sbatch.clone(),
+    };
+    let scripts = crate::study::slurm::write_scripts(&plan, &r.config, dir, &opts)?;
+    for s in &scripts {
+        let after: Vec<&str> = s.after.iter().map(|&a| scripts[a].stage).collect();
+        println!(
+            "{}: {} task(s), after [{}]",
+            s.path.display(),
+            s.jobs.len(),
+            after.join(", ")
+        );
+    }
+    println!(
+        "submit with: {}/submit.sh  (shared output directory {})",
+        dir.display(),
+        plan.out.display()
+    );
+    Ok(())
 }
 
 /// `seqattack import`: convert, write, and print the manifest.

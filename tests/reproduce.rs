@@ -229,7 +229,124 @@ fn quick_study_end_to_end_then_skip_then_redo_one_stage() {
         summary.lines().nth(1).unwrap().starts_with("none,"),
         "{summary}"
     );
+    slurm_matches_local(&out);
     std::fs::remove_dir_all(&out).ok();
+}
+
+/// `s` without the columns whose header is in `drop` (timings differ run to run).
+fn without_columns(csv: &str, drop: &[&str]) -> String {
+    let mut lines = csv.lines();
+    let head: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let keep: Vec<usize> = (0..head.len())
+        .filter(|&i| !drop.contains(&head[i]))
+        .collect();
+    std::iter::once(head)
+        .chain(lines.map(|l| l.split(',').collect()))
+        .map(|f: Vec<&str>| {
+            keep.iter()
+                .map(|&i| f.get(i).copied().unwrap_or(""))
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// Issue 13 item 8: the quick study through a real single-node Slurm (`reproduce --slurm`,
+/// `submit.sh`) gives the same results as the local run in `local`.
+fn slurm_matches_local(local: &Path) {
+    let base = common_py::tmp("slurm");
+    let cluster = base.join("cluster");
+    let up = Command::new(common_py::repo().join("scripts/slurm-local.sh"))
+        .arg("start")
+        .arg(&cluster)
+        .output()
+        .unwrap();
+    if !up.status.success() {
+        let err = String::from_utf8_lossy(&up.stderr);
+        // Only where the daemons cannot run at all (docs/cluster.md): not root, or no apt.
+        assert!(
+            err.contains("needs root") || err.contains("apt-get"),
+            "slurm-local.sh failed:\n{err}"
+        );
+        println!("note: single-node Slurm cannot start here, Slurm part skipped:\n{err}");
+        return;
+    }
+    let conf = cluster.join("slurm.conf");
+    let (study, jobs) = (base.join("study"), base.join("jobs"));
+    let scripts = bin()
+        .args(["reproduce", "--config", "experiments/quick.toml", "--out"])
+        .arg(&study)
+        .arg("--slurm")
+        .arg(&jobs)
+        .output()
+        .unwrap();
+    assert!(
+        scripts.status.success(),
+        "{}",
+        String::from_utf8_lossy(&scripts.stderr)
+    );
+    let sub = Command::new(jobs.join("submit.sh"))
+        .current_dir(common_py::repo())
+        .env("SLURM_CONF", &conf)
+        .output()
+        .unwrap();
+    assert!(
+        sub.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sub.stderr)
+    );
+    let t = std::time::Instant::now();
+    loop {
+        let q = Command::new("squeue")
+            .args(["-h", "-o", "%i %T %r"])
+            .env("SLURM_CONF", &conf)
+            .output()
+            .unwrap();
+        let q = String::from_utf8_lossy(&q.stdout).into_owned();
+        if q.trim().is_empty() {
+            break;
+        }
+        assert!(
+            !q.contains("DependencyNeverSatisfied"),
+            "a stage failed; logs in {}:\n{q}",
+            jobs.join("logs").display()
+        );
+        assert!(
+            t.elapsed() < std::time::Duration::from_secs(1800),
+            "Slurm queue not empty after 30 min:\n{q}"
+        );
+        std::thread::sleep(std::time::Duration::from_secs(5));
+    }
+    Command::new(common_py::repo().join("scripts/slurm-local.sh"))
+        .arg("stop")
+        .arg(&cluster)
+        .status()
+        .unwrap();
+    let (ok, list, _) = run(&[
+        "reproduce",
+        "--config",
+        "experiments/quick.toml",
+        "--out",
+        study.to_str().unwrap(),
+        "--list",
+    ]);
+    assert!(
+        ok && list.lines().filter(|l| l.contains(" done ")).count() == 14,
+        "not every job is done after Slurm:\n{list}"
+    );
+    let read = |d: &Path, f: &str| std::fs::read_to_string(d.join(f)).unwrap();
+    let timing = ["attack_ms_mean"];
+    assert_eq!(
+        without_columns(&read(&study, "report/summary.csv"), &timing),
+        without_columns(&read(local, "report/summary.csv"), &timing),
+        "the Slurm study's report differs from the local one"
+    );
+    for c in ["victims-OR", "cr", "atn-OR", "sweep-OR-eps1e-5", "fgsm-OR"] {
+        let f = format!("eval/{c}/result/seed-curves.csv");
+        assert_eq!(read(&study, &f), read(local, &f), "{c}: curves differ");
+    }
+    std::fs::remove_dir_all(&base).ok();
 }
 
 fn bad_config(edit: &str, field_from: &str, expect: &str) {
@@ -271,12 +388,12 @@ fn bad_study_configs_fail_before_any_training() {
     bad_config(
         "epsilons = [-1e-5]",
         "epsilons = [1e-5]",
-        "epsilon must be finite and >= 0 (got -0.00001)",
+        "sweep.epsilons: perturbation budget epsilon must be a finite number >= 0",
     );
     bad_config(
         "grid = [1e-5, -3]",
         "grid = [1e-5, 1e-4]",
-        "fgsm.grid: epsilon must be finite and >= 0 (got -3)",
+        "fgsm.grid: perturbation budget epsilon must be a finite number >= 0 whose radius p = 84·84·4·ε fits a 32-bit float (ε <= 1e30), got -3",
     );
     bad_config(
         "set = [\"total_steps=300\", \"reward=\\\"sideways\\\"\"",

@@ -10,6 +10,7 @@
 //! alone by its index (`--job N`, after `--list`), so a study can be spread over a cluster.
 
 pub mod config;
+pub mod slurm;
 
 use std::path::{Path, PathBuf};
 
