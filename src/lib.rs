@@ -11,6 +11,7 @@ pub mod env;
 pub mod eval;
 pub mod import;
 pub mod interrupt;
+pub mod manifest;
 pub mod nets;
 pub mod npy;
 pub mod output;

@@ -43,6 +43,8 @@ pub enum WeightsError {
     },
     #[error("weights {path}: tensor '{name}' holds non-finite values (NaN or infinity)")]
     NonFinite { path: String, name: String },
+    #[error(transparent)]
+    Manifest(#[from] crate::manifest::ManifestError),
 }
 
 /// Check, before reading any tensor, that `path` is a regular safetensors file whose header
@@ -126,6 +128,7 @@ pub fn load_into_allowing(
 ) -> Result<(), WeightsError> {
     let p = path.display().to_string();
     check_file(path)?;
+    crate::manifest::verify(path)?;
     let tensors = Tensor::read_safetensors(path).map_err(|e| WeightsError::Read {
         path: p.clone(),
         msg: e.to_string(),
