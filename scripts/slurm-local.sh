@@ -58,7 +58,8 @@ ProctrackType=proctrack/linuxproc
 TaskPlugin=task/none
 SelectType=select/cons_tres
 SelectTypeParameters=CR_CPU
-SchedulerType=sched/backfill
+SchedulerType=sched/builtin
+SchedulerParameters=sched_interval=2,sched_min_interval=0
 MpiDefault=none
 ReturnToService=2
 JobAcctGatherType=jobacct_gather/none

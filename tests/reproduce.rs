@@ -316,7 +316,7 @@ fn slurm_matches_local(local: &Path) {
             t.elapsed() < std::time::Duration::from_secs(1800),
             "Slurm queue not empty after 30 min:\n{q}"
         );
-        std::thread::sleep(std::time::Duration::from_secs(5));
+        std::thread::sleep(std::time::Duration::from_secs(2));
     }
     Command::new(common_py::repo().join("scripts/slurm-local.sh"))
         .arg("stop")
