@@ -498,6 +498,17 @@ pub fn build_greedy(a: &AgentArgs) -> Result<crate::agent::GreedyAgent> {
     ))
 }
 
+impl AgentArgs {
+    /// The preprocessing the agent's weights were trained with (recorded by `import`; ours
+    /// otherwise, and for the random agent).
+    pub fn preprocess(&self) -> Result<crate::env::Preprocess> {
+        match (&self.weights, self.agent) {
+            (Some(w), AgentKind::Dqn) => crate::import::preprocess_of(w),
+            _ => Ok(Default::default()),
+        }
+    }
+}
+
 #[derive(clap::Args, Debug)]
 pub struct PlayArgs {
     #[command(flatten)]
@@ -631,12 +642,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 seed: a.seed,
                 env: AtariConfig {
                     max_pool: a.max_pool,
-                    preprocess: match &a.agent.weights {
-                        Some(w) if a.agent.agent == AgentKind::Dqn => {
-                            crate::import::preprocess_of(w)?
-                        }
-                        _ => Default::default(),
-                    },
+                    preprocess: a.agent.preprocess()?,
                     ..Default::default()
                 },
                 gif: a.gif.clone(),
@@ -720,10 +726,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 device: "cpu".into(),
             };
             let mut agent = build_agent(&args, 0)?;
-            let preprocess = match (&args.weights, args.agent) {
-                (Some(w), AgentKind::Dqn) => crate::import::preprocess_of(w)?,
-                _ => Default::default(),
-            };
+            let preprocess = args.preprocess()?;
             let opts = PlayOptions {
                 frames: d.frames,
                 seed: 0,

@@ -20,7 +20,7 @@ pub fn flag() -> Arc<AtomicBool> {
     .clone()
 }
 
-/// Whether a stop was requested (registers the handler on first use).
-pub fn requested() -> bool {
-    flag().load(Ordering::Relaxed)
+/// Whether a stop was requested on `flag` (get it once with [`flag`], outside loops).
+pub fn requested(flag: &AtomicBool) -> bool {
+    flag.load(Ordering::Relaxed)
 }

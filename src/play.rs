@@ -162,8 +162,9 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
     let mut detector = LoopDetector::default();
     let start = Instant::now();
     env.reset();
+    let stop = crate::interrupt::flag();
     while env.total_frames() < opts.frames {
-        if crate::interrupt::requested() {
+        if crate::interrupt::requested(&stop) {
             bail!(
                 "interrupted at frame {}: no output written (existing --gif/--record files are untouched)",
                 env.total_frames()

@@ -1,8 +1,6 @@
 //! `seqattack train`: DQN victims (r^O) and CR agents (r^C) on real Pong from a TOML config.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 use anyhow::{Context, Result};
 
@@ -118,7 +116,7 @@ pub fn train_atn_pong(
         cfg.objective,
     );
     let mut trainer = Trainer::new(cfg.dqn.clone(), run_dir, env, idx, &build, resume)?;
-    trainer.stop_on(interrupt_flag());
+    trainer.stop_on(crate::interrupt::flag());
     let out = trainer.run(None, progress)?;
     anyhow::ensure!(
         crate::nets::weights::checksum(&victim.vs) == before,
@@ -156,13 +154,8 @@ pub fn train_pong(
         Box::new(QNet::new(p, &net_cfg, actions))
     };
     let mut trainer = Trainer::new(cfg, run_dir, env, idx, &build, resume)?;
-    trainer.stop_on(interrupt_flag());
+    trainer.stop_on(crate::interrupt::flag());
     trainer.run(None, progress)
-}
-
-/// The process-wide stop flag (SIGINT, SIGTERM, SIGHUP); see [`crate::interrupt`].
-pub fn interrupt_flag() -> Arc<AtomicBool> {
-    crate::interrupt::flag()
 }
 
 /// Where a new run goes when `--run-dir` is not given.

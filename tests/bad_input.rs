@@ -28,8 +28,12 @@ fn victim_variant(dir: &Path, name: &str, f: impl Fn(&mut Vec<(String, Tensor)>)
     p
 }
 
+fn argv(a: &[&str]) -> Vec<String> {
+    a.iter().map(|s| s.to_string()).collect()
+}
+
 fn play_with_weights(w: &str) -> Vec<String> {
-    [
+    argv(&[
         "play",
         "--agent",
         "dqn",
@@ -38,9 +42,7 @@ fn play_with_weights(w: &str) -> Vec<String> {
         "--frames",
         "50",
         "--no-progress",
-    ]
-    .map(String::from)
-    .to_vec()
+    ])
 }
 
 #[test]
@@ -71,7 +73,7 @@ fn bad_inputs_fail_clearly_and_leave_nothing() {
     )
     .unwrap();
     let attacked = |atn: &str, extra: &[&str]| {
-        let mut v: Vec<String> = [
+        let mut v: Vec<String> = argv(&[
             "play",
             "--agent",
             "dqn",
@@ -84,9 +86,7 @@ fn bad_inputs_fail_clearly_and_leave_nothing() {
             "--frames",
             "50",
             "--no-progress",
-        ]
-        .map(String::from)
-        .to_vec();
+        ]);
         v.extend(extra.iter().map(|x| x.to_string()));
         v
     };
@@ -115,16 +115,14 @@ fn bad_inputs_fail_clearly_and_leave_nothing() {
     );
     let eval_out = d.join("eval-out");
     let eval = |spec: &str| {
-        [
+        argv(&[
             "eval",
             "--spec",
             spec,
             "--out",
             &s(&eval_out),
             "--no-progress",
-        ]
-        .map(String::from)
-        .to_vec()
+        ])
     };
     let rows: Vec<(&str, Vec<String>, Vec<&str>)> = vec![
         (
@@ -172,46 +170,40 @@ fn bad_inputs_fail_clearly_and_leave_nothing() {
         ),
         (
             "a network with no hidden units",
-            [
+            argv(&[
                 "train",
                 "--set",
                 "net.hidden=0",
                 "--run-dir",
                 &s(&d.join("nohidden")),
-            ]
-            .map(String::from)
-            .to_vec(),
+            ]),
             vec!["net.hidden", "at least 1"],
         ),
         (
             "mistyped demo victim",
-            [
+            argv(&[
                 "demo",
                 "--weights",
                 "models/pong-dqn-seed1/onlin.safetensors",
                 "--frames",
                 "10",
-            ]
-            .map(String::from)
-            .to_vec(),
+            ]),
             vec!["--weights", "onlin.safetensors", "no such file"],
         ),
         (
             "seed beyond 32 bits (train)",
-            [
+            argv(&[
                 "train",
                 "--set",
                 "seed=4294967296",
                 "--run-dir",
                 &s(&d.join("bigseed")),
-            ]
-            .map(String::from)
-            .to_vec(),
+            ]),
             vec!["config field seed", "4294967296", "32-bit"],
         ),
         (
             "seed beyond 32 bits (eval)",
-            [
+            argv(&[
                 "eval",
                 "--agent",
                 "dqn",
@@ -221,22 +213,18 @@ fn bad_inputs_fail_clearly_and_leave_nothing() {
                 "4294967297",
                 "--out",
                 &s(&eval_out),
-            ]
-            .map(String::from)
-            .to_vec(),
+            ]),
             vec!["seed 4294967297", "32-bit"],
         ),
         (
             "one zero field is named alone",
-            [
+            argv(&[
                 "train",
                 "--set",
                 "target_update=0",
                 "--run-dir",
                 &s(&d.join("zero")),
-            ]
-            .map(String::from)
-            .to_vec(),
+            ]),
             vec!["config field target_update: must be at least 1"],
         ),
         (
@@ -256,21 +244,19 @@ fn bad_inputs_fail_clearly_and_leave_nothing() {
         ),
         (
             "sweep spec without its baseline, refused before evaluating",
-            [
+            argv(&[
                 "sweep",
                 "--spec",
                 &victimless_sweep,
                 "--out",
                 &s(&eval_out),
                 "--no-progress",
-            ]
-            .map(String::from)
-            .to_vec(),
+            ]),
             vec!["group = \"victim\""],
         ),
         (
             "missing FGSM policy named as the policy",
-            [
+            argv(&[
                 "play",
                 "--agent",
                 "dqn",
@@ -282,16 +268,12 @@ fn bad_inputs_fail_clearly_and_leave_nothing() {
                 "models/none.safetensors",
                 "--frames",
                 "10",
-            ]
-            .map(String::from)
-            .to_vec(),
+            ]),
             vec!["loading --policy models/none.safetensors"],
         ),
         (
             "unreadable config, its OS error said once",
-            ["train", "--config", "experiments/nope.toml"]
-                .map(String::from)
-                .to_vec(),
+            argv(&["train", "--config", "experiments/nope.toml"]),
             vec!["cannot read config experiments/nope.toml"],
         ),
     ];

@@ -61,6 +61,15 @@ fn wait_exit(mut child: Child, secs: u64) -> (i32, String) {
     }
 }
 
+/// `train --resume run --total-steps total` with `extra` flags, to completion.
+fn resume(run_dir: &Path, total: &str, extra: &[&str]) -> (i32, String) {
+    run(bin()
+        .args(["train", "--resume"])
+        .arg(run_dir)
+        .args(["--total-steps", total, "--no-progress"])
+        .args(extra))
+}
+
 /// Pure collection (no updates before 10⁶ steps), so these runs are fast.
 fn collect_only(c: &mut Command) -> &mut Command {
     c.args(["--set", "learning_starts=1000000"])
@@ -104,14 +113,7 @@ fn sigterm_during_train_leaves_a_resumable_checkpoint() {
     let latest = std::fs::read_to_string(r.join("checkpoints/latest")).unwrap();
     let step: u64 = latest.trim().trim_start_matches("step-").parse().unwrap();
     assert!(step > 0);
-    let (rc, err) = run(bin().args([
-        "train",
-        "--resume",
-        r.to_str().unwrap(),
-        "--total-steps",
-        &(step + 50).to_string(),
-        "--no-progress",
-    ]));
+    let (rc, err) = resume(&r, &(step + 50).to_string(), &[]);
     assert_eq!(rc, 0, "resume after SIGTERM failed:\n{err}");
     std::fs::remove_dir_all(d).ok();
 }
@@ -186,14 +188,7 @@ fn stale_logs_a_lost_latest_and_a_capacity_mismatch_are_handled() {
     assert!(!r.join("tb/events.out.tfevents.1.old.1").exists());
     // `latest` lost: the newest intact checkpoint is used, and said.
     std::fs::remove_file(r.join("checkpoints/latest")).unwrap();
-    let (rc, err) = run(bin().args([
-        "train",
-        "--resume",
-        r.to_str().unwrap(),
-        "--total-steps",
-        "700",
-        "--no-progress",
-    ]));
+    let (rc, err) = resume(&r, "700", &[]);
     assert_eq!(rc, 0, "{err}");
     assert!(
         err.contains("newest intact") && err.contains("step-0000000600"),
@@ -201,28 +196,12 @@ fn stale_logs_a_lost_latest_and_a_capacity_mismatch_are_handled() {
     );
     // `latest` naming a checkpoint that is gone: the same fallback.
     std::fs::write(r.join("checkpoints/latest"), "step-0000099999").unwrap();
-    let (rc, err) = run(bin().args([
-        "train",
-        "--resume",
-        r.to_str().unwrap(),
-        "--total-steps",
-        "800",
-        "--no-progress",
-    ]));
+    let (rc, err) = resume(&r, "800", &[]);
     assert_eq!(rc, 0, "{err}");
     assert!(err.contains("step-0000000700"), "{err}");
     // Another replay capacity than the checkpoint's: the field is named.
     let before = std::fs::read_to_string(r.join("train.csv")).unwrap();
-    let (rc, err) = run(bin().args([
-        "train",
-        "--resume",
-        r.to_str().unwrap(),
-        "--total-steps",
-        "900",
-        "--set",
-        "replay.capacity=3000",
-        "--no-progress",
-    ]));
+    let (rc, err) = resume(&r, "900", &["--set", "replay.capacity=3000"]);
     assert_ne!(rc, 0);
     assert!(
         err.contains("replay.capacity") && err.contains("2000") && !err.contains("malformed"),

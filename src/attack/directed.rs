@@ -435,7 +435,7 @@ pub fn train_supervised(
     let mut batch = Vec::new();
     let t0 = Instant::now();
     let wall0 = st.wall_s;
-    let stop = crate::train::interrupt_flag();
+    let stop = crate::interrupt::flag();
     let (mut loss_sum, mut induced_sum, mut n_upd, mut upd_s) = (0f64, 0f64, 0u64, 0f64);
     let (mut agree_win, mut steps_win, mut delta_sum) = (0u64, 0u64, 0f64);
     let (mut ep_ret, mut ep_len, mut ep_agree) = (vec![0f64; names.len()], 0u64, 0u64);

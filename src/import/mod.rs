@@ -308,11 +308,7 @@ pub fn convert(
         path: path.clone(),
         msg: e.to_string(),
     })?;
-    let sha = {
-        use sha2::Digest;
-        let h = sha2::Sha256::digest(&bytes);
-        h.iter().map(|b| format!("{b:02x}")).collect::<String>()
-    };
+    let sha = crate::eval::sha256_hex(&bytes);
     let theirs = read_torch_zip(&torch_archive(source, bytes, &path)?, &path)?;
     let arch = |m: String| ImportError::Architecture {
         path: path.clone(),

@@ -50,7 +50,8 @@ pub enum WeightsError {
 /// Check, before reading any tensor, that `path` is a regular safetensors file whose header
 /// is consistent with its size and declares only F32 tensors: a device, a truncated file or a
 /// header claiming more data than the file holds is refused without allocating for it.
-pub fn check_file(path: &Path) -> Result<(), WeightsError> {
+/// Returns the parsed header (tensors and `__metadata__`).
+pub fn check_file(path: &Path) -> Result<serde_json::Map<String, serde_json::Value>, WeightsError> {
     use std::io::Read;
     let p = path.display().to_string();
     let invalid = |msg: String| WeightsError::Invalid {
@@ -81,9 +82,9 @@ pub fn check_file(path: &Path) -> Result<(), WeightsError> {
     let json: serde_json::Value =
         serde_json::from_slice(&header).map_err(|e| invalid(format!("header is not JSON: {e}")))?;
     let data = len - 8 - n;
-    let obj = json
-        .as_object()
-        .ok_or_else(|| invalid("header is not a JSON object".into()))?;
+    let serde_json::Value::Object(obj) = json else {
+        return Err(invalid("header is not a JSON object".into()));
+    };
     for (name, t) in obj.iter().filter(|(k, _)| k.as_str() != "__metadata__") {
         let dtype = t.get("dtype").and_then(|d| d.as_str()).unwrap_or("?");
         if dtype != "F32" {
@@ -109,7 +110,7 @@ pub fn check_file(path: &Path) -> Result<(), WeightsError> {
             }
         }
     }
-    Ok(())
+    Ok(obj)
 }
 
 /// Copy every variable of `vs` from a safetensors file, checking the file ([`check_file`]),
@@ -220,24 +221,8 @@ pub fn checksum(vs: &nn::VarStore) -> u32 {
 
 /// The `__metadata__` strings of a safetensors file (empty when it has none).
 pub fn metadata(path: &Path) -> Result<std::collections::BTreeMap<String, String>, WeightsError> {
-    use std::io::Read;
-    check_file(path)?;
-    let p = path.display().to_string();
-    let read = |e: std::io::Error| WeightsError::Read {
-        path: p.clone(),
-        msg: e.to_string(),
-    };
-    let mut f = std::fs::File::open(path).map_err(read)?;
-    let mut n8 = [0u8; 8];
-    f.read_exact(&mut n8).map_err(read)?;
-    let mut header = vec![0u8; u64::from_le_bytes(n8) as usize];
-    f.read_exact(&mut header).map_err(read)?;
-    let json: serde_json::Value =
-        serde_json::from_slice(&header).map_err(|e| WeightsError::Invalid {
-            path: p.clone(),
-            msg: format!("header is not JSON: {e}"),
-        })?;
-    Ok(json
+    let header = check_file(path)?;
+    Ok(header
         .get("__metadata__")
         .and_then(|m| m.as_object())
         .map(|m| {

@@ -342,9 +342,10 @@ pub fn side_by_side_gif(s: &SideBySide, path: &Path) -> Result<GifSummary> {
     let (mut hits_c, mut hits_a, mut flash_c, mut flash_a, mut step) =
         (0f64, 0f64, 0u32, 0u32, 0u64);
     let mut img = vec![255u8; GIF_W * SCREEN_H * 3];
+    let stop = crate::interrupt::flag();
     while env_a.total_frames() < s.frames {
         anyhow::ensure!(
-            !crate::interrupt::requested(),
+            !crate::interrupt::requested(&stop),
             "interrupted: {} not written",
             path.display()
         );
