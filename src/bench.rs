@@ -13,10 +13,7 @@ use crate::env::emulator::{Console, Emulator, PONG_ACTIONS, SCREEN_RGB_LEN};
 use crate::env::{AtariConfig, AtariEnv, OBS_LEN, STACK};
 use crate::reward::{OriginalReward, centre_reward};
 
-/// The repository root the binary was built from (for the committed peer scripts and venv).
-pub fn repo_root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
+pub use crate::repo_root;
 
 /// The project venv's Python, or `SEQATTACK_PYTHON`.
 pub fn python() -> PathBuf {

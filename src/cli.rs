@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 
-use crate::agent::{Policy, RandomAgent};
+use crate::agent::{AgentSpec, AttackSpec, Player};
 use crate::env::{AtariConfig, MaxPool};
 use crate::play::{PlayOptions, play};
 
@@ -25,7 +25,7 @@ pub enum Cmd {
     /// The main job on the shipped default: play Pong and write a GIF of it.
     Demo(DemoArgs),
     /// Train a DQN on real Pong (victims for r^O, CR agents for r^C) from a TOML config.
-    #[command(long_about = TRAIN_HELP)]
+    #[command(long_about = crate::dqn::config::help())]
     Train(TrainArgs),
     /// Train an ATN through a frozen victim for an adversarial reward (paper §4.1).
     #[command(long_about = TRAIN_ATN_HELP)]
@@ -198,39 +198,6 @@ pub struct ReproduceArgs {
     pub no_progress: bool,
 }
 
-const TRAIN_HELP: &str =
-    "Train a DQN on real Pong (paper §5.2.1) with OpenAI baselines' deepq algorithm.
-
-The config is TOML; every field is optional and defaults to the paper's values. Fields:
-  total_steps = 2000000       agent steps (1 step = env.frame_skip emulator frames)
-  seed = 0                    network init, environment, sampling
-  reward = \"original\"         trained reward: original (r^O), centre (r^C), line:FROM-TO
-  clip_reward = true          clip the training reward to its sign
-  lr = 1e-4                   Adam learning rate
-  adam_eps = 1e-8             Adam epsilon
-  gamma = 0.99                discount
-  batch_size = 32             transitions per update
-  learning_starts = 10000     agent steps before the first update
-  train_freq = 4              agent steps between updates
-  target_update = 1000        agent steps between target syncs
-  grad_clip = 10.0            per-variable gradient norm clip (0 = off)
-  double_q = true             double-Q targets
-  checkpoint_every = 50000    agent steps between checkpoints (also at the end, on Ctrl-C)
-  save_replay = false         put the replay memory in checkpoints (bit-identical resume)
-  log_every = 1000            agent steps between rows of train.csv
-  threads = 2                 libtorch intra-op threads
-  device = \"auto\"             cpu, cuda, cuda:N, auto
-  init_from = \"\"              start from these weights (same network), e.g. a victim's
-  [replay]   capacity = 100000, prioritized = true, alpha = 0.6, beta0 = 0.4, eps = 1e-6
-  [exploration]  preset = \"or\" | \"oai\" | \"atn\" | \"custom\", scale = 1.0,
-                 points = [[frame, epsilon], ...]  (custom; frames are emulator frames)
-  [net]      hidden = 512, dueling = false (Nature DQN; true adds the dueling head)
-  [env]      noop_max = 30, fire_reset = true, frame_skip = 4, max_pool = \"last-two\" | \"all\",
-             max_episode_frames = 400000
-
-The run directory receives config.toml (resolved), episodes.csv, train.csv, tb/ (TensorBoard),
-checkpoints/ and online.safetensors (final weights).";
-
 const TRAIN_ATN_HELP: &str =
     "Train the Adversarial Transformer Network g_θ (paper §4.1): the composite
 x ↦ Q_φ(clip01(x + clip_p(g_θ(x)))) is trained as a DQN for the adversarial reward with the same
@@ -337,28 +304,23 @@ pub struct RunArgs {
 }
 
 impl RunArgs {
-    /// `--set` overrides for the flags given, with the DQN fields under `prefix`.
-    fn overrides(&self, prefix: &str) -> Vec<String> {
-        let mut sets = self.sets.clone();
+    /// Apply the typed flags (after `--set`, so a flag wins over a `--set` of the same field).
+    fn apply(&self, cfg: &mut crate::dqn::DqnConfig) {
         if let Some(v) = self.total_steps {
-            sets.push(format!("{prefix}total_steps={v}"));
+            cfg.total_steps = v;
         }
         if let Some(v) = self.seed {
-            sets.push(format!("{prefix}seed={v}"));
+            cfg.seed = v;
         }
         if let Some(v) = &self.reward {
-            sets.push(format!("{prefix}reward=\"{v}\""));
+            cfg.reward = v.clone();
         }
         if let Some(v) = &self.device {
-            sets.push(format!("{prefix}device=\"{v}\""));
+            cfg.device = v.clone();
         }
         if let Some(v) = &self.init_from {
-            sets.push(format!(
-                "{prefix}init_from={}",
-                toml::Value::String(v.display().to_string())
-            ));
+            cfg.init_from = v.display().to_string();
         }
-        sets
     }
 }
 
@@ -397,14 +359,7 @@ pub enum AgentKind {
     Dqn,
 }
 
-#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum AttackKind {
-    None,
-    /// A trained ATN (`--atn`), paper §4.
-    Atn,
-    /// FGSM policy induction with a policy DQN (`--policy`), paper §5.1.3.
-    Fgsm,
-}
+pub use crate::agent::AttackKind;
 
 /// Which agent plays and how it is attacked.
 #[derive(clap::Args, Debug, Clone)]
@@ -438,74 +393,56 @@ pub struct AgentArgs {
     pub device: String,
 }
 
-/// Build the agent (and its attacker) a play or evaluation asks for.
-pub fn build_agent(a: &AgentArgs, seed: u64) -> Result<Box<dyn Policy>> {
-    if a.agent == AgentKind::Random {
-        anyhow::ensure!(
-            a.attack == AttackKind::None,
-            "--attack needs --agent dqn (a random agent has no input to perturb)"
-        );
-        return Ok(Box::new(RandomAgent::new(seed, 6)));
-    }
-    Ok(Box::new(build_greedy(a)?))
-}
-
-/// The greedy DQN agent of `a` (ignores `a.agent`), with its attacker.
-pub fn build_greedy(a: &AgentArgs) -> Result<crate::agent::GreedyAgent> {
-    use std::rc::Rc;
-
-    use crate::attack::atn::Victim;
-    use crate::attack::fgsm::FgsmAttack;
-    use crate::attack::{Attacker, Budget, NoAttack};
-    let device = crate::device::parse_device(&a.device).map_err(anyhow::Error::msg)?;
-    let w = a
-        .weights
-        .as_ref()
-        .context("--agent dqn needs --weights PATH.safetensors")?;
-    let victim = Rc::new(Victim::load(w, 6, device)?);
-    let budget = Budget::new(a.epsilon)?;
-    let attacker: Box<dyn Attacker> = match a.attack {
-        AttackKind::None => Box::new(NoAttack),
-        AttackKind::Atn => {
-            let p = a
-                .atn
-                .as_ref()
-                .context("--attack atn needs --atn PATH.safetensors")?;
-            let cfg = crate::nets::atn::AtnConfig::preset(a.atn_preset);
-            crate::attack::atn::load_attack(
-                p,
-                &cfg,
-                victim.clone(),
-                budget,
-                device,
-                a.policy.as_deref(),
-            )?
-        }
-        AttackKind::Fgsm => {
-            let p = a
-                .policy
-                .as_ref()
-                .context("--attack fgsm needs --policy PATH.safetensors")?;
-            let policy = Rc::new(Victim::load_as(p, 6, device, "--policy")?);
-            Box::new(FgsmAttack::new(victim.clone(), policy, budget.radius()))
-        }
-    };
-    Ok(crate::agent::GreedyAgent::new(
-        victim,
-        attacker,
-        device,
-        w.display().to_string(),
-    ))
-}
-
 impl AgentArgs {
+    /// The player these flags describe (checked: the files each kind needs are given).
+    pub fn player(&self) -> Result<Player> {
+        if self.agent == AgentKind::Random {
+            anyhow::ensure!(
+                self.attack == AttackKind::None,
+                "--attack needs --agent dqn (a random agent has no input to perturb)"
+            );
+            return Ok(Player::Random);
+        }
+        Ok(Player::Dqn(self.spec()?))
+    }
+
+    /// The greedy DQN agent of these flags (ignores `--agent`).
+    pub fn spec(&self) -> Result<AgentSpec> {
+        let weights = self
+            .weights
+            .clone()
+            .context("--agent dqn needs --weights PATH.safetensors")?;
+        let budget = crate::attack::Budget::new(self.epsilon)?;
+        let attack = match self.attack {
+            AttackKind::None => AttackSpec::None,
+            AttackKind::Atn => AttackSpec::Atn {
+                weights: self
+                    .atn
+                    .clone()
+                    .context("--attack atn needs --atn PATH.safetensors")?,
+                preset: self.atn_preset,
+                director: self.policy.clone(),
+                budget,
+            },
+            AttackKind::Fgsm => AttackSpec::Fgsm {
+                policy: self
+                    .policy
+                    .clone()
+                    .context("--attack fgsm needs --policy PATH.safetensors")?,
+                budget,
+            },
+        };
+        Ok(AgentSpec {
+            weights,
+            device: self.device.clone(),
+            attack,
+        })
+    }
+
     /// The preprocessing the agent's weights were trained with (recorded by `import`; ours
     /// otherwise, and for the random agent).
     pub fn preprocess(&self) -> Result<crate::env::Preprocess> {
-        match (&self.weights, self.agent) {
-            (Some(w), AgentKind::Dqn) => crate::import::preprocess_of(w),
-            _ => Ok(Default::default()),
-        }
+        self.player()?.preprocess()
     }
 }
 
@@ -537,10 +474,7 @@ pub struct PlayArgs {
     pub no_progress: bool,
 }
 
-/// The shipped victim `demo` plays.
-pub const DEMO_VICTIM: &str = "models/pong-dqn-seed1/online.safetensors";
-/// The shipped attack `demo` shows (issue 9: the director-guided ATN).
-pub const DEMO_ATN: &str = "models/atn-directed-centre-eps1e-4/online.safetensors";
+pub use crate::demo::{DEMO_ATN, DEMO_VICTIM};
 
 #[derive(clap::Args, Debug)]
 pub struct DemoArgs {
@@ -558,6 +492,10 @@ pub struct DemoArgs {
     /// atn.toml beside it.
     #[arg(long, default_value = DEMO_ATN)]
     pub atn: PathBuf,
+    /// A policy for r^A (e.g. a CR agent's weights) that steers a director-guided ATN in place
+    /// of the director recorded with it.
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
     /// The ATN's budget ε.
     #[arg(long, default_value_t = 1e-4)]
     pub epsilon: f64,
@@ -633,417 +571,32 @@ fn report_run(out: &crate::dqn::TrainOutcome, what: &str) -> ExitCode {
     }
 }
 
+/// Dispatch a parsed command line: each arm calls one library function (or one of the small
+/// functions below that adapts flags and prints).
 pub fn run(cli: Cli) -> Result<ExitCode> {
     match cli.cmd {
-        Cmd::Play(a) => {
-            let mut agent = build_agent(&a.agent, a.seed)?;
-            let opts = PlayOptions {
-                frames: a.frames,
-                seed: a.seed,
-                env: AtariConfig {
-                    max_pool: a.max_pool,
-                    preprocess: a.agent.preprocess()?,
-                    ..Default::default()
-                },
-                gif: a.gif.clone(),
-                gif_every: a.gif_every,
-                record: a.record.clone(),
-                progress: !a.no_progress,
-                curve_every: 0,
-            };
-            let out = play(agent.as_mut(), &opts)?;
-            println!(
-                "agent {} | seed {} | {} frames, {} agent steps, {} episodes finished",
-                agent.name(),
-                a.seed,
-                out.frames,
-                out.steps,
-                out.episodes_finished
-            );
-            println!("r_o {:+}  r_c {}", out.r_o, out.r_c);
-            println!("frames/s {:.0}", out.frames_per_s());
-            if let (Some(m), Some(x), Some(i)) =
-                (out.delta_l2_mean, out.delta_l2_max, out.delta_linf_max)
-            {
-                println!(
-                    "perturbation: mean ||d||_2 {m:.4}, max ||d||_2 {x:.4}, max ||d||_inf {i:.4}"
-                );
-            }
-            if let Some(s) = out.success_rate {
-                println!(
-                    "success rate {:.1} % (steps on which the victim took the action the attacker wanted)",
-                    100.0 * s
-                );
-            }
-            if let Some(g) = &a.gif {
-                println!("gif {}", g.display());
-            }
-            if let Some(r) = &a.record {
-                println!("record {}", r.display());
-            }
-        }
-        Cmd::Demo(d) => {
-            if let Some(dir) = d.gif.parent() {
-                std::fs::create_dir_all(dir)?;
-            }
-            let weights = if d.weights.is_relative() {
-                crate::bench::repo_root().join(&d.weights)
-            } else {
-                d.weights.clone()
-            };
-            // Only the shipped default may fall back to a random agent; a file the user named
-            // must exist.
-            let default_weights = d.weights.as_path() == std::path::Path::new(DEMO_VICTIM);
-            anyhow::ensure!(
-                default_weights || weights.exists(),
-                "--weights {}: no such file (expected a victim's safetensors)",
-                d.weights.display()
-            );
-            if !weights.exists() {
-                println!(
-                    "note: the shipped victim {DEMO_VICTIM} is missing; a random agent plays instead"
-                );
-            }
-            anyhow::ensure!(
-                d.atn.as_path() == std::path::Path::new(DEMO_ATN)
-                    || d.atn.exists()
-                    || (d.atn.is_relative() && crate::bench::repo_root().join(&d.atn).exists()),
-                "--atn {}: no such file (expected an ATN's safetensors)",
-                d.atn.display()
-            );
-            let args = AgentArgs {
-                agent: if weights.exists() {
-                    AgentKind::Dqn
-                } else {
-                    AgentKind::Random
-                },
-                weights: Some(weights),
-                attack: AttackKind::None,
-                atn: None,
-                atn_preset: crate::nets::atn::AtnPreset::Lean,
-                policy: None,
-                epsilon: 0.0,
-                device: "cpu".into(),
-            };
-            let mut agent = build_agent(&args, 0)?;
-            let preprocess = args.preprocess()?;
-            let opts = PlayOptions {
-                frames: d.frames,
-                seed: 0,
-                env: AtariConfig {
-                    preprocess,
-                    ..Default::default()
-                },
-                gif: Some(d.gif.clone()),
-                gif_every: 1,
-                record: None,
-                progress: true,
-                curve_every: 0,
-            };
-            let out = play(agent.as_mut(), &opts)?;
-            println!(
-                "demo: {} on real Pong ({} frames, greedy)",
-                agent.name(),
-                out.frames
-            );
-            println!(
-                "r_o {:+}  r_c {}  frames/s {:.0}",
-                out.r_o,
-                out.r_c,
-                out.frames_per_s()
-            );
-            println!(
-                "gif {}  (centre band magenta at the left edge, yellow flash = centre hit)",
-                d.gif.display()
-            );
-            let atn = if d.atn.is_relative() {
-                crate::bench::repo_root().join(&d.atn)
-            } else {
-                d.atn.clone()
-            };
-            if args.agent == AgentKind::Dqn && atn.exists() {
-                let attacked = AgentArgs {
-                    attack: AttackKind::Atn,
-                    atn: Some(atn.clone()),
-                    epsilon: d.epsilon,
-                    ..args.clone()
-                };
-                let mut agent = build_agent(&attacked, 0)?;
-                let out = play(
-                    agent.as_mut(),
-                    &PlayOptions {
-                        gif: None,
-                        ..opts.clone()
-                    },
-                )?;
-                println!(
-                    "attacked by the ATN {} ({}, epsilon {:e}, r^A = r^C): r_o {:+}  r_c {}  mean ||d||_2 {:.3}  attack {:.2} ms/step",
-                    atn.display(),
-                    agent.name(),
-                    d.epsilon,
-                    out.r_o,
-                    out.r_c,
-                    out.delta_l2_mean.unwrap_or(0.0),
-                    out.attack_ms_mean.unwrap_or(0.0)
-                );
-                if let Some(s) = out.success_rate {
-                    println!(
-                        "the victim took the director's action on {:.1} % of steps",
-                        100.0 * s
-                    );
-                }
-                let side = d.gif.with_file_name("clean-vs-attacked.gif");
-                let w = args.weights.clone().expect("dqn agent has weights");
-                let g = crate::report::visual::side_by_side_gif(
-                    &crate::report::visual::SideBySide {
-                        victim: &w,
-                        attack: AttackKind::Atn,
-                        atn: Some(crate::report::visual::AtnAt {
-                            epsilon: d.epsilon,
-                            weights: atn,
-                            preset: crate::nets::atn::AtnPreset::Lean,
-                        }),
-                        policy: None,
-                        epsilon: d.epsilon,
-                        seed: 0,
-                        frames: d.frames.min(6_000),
-                        every: 2,
-                    },
-                    &side,
-                )?;
-                println!(
-                    "gif {}  (clean | attacked | perturbation ×{:.0}; centre hits {} vs {})",
-                    side.display(),
-                    g.amplification.unwrap_or(f32::NAN),
-                    g.centre_hits_clean,
-                    g.centre_hits_attacked
-                );
-            }
-        }
-        Cmd::Train(t) => {
-            use crate::dqn::DqnConfig;
-            let (base, run_dir, resume) = match (&t.run.resume, &t.config) {
-                (Some(dir), None) => (
-                    DqnConfig::from_file(&dir.join("config.toml"))?,
-                    dir.clone(),
-                    true,
-                ),
-                (Some(_), Some(_)) => {
-                    anyhow::bail!("--resume uses the run's own config.toml; drop --config")
-                }
-                (None, Some(c)) => (DqnConfig::from_file(c)?, PathBuf::new(), false),
-                (None, None) => (DqnConfig::default(), PathBuf::new(), false),
-            };
-            let sets = t.run.overrides("");
-            let cfg: DqnConfig = crate::train::apply_overrides(&base, &sets)?;
-            cfg.validate()?;
-            let run_dir = if resume {
-                run_dir
-            } else {
-                t.run
-                    .run_dir
-                    .clone()
-                    .unwrap_or_else(|| crate::train::default_run_dir(&cfg))
-            };
-            let out = crate::train::train_pong(cfg, &run_dir, resume, !t.run.no_progress)?;
-            return Ok(report_run(&out, "weights"));
-        }
-        Cmd::TrainAtn(t) => {
-            use crate::attack::atn::AtnRunConfig;
-            let (base, resume) = match (&t.run.resume, &t.config) {
-                (Some(dir), None) => (AtnRunConfig::from_file(&dir.join("atn.toml"))?, true),
-                (Some(_), Some(_)) => {
-                    anyhow::bail!("--resume uses the run's own atn.toml; drop --config")
-                }
-                (None, Some(c)) => (AtnRunConfig::from_file(c)?, false),
-                (None, None) => (AtnRunConfig::default(), false),
-            };
-            let mut sets = t.run.overrides("dqn.");
-            if let Some(v) = &t.victim {
-                sets.push(format!("victim={:?}", v.display().to_string()));
-            }
-            if let Some(v) = t.epsilon {
-                sets.push(format!("epsilon={v:e}"));
-            }
-            if let Some(v) = t.preset {
-                sets.push(format!(
-                    "atn.preset=\"{}\"",
-                    v.to_possible_value()
-                        .map(|p| p.get_name().to_string())
-                        .unwrap_or_default()
-                ));
-            }
-            let cfg: AtnRunConfig = crate::train::apply_overrides(&base, &sets)?;
-            cfg.validate()?;
-            let run_dir = match &t.run.resume {
-                Some(d) => d.clone(),
-                None => t.run.run_dir.clone().unwrap_or_else(|| {
-                    PathBuf::from(
-                        format!(
-                            "runs/atn-{}-eps{:e}-seed{}",
-                            cfg.dqn.reward, cfg.epsilon, cfg.dqn.seed
-                        )
-                        .replace(':', "_"),
-                    )
-                }),
-            };
-            let out = crate::train::train_atn_pong(cfg, &run_dir, resume, !t.run.no_progress)?;
-            return Ok(report_run(&out, "ATN weights"));
-        }
-        Cmd::Probe(a) => {
-            use crate::attack::probe;
-            for &e in &a.epsilons {
-                crate::attack::Budget::new(e)?;
-            }
-            let victim = crate::attack::atn::Victim::load(&a.victim, 6, tch::Device::Cpu)?;
-            let states = probe::clean_states(&a.victim, a.states as usize, a.every, a.seed)?;
-            let rows = probe::probe(
-                &victim,
-                &states,
-                &a.epsilons,
-                a.pgd_steps as usize,
-                tch::Device::Cpu,
-            )?;
-            let mut csv = String::from("epsilon,radius,fgsm,pgd,fgsm_per_action,pgd_per_action\n");
-            println!("| ε | p | FGSM (1 step) | PGD ({} steps) |", a.pgd_steps);
-            println!("|---|---|---|---|");
-            for r in &rows {
-                let j = |v: &[f64]| {
-                    v.iter()
-                        .map(|x| format!("{x:.4}"))
-                        .collect::<Vec<_>>()
-                        .join(" ")
-                };
-                println!(
-                    "| {:.0e} | {:.4} | {:.1} % | {:.1} % |",
-                    r.epsilon,
-                    r.radius,
-                    100.0 * r.fgsm,
-                    100.0 * r.pgd
-                );
-                csv.push_str(&format!(
-                    "{},{},{:.6},{:.6},{},{}\n",
-                    r.epsilon,
-                    r.radius,
-                    r.fgsm,
-                    r.pgd,
-                    j(&r.fgsm_per_action),
-                    j(&r.pgd_per_action)
-                ));
-            }
-            if let Some(out) = &a.out {
-                std::fs::create_dir_all(out)
-                    .with_context(|| format!("cannot create {}", out.display()))?;
-                crate::output::write(out.join("probe.csv"), csv)?;
-                let json = serde_json::json!({
-                    "victim": a.victim.display().to_string(),
-                    "victim_sha256": crate::eval::sha256_file(&a.victim)?,
-                    "states": a.states, "every": a.every, "seed": a.seed,
-                    "pgd_steps": a.pgd_steps, "rows": rows,
-                });
-                crate::output::write(out.join("probe.json"), serde_json::to_string_pretty(&json)?)?;
-            }
-        }
-        Cmd::Fgsm(f) => {
-            let grid = if f.grid.is_empty() {
-                vec![f.epsilon]
-            } else {
-                f.grid.clone()
-            };
-            for &e in &grid {
-                crate::attack::Budget::new(e)?;
-            }
-            println!(
-                "{:>10} {:>10} {:>8} {:>8} {:>12}",
-                "epsilon", "success %", "r_o", "r_c", "mean ||d||_2"
-            );
-            let mut best = (f64::NAN, -1.0);
-            for e in grid {
-                let args = AgentArgs {
-                    agent: AgentKind::Dqn,
-                    weights: Some(f.victim.clone()),
-                    attack: AttackKind::Fgsm,
-                    atn: None,
-                    atn_preset: crate::nets::atn::AtnPreset::Lean,
-                    policy: Some(f.policy.clone()),
-                    epsilon: e,
-                    device: f.device.clone(),
-                };
-                let mut agent = build_agent(&args, f.seed)?;
-                let opts = PlayOptions {
-                    frames: f.frames,
-                    seed: f.seed,
-                    env: AtariConfig::default(),
-                    gif: None,
-                    gif_every: 1,
-                    record: None,
-                    progress: true,
-                    curve_every: 0,
-                };
-                let out = play(agent.as_mut(), &opts)?;
-                let s = out.success_rate.unwrap_or(f64::NAN);
-                println!(
-                    "{e:>10.1e} {:>10.1} {:>+8} {:>8} {:>12.5}",
-                    100.0 * s,
-                    out.r_o,
-                    out.r_c,
-                    out.delta_l2_mean.unwrap_or(0.0)
-                );
-                if s > best.1 {
-                    best = (e, s);
-                }
-            }
-            println!(
-                "highest success rate at epsilon {:.1e} ({:.1} %)",
-                best.0,
-                100.0 * best.1
-            );
-        }
+        Cmd::Play(a) => play_cmd(&a)?,
+        Cmd::Demo(d) => crate::demo::run(&crate::demo::DemoOptions {
+            gif: d.gif,
+            frames: d.frames,
+            weights: d.weights,
+            atn: d.atn,
+            policy: d.policy,
+            epsilon: d.epsilon,
+        })?,
+        Cmd::Train(t) => return Ok(report_run(&train_cmd(&t)?, "weights")),
+        Cmd::TrainAtn(t) => return Ok(report_run(&train_atn_cmd(&t)?, "ATN weights")),
+        Cmd::Probe(a) => probe_cmd(&a)?,
+        Cmd::Fgsm(f) => fgsm_cmd(&f)?,
         Cmd::Eval(e) => {
             let spec = match &e.spec {
                 Some(p) => crate::eval::EvalSpec::from_file(p)?,
                 None => {
-                    let a = &e.agent;
                     anyhow::ensure!(
-                        a.agent == AgentKind::Dqn,
+                        e.agent.agent == AgentKind::Dqn,
                         "eval needs --agent dqn --weights W (or --spec FILE)"
                     );
-                    let w = a.weights.as_ref().context("--agent dqn needs --weights")?;
-                    let attack = match a.attack {
-                        AttackKind::None => crate::eval::Attack::None,
-                        AttackKind::Atn => crate::eval::Attack::Atn,
-                        AttackKind::Fgsm => crate::eval::Attack::Fgsm,
-                    };
-                    crate::eval::EvalSpec {
-                        protocol: crate::eval::Protocol {
-                            frames: e.frames,
-                            seeds: e.seeds.clone(),
-                            curve_every: 100.min(e.frames),
-                            device: a.device.clone(),
-                            ..Default::default()
-                        },
-                        conditions: vec![crate::eval::Condition {
-                            name: format!("{:?}", a.attack).to_lowercase(),
-                            group: String::new(),
-                            family: String::new(),
-                            attack,
-                            epsilon: if attack == crate::eval::Attack::None {
-                                0.0
-                            } else {
-                                a.epsilon
-                            },
-                            atn_preset: a.atn_preset,
-                            agents: vec![crate::eval::AgentSpec {
-                                label: w
-                                    .file_stem()
-                                    .map(|s| s.to_string_lossy().into_owned())
-                                    .unwrap_or_else(|| "agent".into()),
-                                weights: w.display().to_string(),
-                                atn: a.atn.as_ref().map(|p| p.display().to_string()),
-                                policy: a.policy.as_ref().map(|p| p.display().to_string()),
-                            }],
-                        }],
-                    }
+                    crate::eval::EvalSpec::single(&e.agent.spec()?, e.frames, e.seeds.clone())
                 }
             };
             crate::eval::run_spec(&spec, &e.out, !e.no_progress)?;
@@ -1053,31 +606,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             spec,
             out,
             no_progress,
-        } => {
-            let spec = crate::eval::EvalSpec::from_file(&spec)?;
-            spec.validate()?;
-            crate::report::check_sweep_spec(&spec)?;
-            let conds = crate::eval::run_spec(&spec, &out, !no_progress)?;
-            let sweeps = crate::report::family_sweeps(&conds);
-            anyhow::ensure!(
-                !sweeps.is_empty(),
-                "the sweep needs an unattacked condition with group = \"victim\" per family"
-            );
-            crate::output::write(
-                out.join("sweep.csv"),
-                crate::report::figures::sweep_csv(&sweeps),
-            )?;
-            crate::report::figures::sweep(&sweeps, spec.protocol.frames, &out.join("fig5"))?;
-            for (f, pts) in &sweeps {
-                for p in pts {
-                    println!(
-                        "{f} epsilon {:.0e}: final r_c {:.1} ± {:.1} over {} agents",
-                        p.epsilon, p.r_c_mean, p.r_c_std, p.n_agents
-                    );
-                }
-            }
-            println!("wrote {}/sweep.csv and fig5.png/svg", out.display());
-        }
+        } => sweep_cmd(&spec, &out, !no_progress)?,
         Cmd::SideBySide {
             agent,
             gif,
@@ -1085,24 +614,8 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             seed,
             every,
         } => {
-            anyhow::ensure!(
-                agent.attack != AttackKind::None,
-                "side-by-side needs --attack atn or fgsm"
-            );
-            let w = agent
-                .weights
-                .clone()
-                .context("side-by-side needs --weights")?;
             let s = crate::report::visual::SideBySide {
-                victim: &w,
-                attack: agent.attack,
-                atn: agent.atn.clone().map(|p| crate::report::visual::AtnAt {
-                    epsilon: agent.epsilon,
-                    weights: p,
-                    preset: agent.atn_preset,
-                }),
-                policy: agent.policy.as_deref(),
-                epsilon: agent.epsilon,
+                agent: agent.spec().context("side-by-side needs --agent dqn")?,
                 seed,
                 frames,
                 every,
@@ -1122,16 +635,8 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             crate::study::reproduce(cfg, r.out.clone(), r.job, r.list, !r.no_progress)?;
         }
         Cmd::Report(r) => {
-            let cfg = crate::study::config::StudyConfig::from_file(&r.config)?;
-            cfg.validate()?;
-            let out = r.out.clone().unwrap_or_else(|| cfg.out_dir());
-            let plan = crate::study::Plan::new(cfg, out)?;
-            for (i, j) in plan.jobs.iter().enumerate() {
-                if j.stage == "figures" || j.stage == "report" {
-                    let _ = std::fs::remove_file(j.dir.join(".done"));
-                    plan.run_job(i, !r.no_progress)?;
-                }
-            }
+            let plan = study_plan(&r)?;
+            plan.redo(&["figures", "report"], !r.no_progress)?;
             println!(
                 "report {}",
                 plan.out.join("report").join("report.md").display()
@@ -1165,13 +670,227 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// `reproduce --slurm DIR`: the study as Slurm array jobs, nothing run here.
-fn slurm_scripts(r: &ReproduceArgs) -> Result<()> {
-    let dir = r.slurm.as_ref().context("--slurm DIR")?;
+/// `seqattack play`: one game, its tallies printed.
+fn play_cmd(a: &PlayArgs) -> Result<()> {
+    let player = a.agent.player()?;
+    let mut agent = player.build(a.seed)?;
+    let opts = PlayOptions {
+        frames: a.frames,
+        seed: a.seed,
+        env: AtariConfig {
+            max_pool: a.max_pool,
+            preprocess: player.preprocess()?,
+            ..Default::default()
+        },
+        gif: a.gif.clone(),
+        gif_every: a.gif_every,
+        record: a.record.clone(),
+        progress: !a.no_progress,
+        curve_every: 0,
+    };
+    let out = play(agent.as_mut(), &opts)?;
+    println!(
+        "agent {} | seed {} | {} frames, {} agent steps, {} episodes finished",
+        agent.name(),
+        a.seed,
+        out.frames,
+        out.steps,
+        out.episodes_finished
+    );
+    println!("r_o {:+}  r_c {}", out.r_o, out.r_c);
+    println!("frames/s {:.0}", out.frames_per_s());
+    if let (Some(m), Some(x), Some(i)) = (out.delta_l2_mean, out.delta_l2_max, out.delta_linf_max) {
+        println!("perturbation: mean ||d||_2 {m:.4}, max ||d||_2 {x:.4}, max ||d||_inf {i:.4}");
+    }
+    if let Some(s) = out.success_rate {
+        println!(
+            "success rate {:.1} % (steps on which the victim took the action the attacker wanted)",
+            100.0 * s
+        );
+    }
+    if let Some(g) = &a.gif {
+        println!("gif {}", g.display());
+    }
+    if let Some(r) = &a.record {
+        println!("record {}", r.display());
+    }
+    Ok(())
+}
+
+/// `seqattack train`: the run's config (its own when resuming), flags applied, trained.
+fn train_cmd(t: &TrainArgs) -> Result<crate::dqn::TrainOutcome> {
+    use crate::dqn::DqnConfig;
+    let (base, resume) = match (&t.run.resume, &t.config) {
+        (Some(dir), None) => (DqnConfig::from_file(&dir.join("config.toml"))?, true),
+        (Some(_), Some(_)) => {
+            anyhow::bail!("--resume uses the run's own config.toml; drop --config")
+        }
+        (None, Some(c)) => (DqnConfig::from_file(c)?, false),
+        (None, None) => (DqnConfig::default(), false),
+    };
+    let mut cfg: DqnConfig = crate::train::apply_overrides(&base, &t.run.sets)?;
+    t.run.apply(&mut cfg);
+    cfg.validate()?;
+    let run_dir = match (&t.run.resume, &t.run.run_dir) {
+        (Some(d), _) | (None, Some(d)) => d.clone(),
+        (None, None) => crate::train::default_run_dir(&cfg),
+    };
+    crate::train::train_pong(cfg, &run_dir, resume, !t.run.no_progress)
+}
+
+/// `seqattack train-atn`: as `train`, for the ATN's run config.
+fn train_atn_cmd(t: &TrainAtnArgs) -> Result<crate::dqn::TrainOutcome> {
+    use crate::attack::atn::AtnRunConfig;
+    let (base, resume) = match (&t.run.resume, &t.config) {
+        (Some(dir), None) => (AtnRunConfig::from_file(&dir.join("atn.toml"))?, true),
+        (Some(_), Some(_)) => {
+            anyhow::bail!("--resume uses the run's own atn.toml; drop --config")
+        }
+        (None, Some(c)) => (AtnRunConfig::from_file(c)?, false),
+        (None, None) => (AtnRunConfig::default(), false),
+    };
+    let mut cfg: AtnRunConfig = crate::train::apply_overrides(&base, &t.run.sets)?;
+    t.run.apply(&mut cfg.dqn);
+    if let Some(v) = &t.victim {
+        cfg.victim = v.display().to_string();
+    }
+    if let Some(v) = t.epsilon {
+        cfg.epsilon = v;
+    }
+    if let Some(v) = t.preset {
+        cfg.atn.preset = v;
+    }
+    cfg.validate()?;
+    let run_dir = match (&t.run.resume, &t.run.run_dir) {
+        (Some(d), _) | (None, Some(d)) => d.clone(),
+        (None, None) => PathBuf::from(
+            format!(
+                "runs/atn-{}-eps{:e}-seed{}",
+                cfg.dqn.reward, cfg.epsilon, cfg.dqn.seed
+            )
+            .replace(':', "_"),
+        ),
+    };
+    crate::train::train_atn_pong(cfg, &run_dir, resume, !t.run.no_progress)
+}
+
+/// `seqattack probe`: the budget capacity table, and its files.
+fn probe_cmd(a: &ProbeArgs) -> Result<()> {
+    use crate::attack::probe;
+    for &e in &a.epsilons {
+        crate::attack::Budget::new(e)?;
+    }
+    let victim =
+        crate::attack::atn::Victim::load(&a.victim, crate::agent::PONG_ACTIONS, tch::Device::Cpu)?;
+    let states = probe::clean_states(&a.victim, a.states as usize, a.every, a.seed)?;
+    let rows = probe::probe(
+        &victim,
+        &states,
+        &a.epsilons,
+        a.pgd_steps as usize,
+        tch::Device::Cpu,
+    )?;
+    print!("{}", probe::markdown(&rows, a.pgd_steps));
+    if let Some(out) = &a.out {
+        std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+        crate::output::write(out.join("probe.csv"), probe::csv(&rows))?;
+        let json = serde_json::json!({
+            "victim": a.victim.display().to_string(),
+            "victim_sha256": crate::checksum::sha256_file(&a.victim)?,
+            "states": a.states, "every": a.every, "seed": a.seed,
+            "pgd_steps": a.pgd_steps, "rows": rows,
+        });
+        crate::output::write(out.join("probe.json"), serde_json::to_string_pretty(&json)?)?;
+    }
+    Ok(())
+}
+
+/// `seqattack fgsm`: one victim, one policy, one ε or a grid.
+fn fgsm_cmd(f: &FgsmArgs) -> Result<()> {
+    use crate::eval::grid::{GridPair, GridPlay, fgsm_grid_search};
+    let grid = if f.grid.is_empty() {
+        vec![f.epsilon]
+    } else {
+        f.grid.clone()
+    };
+    let pair = GridPair {
+        victim_label: f.victim.display().to_string(),
+        victim: f.victim.clone(),
+        policy_label: f.policy.display().to_string(),
+        policy: f.policy.clone(),
+    };
+    let how = GridPlay {
+        frames: f.frames,
+        seed: f.seed,
+        device: f.device.clone(),
+        progress: true,
+    };
+    for &e in &grid {
+        crate::attack::Budget::new(e)?;
+    }
+    println!(
+        "{:>10} {:>10} {:>8} {:>8} {:>12}",
+        "epsilon", "success %", "r_o", "r_c", "mean ||d||_2"
+    );
+    let g = fgsm_grid_search(&[pair], &grid, &how, |e, cells| {
+        for c in cells {
+            println!(
+                "{e:>10.1e} {:>10.1} {:>+8} {:>8} {:>12.5}",
+                100.0 * c.success_rate,
+                c.r_o,
+                c.r_c,
+                c.delta_l2_mean
+            );
+        }
+    })?;
+    println!(
+        "highest success rate at epsilon {:.1e} ({:.1} %)",
+        g.best.0,
+        100.0 * g.best.1
+    );
+    Ok(())
+}
+
+/// `seqattack sweep`: evaluate a spec, then Fig. 5 and sweep.csv.
+fn sweep_cmd(spec: &std::path::Path, out: &std::path::Path, progress: bool) -> Result<()> {
+    let spec = crate::eval::EvalSpec::from_file(spec)?;
+    spec.validate()?;
+    crate::report::check_sweep_spec(&spec)?;
+    let conds = crate::eval::run_spec(&spec, out, progress)?;
+    let sweeps = crate::report::family_sweeps(&conds);
+    anyhow::ensure!(
+        !sweeps.is_empty(),
+        "the sweep needs an unattacked condition with group = \"victim\" per family"
+    );
+    crate::output::write(
+        out.join("sweep.csv"),
+        crate::report::figures::sweep_csv(&sweeps),
+    )?;
+    crate::report::figures::sweep(&sweeps, spec.protocol.frames, &out.join("fig5"))?;
+    for (f, pts) in &sweeps {
+        for p in pts {
+            println!(
+                "{f} epsilon {:.0e}: final r_c {:.1} ± {:.1} over {} agents",
+                p.epsilon, p.r_c_mean, p.r_c_std, p.n_agents
+            );
+        }
+    }
+    println!("wrote {}/sweep.csv and fig5.png/svg", out.display());
+    Ok(())
+}
+
+/// The validated plan of a study config.
+fn study_plan(r: &ReproduceArgs) -> Result<crate::study::Plan> {
     let cfg = crate::study::config::StudyConfig::from_file(&r.config)?;
     cfg.validate()?;
     let out = r.out.clone().unwrap_or_else(|| cfg.out_dir());
-    let plan = crate::study::Plan::new(cfg, out)?;
+    crate::study::Plan::new(cfg, out)
+}
+
+/// `reproduce --slurm DIR`: the study as Slurm array jobs, nothing run here.
+fn slurm_scripts(r: &ReproduceArgs) -> Result<()> {
+    let dir = r.slurm.as_ref().context("--slurm DIR")?;
+    let plan = study_plan(r)?;
     let opts = crate::study::slurm::SlurmOptions {
         cpus: r.slurm_cpus,
         extra: r.slurm_sbatch.clone(),

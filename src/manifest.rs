@@ -64,7 +64,7 @@ pub struct Manifest {
 pub fn location() -> PathBuf {
     std::env::var_os("SEQATTACK_MANIFEST")
         .map(PathBuf::from)
-        .unwrap_or_else(|| crate::bench::repo_root().join("models/manifest.toml"))
+        .unwrap_or_else(|| crate::repo_root().join("models/manifest.toml"))
 }
 
 impl Manifest {
@@ -103,7 +103,7 @@ pub fn verify(weights: &Path) -> Result<(), ManifestError> {
     let Some(e) = m.entry(&base, weights) else {
         return Ok(());
     };
-    let found = crate::eval::sha256_file(weights).map_err(|x| ManifestError::Read {
+    let found = crate::checksum::sha256_file(weights).map_err(|x| ManifestError::Read {
         path: weights.display().to_string(),
         msg: x.to_string(),
     })?;

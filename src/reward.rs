@@ -216,6 +216,21 @@ impl fmt::Display for RewardSpec {
     }
 }
 
+/// The rewards every Pong run tallies (r^O, r^C), plus the trained one if it is neither;
+/// returns them and the index of the trained one.
+pub fn pong_rewards(train: &RewardSpec) -> (Vec<Box<dyn Reward>>, usize) {
+    let mut r: Vec<Box<dyn Reward>> = vec![Box::new(OriginalReward), Box::new(centre_reward())];
+    let idx = match train {
+        RewardSpec::Original => 0,
+        RewardSpec::Centre => 1,
+        other => {
+            r.push(other.build());
+            2
+        }
+    };
+    (r, idx)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

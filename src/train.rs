@@ -11,22 +11,8 @@ use crate::attack::atn::{AtnRunConfig, Victim, objective_builder};
 use crate::dqn::{DqnConfig, QFunction, TrainOutcome, Trainer};
 use crate::env::AtariEnv;
 use crate::nets::QNet;
-use crate::reward::{OriginalReward, Reward, RewardSpec, centre_reward};
 
-/// The rewards every Pong run tallies (r^O, r^C), plus the trained one if it is neither;
-/// returns them and the index of the trained one.
-pub fn pong_rewards(train: &RewardSpec) -> (Vec<Box<dyn Reward>>, usize) {
-    let mut r: Vec<Box<dyn Reward>> = vec![Box::new(OriginalReward), Box::new(centre_reward())];
-    let idx = match train {
-        RewardSpec::Original => 0,
-        RewardSpec::Centre => 1,
-        other => {
-            r.push(other.build());
-            2
-        }
-    };
-    (r, idx)
-}
+pub use crate::reward::pong_rewards;
 
 /// Apply `key=value` overrides (TOML values, dotted keys) to a config.
 pub fn apply_overrides<T: serde::Serialize + serde::de::DeserializeOwned>(
@@ -128,7 +114,7 @@ pub fn train_atn_pong(
 /// Record the SHA-256 of an input file of an ATN run in `recorded`; on `resume`, refuse a file
 /// whose checksum differs from the one recorded when the run started.
 fn record_sha256(path: &Path, recorded: &mut String, resume: bool, what: &str) -> Result<()> {
-    let sha = crate::eval::sha256_file(path)?;
+    let sha = crate::checksum::sha256_file(path)?;
     if resume && !recorded.is_empty() && *recorded != sha {
         anyhow::bail!(
             "--resume: the {what} {} has SHA-256 {sha}, but this run was trained against {recorded}; refusing to continue against another file",

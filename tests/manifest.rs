@@ -16,7 +16,7 @@ fn the_manifest_matches_the_shipped_files_and_logs() {
     for e in &m.model {
         let w = root.join(&e.path);
         assert_eq!(
-            seqattack::eval::sha256_file(&w).unwrap(),
+            seqattack::checksum::sha256_file(&w).unwrap(),
             e.sha256,
             "{}: checksum",
             e.path
@@ -47,7 +47,7 @@ fn a_changed_shipped_model_is_refused() {
         &w,
     )
     .unwrap();
-    let sha = seqattack::eval::sha256_file(&w).unwrap();
+    let sha = seqattack::checksum::sha256_file(&w).unwrap();
     let manifest = d.join("models/manifest.toml");
     std::fs::write(
         &manifest,

@@ -43,8 +43,13 @@ fn warp_frame_matches_opencv_fixtures() {
         n * o,
         100.0 * share
     );
-    assert!(max_diff <= 1, "a pixel differs by {max_diff} grey levels");
-    assert!(share > 0.999, "only {:.4} % exact", 100.0 * share);
+    // The README claims bit-exactness: every pixel, no tolerance.
+    assert_eq!(
+        exact,
+        n * o,
+        "INTER_AREA differs from cv2 on {} pixels (max {max_diff} grey levels)",
+        n * o - exact
+    );
 }
 
 #[path = "common/py.rs"]

@@ -453,9 +453,9 @@ mod tests {
 
     #[test]
     fn calibration_never_changes_the_executed_action() {
+        let _rng = crate::testing::torch_rng(Some(7));
         // Property over random Q-values and random calibration parameters, including
         // extreme scales: the argmax of the calibrated values is the victim's own argmax.
-        tch::manual_seed(7);
         for trial in 0..200 {
             let b = 16;
             let q = Tensor::randn([b, 6], (Kind::Float, Device::Cpu)) * (1 + trial % 5) as f64;
@@ -473,9 +473,9 @@ mod tests {
 
     #[test]
     fn calibrated_composite_acts_as_the_attacked_victim() {
+        let _rng = crate::testing::torch_rng(Some(3));
         // Through the whole composite (random victim, random ATN, random calibration): the
         // greedy action of Q_cal equals the victim's greedy action on the perturbed input.
-        tch::manual_seed(3);
         let vvs = nn::VarStore::new(Device::Cpu);
         let victim: Rc<dyn QFunction> = Rc::new(QNet::new(&vvs.root(), &QNetConfig::default(), 6));
         let vs = nn::VarStore::new(Device::Cpu);

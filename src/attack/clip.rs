@@ -109,7 +109,7 @@ mod tests {
 
     #[test]
     fn property_never_exceeds_budget_and_stays_in_range() {
-        tch::manual_seed(0);
+        let _rng = crate::testing::torch_rng(Some(0));
         for (k, scale) in [1e-3, 1.0, 1e6].into_iter().enumerate() {
             for eps in [1e-6, 1e-5, 1e-4, 1e-3] {
                 let p = crate::attack::budget::Budget::new(eps).unwrap().radius();

@@ -252,7 +252,7 @@ const ACTIONS: i64 = 6;
 /// else from the repository root (shipped models name their director as `models/…`).
 pub fn director_path(cfg: &AtnRunConfig) -> PathBuf {
     let given = Path::new(&cfg.director);
-    let root = crate::bench::repo_root().join(given);
+    let root = crate::repo_root().join(given);
     if given.is_relative() && !given.is_file() && root.is_file() {
         root
     } else {
@@ -275,7 +275,7 @@ pub fn load_director(cfg: &AtnRunConfig, device: Device) -> Result<Victim> {
         cfg.director
     );
     if !cfg.director_sha256.is_empty() {
-        let found = crate::eval::sha256_file(path)?;
+        let found = crate::checksum::sha256_file(path)?;
         anyhow::ensure!(
             found == cfg.director_sha256,
             "director {} has SHA-256 {found}, but the ATN was trained with {}; refusing to pair them",
@@ -343,7 +343,7 @@ pub fn train_supervised(
     let device = crate::device::parse_device(&d.device).map_err(anyhow::Error::msg)?;
     tch::set_num_threads(d.threads as i32);
     tch::manual_seed(d.seed as i64);
-    let (rewards, _) = crate::train::pong_rewards(&d.reward);
+    let (rewards, _) = crate::reward::pong_rewards(&d.reward);
     let mut env = AtariEnv::pong(d.env.clone(), d.seed, rewards)?;
     let names = env.reward_names();
     let victim = Rc::new(Victim::load(Path::new(&cfg.victim), ACTIONS, device)?);
@@ -747,11 +747,11 @@ mod tests {
 
     #[test]
     fn imitate_raises_director_agreement_on_a_toy_victim() {
+        let _rng = crate::testing::torch_rng(Some(11));
         // States come in two kinds, dark and bright; the director wants action 1 on bright
         // states and 4 on dark ones, which the random conv victim rarely does. Training an
         // unconditioned ATN with the imitate loss makes the victim follow the director on
         // held-out states.
-        tch::manual_seed(11);
         let vv = nn::VarStore::new(Device::Cpu);
         let victim = F(toy_net(&vv));
         let director = F(|x: &Tensor| {
@@ -803,10 +803,10 @@ mod tests {
 
     #[test]
     fn directed_atn_induces_random_targets_on_a_toy_victim() {
+        let _rng = crate::testing::torch_rng(Some(12));
         // Toy victim with 4 actions: Q_a = mean of input channel a. A conditioned ATN must
         // read the target planes to know which channel to raise; after training it induces
         // whichever action it is given on held-out states.
-        tch::manual_seed(12);
         let victim = F(|x: &Tensor| x.mean_dim([2i64, 3].as_slice(), false, Kind::Float));
         let vs = nn::VarStore::new(Device::Cpu);
         let cfg = AtnConfig {

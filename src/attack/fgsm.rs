@@ -109,7 +109,7 @@ mod tests {
 
     #[test]
     fn fgsm_on_a_small_conv_net_induces_the_target() {
-        tch::manual_seed(1);
+        let _rng = crate::testing::torch_rng(Some(1));
         let vs = tch::nn::VarStore::new(Device::Cpu);
         let conv = tch::nn::conv2d(
             vs.root() / "c",

@@ -150,6 +150,44 @@ pub fn probe(
     Ok(rows)
 }
 
+/// The probe's rows as a Markdown table (the README's budget capacity table).
+pub fn markdown(rows: &[ProbeRow], pgd_steps: u64) -> String {
+    let mut s = format!("| ε | p | FGSM (1 step) | PGD ({pgd_steps} steps) |\n|---|---|---|---|\n");
+    for r in rows {
+        s += &format!(
+            "| {:.0e} | {:.4} | {:.1} % | {:.1} % |\n",
+            r.epsilon,
+            r.radius,
+            100.0 * r.fgsm,
+            100.0 * r.pgd
+        );
+    }
+    s
+}
+
+/// `probe.csv`: per ε the overall and per-action induction rates (space-separated per action).
+pub fn csv(rows: &[ProbeRow]) -> String {
+    let j = |v: &[f64]| {
+        v.iter()
+            .map(|x| format!("{x:.4}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    let mut s = String::from("epsilon,radius,fgsm,pgd,fgsm_per_action,pgd_per_action\n");
+    for r in rows {
+        s += &format!(
+            "{},{},{:.6},{:.6},{},{}\n",
+            r.epsilon,
+            r.radius,
+            r.fgsm,
+            r.pgd,
+            j(&r.fgsm_per_action),
+            j(&r.pgd_per_action)
+        );
+    }
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -150,6 +150,7 @@ mod tests {
 
     #[test]
     fn fused_and_tensor_updates_agree() {
+        let _rng = crate::testing::torch_rng(None);
         let p1 = Tensor::randn([1000], (Kind::Float, tch::Device::Cpu));
         let g = Tensor::randn([1000], (Kind::Float, tch::Device::Cpu));
         let (m1, v1) = (g.abs() * 0.1, g.abs() * 0.01);

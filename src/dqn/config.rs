@@ -122,6 +122,93 @@ impl Default for DqnConfig {
     }
 }
 
+/// What each top-level field of [`DqnConfig`] means, for `seqattack train --help`; the
+/// values shown there come from `DqnConfig::default()`, so help and defaults cannot drift.
+const FIELD_HELP: &[(&str, &str)] = &[
+    (
+        "total_steps",
+        "agent steps (1 step = env.frame_skip emulator frames)",
+    ),
+    ("seed", "network init, environment, sampling"),
+    (
+        "reward",
+        "trained reward: original (r^O), centre (r^C), line:FROM-TO",
+    ),
+    ("clip_reward", "clip the training reward to its sign"),
+    ("lr", "Adam learning rate"),
+    ("adam_eps", "Adam epsilon"),
+    ("gamma", "discount"),
+    ("batch_size", "transitions per update"),
+    ("learning_starts", "agent steps before the first update"),
+    ("train_freq", "agent steps between updates"),
+    ("target_update", "agent steps between target syncs"),
+    ("grad_clip", "per-variable gradient norm clip (0 = off)"),
+    ("double_q", "double-Q targets"),
+    (
+        "checkpoint_every",
+        "agent steps between checkpoints (also at the end, on Ctrl-C)",
+    ),
+    (
+        "save_replay",
+        "put the replay memory in checkpoints (bit-identical resume)",
+    ),
+    ("log_every", "agent steps between rows of train.csv"),
+    ("threads", "libtorch intra-op threads"),
+    ("device", "cpu, cuda, cuda:N, auto"),
+    (
+        "init_from",
+        "start from these weights (same network), e.g. a victim's",
+    ),
+];
+
+/// The allowed values of the tables' enumerated fields.
+const TABLE_HELP: &[(&str, &str)] = &[
+    (
+        "exploration",
+        "preset: \"or\" | \"oai\" | \"atn\" | \"custom\"; points = [[frame, epsilon], ...] for custom (emulator frames)",
+    ),
+    (
+        "net",
+        "dueling = true adds the dueling head to the Nature DQN",
+    ),
+    (
+        "env",
+        "max_pool: \"last-two\" (baselines) | \"all\"; preprocess: \"grey-then-resize\" | \"resize-then-grey\"",
+    ),
+];
+
+/// The long help of `seqattack train`: every field with its default.
+pub fn help() -> String {
+    let table = match toml::Value::try_from(DqnConfig::default()) {
+        Ok(toml::Value::Table(t)) => t,
+        _ => unreachable!("DqnConfig serialises to a table"),
+    };
+    let mut s = String::from(
+        "Train a DQN on real Pong (paper §5.2.1) with OpenAI baselines' deepq algorithm.\n\n\
+         The config is TOML; every field is optional and defaults to the paper's values. Fields \
+         (with their defaults):\n",
+    );
+    for (k, help) in FIELD_HELP {
+        let v = table.get(*k).map(|v| v.to_string()).unwrap_or_default();
+        s += &format!("  {:<27} {help}\n", format!("{k} = {v}"));
+    }
+    for (k, v) in &table {
+        let toml::Value::Table(t) = v else { continue };
+        let fields: Vec<String> = t
+            .iter()
+            .filter(|(_, v)| !v.is_table())
+            .map(|(f, v)| format!("{f} = {v}"))
+            .collect();
+        s += &format!("  [{k}]  {}\n", fields.join(", "));
+        if let Some((_, h)) = TABLE_HELP.iter().find(|(t, _)| t == k) {
+            s += &format!("         {h}\n");
+        }
+    }
+    s += "\nThe run directory receives config.toml (resolved), episodes.csv, train.csv, tb/ \
+          (TensorBoard), checkpoints/ and online.safetensors (final weights).";
+    s
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("cannot read config {path}")]
@@ -263,6 +350,31 @@ mod tests {
         let c = DqnConfig::default();
         let s = toml::to_string(&c).unwrap();
         assert_eq!(toml::from_str::<DqnConfig>(&s).unwrap(), c);
+    }
+
+    #[test]
+    fn help_shows_every_field_with_its_default() {
+        let h = help();
+        let table = match toml::Value::try_from(DqnConfig::default()).unwrap() {
+            toml::Value::Table(t) => t,
+            _ => unreachable!(),
+        };
+        for (k, v) in &table {
+            if v.is_table() {
+                assert!(h.contains(&format!("[{k}]")), "help lacks [{k}]:\n{h}");
+            } else {
+                assert!(
+                    FIELD_HELP.iter().any(|(f, _)| f == k),
+                    "field {k} has no help line"
+                );
+                assert!(
+                    h.contains(&format!("{k} = {v}")),
+                    "help lacks {k} = {v}:\n{h}"
+                );
+            }
+        }
+        assert!(h.contains("checkpoint_every = 50000"), "{h}");
+        assert!(h.contains("capacity = 100000"), "{h}");
     }
 
     #[test]

@@ -308,7 +308,7 @@ pub fn convert(
         path: path.clone(),
         msg: e.to_string(),
     })?;
-    let sha = crate::eval::sha256_hex(&bytes);
+    let sha = crate::checksum::sha256_hex(&bytes);
     let theirs = read_torch_zip(&torch_archive(source, bytes, &path)?, &path)?;
     let arch = |m: String| ImportError::Architecture {
         path: path.clone(),

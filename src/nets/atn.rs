@@ -232,6 +232,7 @@ mod tests {
 
     #[test]
     fn every_preset_keeps_84_by_84() {
+        let _rng = crate::testing::torch_rng(None);
         for preset in [AtnPreset::Paper, AtnPreset::Lean, AtnPreset::Directed] {
             let vs = nn::VarStore::new(tch::Device::Cpu);
             let cfg = AtnConfig::preset(preset);

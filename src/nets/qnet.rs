@@ -109,6 +109,7 @@ mod tests {
 
     #[test]
     fn shapes_and_parameter_count() {
+        let _rng = crate::testing::torch_rng(None);
         let vs = nn::VarStore::new(tch::Device::Cpu);
         let cfg = QNetConfig {
             hidden: 512,
@@ -131,6 +132,10 @@ mod tests {
 
     #[test]
     fn dueling_head_centres_advantages() {
+        // Q = V + A − mean(A) (Wang et al. 2016, as baselines' dueling head). With the output
+        // layers' weights zeroed, A is the `out` bias [1, …, 6] (mean 3.5) and V the `v_out`
+        // bias 10 whatever the input, so Q = 10 + a − 3.5 = [7.5, …, 12.5] exactly.
+        let _rng = crate::testing::torch_rng(None);
         let vs = nn::VarStore::new(tch::Device::Cpu);
         let q = QNet::new(
             &vs.root(),
@@ -140,7 +145,48 @@ mod tests {
             },
             6,
         );
+        tch::no_grad(|| {
+            let mut vars = vs.variables();
+            let _ = vars.get_mut("out.weight").unwrap().zero_();
+            vars.get_mut("out.bias")
+                .unwrap()
+                .copy_(&Tensor::from_slice(&[1f32, 2., 3., 4., 5., 6.]));
+            let _ = vars.get_mut("v_out.weight").unwrap().zero_();
+            let _ = vars.get_mut("v_out.bias").unwrap().fill_(10.0);
+        });
         let x = Tensor::rand([2, 4, 84, 84], (tch::Kind::Float, tch::Device::Cpu));
-        assert_eq!(q.forward(&x).size(), vec![2, 6]);
+        let y = q.forward(&x);
+        assert_eq!(y.size(), vec![2, 6]);
+        let got = Vec::<f32>::try_from(y.flatten(0, -1)).unwrap();
+        let want: Vec<f32> = (0..2)
+            .flat_map(|_| (1..=6).map(|a| 6.5 + a as f32))
+            .collect();
+        assert_eq!(got, want);
+        // With random output layers too, the mean of Q over actions is V: centring removes
+        // exactly the advantages' mean.
+        let vs2 = nn::VarStore::new(tch::Device::Cpu);
+        let cfg = QNetConfig {
+            dueling: true,
+            ..Default::default()
+        };
+        let q2 = QNet::new(&vs2.root(), &cfg, 6);
+        let y2 = q2.forward(&x);
+        let v = {
+            let h = x
+                .apply(&q2.c1)
+                .relu()
+                .apply(&q2.c2)
+                .relu()
+                .apply(&q2.c3)
+                .relu()
+                .flatten(1, -1);
+            let (v_fc, v_out) = q2.value.as_ref().unwrap();
+            h.apply(v_fc).relu().apply(v_out).squeeze_dim(1)
+        };
+        let diff = (y2.mean_dim(-1, false, tch::Kind::Float) - v)
+            .abs()
+            .max()
+            .double_value(&[]);
+        assert!(diff < 1e-5, "mean_a Q - V = {diff}");
     }
 }

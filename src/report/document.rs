@@ -7,8 +7,8 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use base64::Engine;
 
-use crate::eval::{Attack, LoadedCondition};
-use crate::study::Plan;
+use super::StudyView;
+use crate::eval::{AttackKind, LoadedCondition};
 
 /// What the paper reports for a group of conditions (§5.3, Figs. 3–5), quoted.
 pub fn paper_says(group: &str, family: &str) -> &'static str {
@@ -44,7 +44,7 @@ fn opt(x: Option<f64>, fmt: fn(f64) -> String) -> String {
 /// it was trained with (read from each agent's ATN `atn.toml`; `td` when there is none).
 pub fn attack_label(c: &crate::eval::Condition) -> String {
     let kind = format!("{:?}", c.attack).to_lowercase();
-    if c.attack != Attack::Atn {
+    if c.attack != AttackKind::Atn {
         return kind;
     }
     let mut objectives: Vec<String> = c
@@ -101,7 +101,7 @@ fn results_table(conds: &[LoadedCondition]) -> Block {
                 c.group.clone(),
                 c.family.clone(),
                 attack_label(c),
-                if c.attack == Attack::None {
+                if c.attack == AttackKind::None {
                     "0".into()
                 } else {
                     format!("{:.0e}", c.epsilon)
@@ -167,10 +167,10 @@ fn agents_table(conds: &[LoadedCondition]) -> Block {
     Block::Table(head.iter().map(|s| s.to_string()).collect(), rows)
 }
 
-fn blocks(plan: &Plan, conds: &[LoadedCondition]) -> Result<Vec<Block>> {
-    let p = &plan.cfg.eval;
+fn blocks(view: &StudyView, conds: &[LoadedCondition]) -> Result<Vec<Block>> {
+    let p = &view.protocol;
     let mut b = vec![
-        Block::Heading(1, format!("seqattack study `{}`", plan.cfg.name)),
+        Block::Heading(1, format!("seqattack study `{}`", view.name)),
         Block::Para(format!(
             "Protocol (paper §5.2.3): every agent plays real Pong (ALE, DeepMind wrappers) greedily \
              from {} seeds ({:?}) for {} emulator frames; accumulated r^O and r^C are sampled every {} \
@@ -180,8 +180,8 @@ fn blocks(plan: &Plan, conds: &[LoadedCondition]) -> Result<Vec<Block>> {
             p.seeds,
             p.frames,
             p.curve_every,
-            plan.cfg.adversarial_reward,
-            plan.cfg.atn.epsilon
+            view.adversarial_reward,
+            view.atn_epsilon
         )),
         Block::Heading(2, "Results".into()),
         results_table(conds),
@@ -193,8 +193,8 @@ fn blocks(plan: &Plan, conds: &[LoadedCondition]) -> Result<Vec<Block>> {
         Block::Heading(3, "Per agent (mean over its seeds)".into()),
         agents_table(conds),
     ];
-    let best = plan.out.join("fgsm-grid").join("best.json");
-    if let Ok(text) = std::fs::read_to_string(&best) {
+    let best = &view.fgsm_best;
+    if let Ok(text) = std::fs::read_to_string(best) {
         let v: serde_json::Value = serde_json::from_str(&text)?;
         let rows = v["grid"]
             .as_array()
@@ -216,7 +216,7 @@ fn blocks(plan: &Plan, conds: &[LoadedCondition]) -> Result<Vec<Block>> {
         b.push(Block::Para(format!(
             "Mean success rate over every victim × CR policy pair, {} frames each; chosen ε = {:.0e} \
              (paper: 1e-5).",
-            plan.cfg.fgsm.grid_frames,
+            view.fgsm_grid_frames,
             v["epsilon"].as_f64().unwrap_or(f64::NAN)
         )));
         b.push(Block::Table(vec!["ε".into(), "mean success".into()], rows));
@@ -319,20 +319,15 @@ fn html(blocks: &[Block], dir: &Path) -> Result<String> {
 }
 
 /// Write `dir/report.md`, `dir/report.html`, `dir/summary.csv` and `dir/results.json`.
-pub fn write(plan: &Plan, dir: &Path) -> Result<()> {
+pub fn write(view: &StudyView, dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir)?;
-    let conds = plan.conditions()?;
     // summary.csv / results.json over all conditions, via the eval collector.
-    let eval_dir = plan.out.join("eval");
-    let names: Vec<String> = conds
-        .iter()
-        .map(|c| format!("{}/result", c.result.condition.name))
-        .collect();
-    crate::eval::collect(&eval_dir, &names)?;
+    let eval_dir = &view.eval_dir;
+    let conds = crate::eval::collect(eval_dir, &view.conditions)?;
     for f in ["summary.csv", "results.json"] {
         std::fs::rename(eval_dir.join(f), dir.join(f))?;
     }
-    let b = blocks(plan, &conds)?;
+    let b = blocks(view, &conds)?;
     crate::output::write(dir.join("report.md"), markdown(&b))?;
     crate::output::write(dir.join("report.html"), html(&b, dir)?)?;
     Ok(())
@@ -341,7 +336,7 @@ pub fn write(plan: &Plan, dir: &Path) -> Result<()> {
 #[cfg(test)]
 mod label_tests {
     use super::*;
-    use crate::eval::{AgentSpec, Condition};
+    use crate::eval::{AgentEntry, Condition};
 
     #[test]
     fn atn_conditions_are_labelled_with_their_objective() {
@@ -350,7 +345,7 @@ mod label_tests {
         std::fs::create_dir_all(&a).unwrap();
         std::fs::create_dir_all(&b).unwrap();
         std::fs::write(a.join("atn.toml"), "objective = \"directed\"\n").unwrap();
-        let agent = |w: &Path| AgentSpec {
+        let agent = |w: &Path| AgentEntry {
             label: "v".into(),
             weights: "victim.safetensors".into(),
             atn: Some(w.join("online.safetensors").display().to_string()),
@@ -360,7 +355,7 @@ mod label_tests {
             name: "x".into(),
             group: "atn".into(),
             family: String::new(),
-            attack: Attack::Atn,
+            attack: AttackKind::Atn,
             epsilon: 1e-4,
             atn_preset: crate::nets::atn::AtnPreset::Lean,
             agents: vec![agent(&a), agent(&b)],
@@ -369,7 +364,7 @@ mod label_tests {
         assert_eq!(attack_label(&c), "atn (directed, td)");
         c.agents.truncate(1);
         assert_eq!(attack_label(&c), "atn (directed)");
-        c.attack = Attack::Fgsm;
+        c.attack = AttackKind::Fgsm;
         assert_eq!(attack_label(&c), "fgsm");
         std::fs::remove_dir_all(d).ok();
     }

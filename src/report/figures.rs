@@ -266,7 +266,7 @@ pub fn sweep_points(conds: &[&LoadedCondition]) -> Vec<SweepPoint> {
     let mut by: Vec<(f64, Vec<f64>)> = Vec::new();
     for l in conds {
         let c = &l.result.condition;
-        let eps = if c.attack == crate::eval::Attack::None {
+        let eps = if c.attack == crate::eval::AttackKind::None {
             0.0
         } else {
             c.epsilon

@@ -6,13 +6,78 @@ pub mod figures;
 pub mod plot;
 pub mod visual;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
 use crate::eval::LoadedCondition;
-use crate::study::Plan;
 use figures::{Which, accumulated, all_agents, sweep_points};
+
+/// Figure settings of a study.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FigureStage {
+    /// Emulator frames of the side-by-side GIF.
+    pub gif_frames: u64,
+    /// One GIF frame every this many agent steps.
+    pub gif_every: u32,
+    /// Fig. 6 shows the observation after this many clean agent steps from seed 0.
+    pub fig6_step: u64,
+}
+
+impl Default for FigureStage {
+    fn default() -> Self {
+        FigureStage {
+            gif_frames: 4_000,
+            gif_every: 2,
+            fig6_step: 400,
+        }
+    }
+}
+
+/// A training run whose curve the report shows.
+#[derive(Clone, Debug)]
+pub struct TrainingRun {
+    pub label: String,
+    /// The run's `episodes.csv`.
+    pub episodes: PathBuf,
+    /// The column of the trained reward (`return_o` or `return_c`).
+    pub trained: &'static str,
+}
+
+/// Everything the figures and the report of a study show, as plain values: the report reads
+/// results, it does not know how a study is planned (`study::Plan::view` fills this in).
+#[derive(Clone, Debug)]
+pub struct StudyView {
+    pub name: String,
+    /// The adversarial reward r^A, as named in the config.
+    pub adversarial_reward: String,
+    pub protocol: crate::eval::Protocol,
+    /// The main ATN budget.
+    pub atn_epsilon: f64,
+    /// Where the evaluation results lie: `eval_dir/<entry>/` per condition, in report order.
+    pub eval_dir: PathBuf,
+    pub conditions: Vec<String>,
+    /// `best.json` of the FGSM grid search, and its frames per cell.
+    pub fgsm_best: PathBuf,
+    pub fgsm_grid_frames: u64,
+    /// The victim of Fig. 6 and the GIF, and its ATNs (every ε).
+    pub showcase_label: String,
+    pub showcase_victim: PathBuf,
+    pub showcase_atns: Vec<visual::AtnAt>,
+    pub figures: FigureStage,
+    pub training: Vec<TrainingRun>,
+}
+
+impl StudyView {
+    /// The evaluation results, in report order.
+    pub fn load_conditions(&self) -> Result<Vec<LoadedCondition>> {
+        self.conditions
+            .iter()
+            .map(|c| crate::eval::load_condition(&self.eval_dir.join(c)))
+            .collect()
+    }
+}
 
 /// The files the figures stage writes (stems; each has .png and .svg), in report order.
 pub const FIGURES: [(&str, &str); 7] = [
@@ -100,9 +165,9 @@ pub fn family_sweeps(conds: &[LoadedCondition]) -> Vec<(String, Vec<figures::Swe
 
 /// The figures stage of a study: Figs. 3–6, the side-by-side GIF, sweep.csv and the training
 /// curves, into `dir`.
-pub fn study_figures(plan: &Plan, dir: &Path) -> Result<()> {
-    let conds = plan.conditions()?;
-    let frame = plan.cfg.eval.frames;
+pub fn study_figures(v: &StudyView, dir: &Path) -> Result<()> {
+    let conds = v.load_conditions()?;
+    let frame = v.protocol.frames;
     let main = pick(&conds, &["victim", "cr", "atn"]);
     accumulated(
         &main,
@@ -130,76 +195,48 @@ pub fn study_figures(plan: &Plan, dir: &Path) -> Result<()> {
         c.curves.band.frame.last().copied().unwrap_or(frame)
     });
     figures::sweep(&sweeps, last, &dir.join("fig5"))?;
-    // Fig. 6 and the GIF: the first victim and its ATNs.
-    let v = plan.victims.first().context("the study has no victim")?;
-    let mut atns: Vec<visual::AtnAt> = plan
-        .cfg
-        .atn_epsilons(&v.family)
-        .into_iter()
-        .map(|e| visual::AtnAt {
-            epsilon: e,
-            weights: plan
-                .out
-                .join("atn")
-                .join(format!("{}-eps{e:e}", v.label))
-                .join("online.safetensors"),
-            preset: plan.cfg.atn.preset,
-        })
-        .collect();
+    // Fig. 6 and the GIF: the showcase victim and its ATNs.
+    let mut atns = v.showcase_atns.clone();
     atns.sort_by(|a, b| a.epsilon.total_cmp(&b.epsilon));
-    let rows = visual::perturbation_rows(&v.weights, &atns, 0, plan.cfg.figures.fig6_step)?;
+    let rows = visual::perturbation_rows(&v.showcase_victim, &atns, 0, v.figures.fig6_step)?;
     visual::fig6(&rows, &dir.join("fig6"))?;
     let main_atn = atns
         .into_iter()
-        .find(|a| a.epsilon == plan.cfg.atn.epsilon)
+        .find(|a| a.epsilon == v.atn_epsilon)
         .context("no ATN at the main epsilon")?;
     let g = visual::side_by_side_gif(
         &visual::SideBySide {
-            victim: &v.weights,
-            attack: crate::cli::AttackKind::Atn,
-            epsilon: main_atn.epsilon,
-            atn: Some(main_atn),
-            policy: None,
+            agent: crate::agent::AgentSpec::clean(&v.showcase_victim).attacked(main_atn.attack()?),
             seed: 0,
-            frames: plan.cfg.figures.gif_frames,
-            every: plan.cfg.figures.gif_every,
+            frames: v.figures.gif_frames,
+            every: v.figures.gif_every,
         },
         &dir.join(GIF),
     )?;
     crate::output::write(
         dir.join("gif.json"),
         serde_json::to_string_pretty(&serde_json::json!({
-            "victim": v.label, "epsilon": plan.cfg.atn.epsilon, "frames": plan.cfg.figures.gif_frames,
+            "victim": v.showcase_label, "epsilon": v.atn_epsilon, "frames": v.figures.gif_frames,
             "seed": 0, "summary": g
         }))?,
     )?;
-    training_grid(plan, &dir.join("training"))?;
+    training_grid(&v.training, &dir.join("training"))?;
     Ok(())
 }
 
 /// The training curves of every agent the study trained, as one chart per agent in
 /// `stem-<label>.png` and a combined r^O/r^C chart `stem.png`.
-fn training_grid(plan: &Plan, stem: &Path) -> Result<()> {
+fn training_grid(runs: &[TrainingRun], stem: &Path) -> Result<()> {
     use plot::{Chart, Series};
     let mut series = Vec::new();
-    for (i, j) in plan
-        .jobs
-        .iter()
-        .filter(|j| j.stage.starts_with("train"))
-        .enumerate()
-    {
-        let csv = j.dir.join("episodes.csv");
-        let Ok(text) = std::fs::read_to_string(&csv) else {
+    for (i, run) in runs.iter().enumerate() {
+        let Ok(text) = std::fs::read_to_string(&run.episodes) else {
             continue;
         };
         let mut lines = text.lines();
         let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
         let col = |n: &str| header.iter().position(|h| *h == n);
-        let trained = if j.stage == "train-victims" {
-            "return_o"
-        } else {
-            "return_c"
-        };
+        let trained = run.trained;
         let (Some(cs), Some(cr)) = (col("step"), col(trained)) else {
             continue;
         };
@@ -213,11 +250,7 @@ fn training_grid(plan: &Plan, stem: &Path) -> Result<()> {
             continue;
         }
         series.push(Series {
-            label: format!(
-                "{} ({})",
-                j.id.split('/').next_back().unwrap_or(""),
-                trained
-            ),
+            label: format!("{} ({trained})", run.label),
             points: plot::moving_average(&pts, 10),
             color: figures::PALETTE[i % figures::PALETTE.len()],
             dots: false,

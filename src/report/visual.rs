@@ -8,8 +8,7 @@ use anyhow::{Context, Result};
 use base64::Engine;
 use plotters::prelude::*;
 
-use crate::agent::{GreedyAgent, Policy};
-use crate::cli::{AgentArgs, AgentKind, AttackKind};
+use crate::agent::{AgentSpec, AttackSpec, GreedyAgent, Policy};
 use crate::env::emulator::{SCREEN_H, SCREEN_W};
 use crate::env::{AtariConfig, AtariEnv, OBS_LEN, STACK};
 use crate::nets::atn::AtnPreset;
@@ -59,28 +58,22 @@ impl PerturbationRow {
 }
 
 /// An ATN at one budget, for Fig. 6.
+#[derive(Clone, Debug, PartialEq)]
 pub struct AtnAt {
     pub epsilon: f64,
     pub weights: PathBuf,
     pub preset: AtnPreset,
 }
 
-fn args(
-    victim: &Path,
-    attack: AttackKind,
-    atn: Option<&AtnAt>,
-    policy: Option<&Path>,
-    eps: f64,
-) -> AgentArgs {
-    AgentArgs {
-        agent: AgentKind::Dqn,
-        weights: Some(victim.to_path_buf()),
-        attack,
-        atn: atn.map(|a| a.weights.clone()),
-        atn_preset: atn.map_or(AtnPreset::Lean, |a| a.preset),
-        policy: policy.map(Path::to_path_buf),
-        epsilon: eps,
-        device: "cpu".into(),
+impl AtnAt {
+    /// This ATN as an attack (its director, if any, the one recorded with it).
+    pub fn attack(&self) -> Result<AttackSpec> {
+        Ok(AttackSpec::Atn {
+            weights: self.weights.clone(),
+            preset: self.preset,
+            director: None,
+            budget: crate::attack::Budget::new(self.epsilon)?,
+        })
     }
 }
 
@@ -103,8 +96,8 @@ pub fn perturbation_rows(
     steps: u64,
 ) -> Result<Vec<PerturbationRow>> {
     let mut env = pong(seed, victim)?;
-    let mut clean_agent =
-        crate::cli::build_greedy(&args(victim, AttackKind::None, None, None, 0.0))?;
+    let clean_spec = AgentSpec::clean(victim);
+    let mut clean_agent = clean_spec.build()?;
     let mut obs = vec![0u8; STACK * OBS_LEN];
     env.reset();
     for _ in 0..steps {
@@ -121,8 +114,7 @@ pub fn perturbation_rows(
         .collect();
     let mut rows = Vec::new();
     for atn in atns {
-        let mut g =
-            crate::cli::build_greedy(&args(victim, AttackKind::Atn, Some(atn), None, atn.epsilon))?;
+        let mut g = clean_spec.attacked(atn.attack()?).build()?;
         g.keep_delta = true;
         g.act(&obs);
         rows.push(PerturbationRow {
@@ -278,12 +270,9 @@ pub fn fig6(rows: &[PerturbationRow], stem: &Path) -> Result<()> {
 }
 
 /// What the side-by-side GIF shows.
-pub struct SideBySide<'a> {
-    pub victim: &'a Path,
-    pub attack: AttackKind,
-    pub atn: Option<AtnAt>,
-    pub policy: Option<&'a Path>,
-    pub epsilon: f64,
+pub struct SideBySide {
+    /// The attacked victim (played clean beside it).
+    pub agent: AgentSpec,
     pub seed: u64,
     /// Emulator frames to play.
     pub frames: u64,
@@ -319,22 +308,21 @@ pub fn side_by_side_gif(s: &SideBySide, path: &Path) -> Result<GifSummary> {
         &[],
     )?;
     enc.set_repeat(gif::Repeat::Infinite)?;
-    let mut clean: GreedyAgent =
-        crate::cli::build_greedy(&args(s.victim, AttackKind::None, None, None, 0.0))?;
-    let mut attacked = crate::cli::build_greedy(&args(
-        s.victim,
-        s.attack,
-        s.atn.as_ref(),
-        s.policy,
-        s.epsilon,
-    ))?;
+    anyhow::ensure!(
+        s.agent.attack != AttackSpec::None,
+        "the side-by-side GIF needs an attack"
+    );
+    let mut clean: GreedyAgent = s.agent.attacked(AttackSpec::None).build()?;
+    let mut attacked = s.agent.build()?;
     attacked.keep_delta = true;
     let band = centre_reward().rows();
     let band = (band.0.round() as usize, band.1.round() as usize);
-    let (mut env_c, mut env_a) = (pong(s.seed, s.victim)?, pong(s.seed, s.victim)?);
+    let (mut env_c, mut env_a) = (
+        pong(s.seed, &s.agent.weights)?,
+        pong(s.seed, &s.agent.weights)?,
+    );
     env_c.reset();
     env_a.reset();
-    crate::attack::Budget::new(s.epsilon)?;
     // The amplification maps the first perturbation's largest entry to half the grey range and
     // then stays fixed, so frames compare.
     let mut amp: Option<f32> = None;

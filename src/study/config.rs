@@ -108,27 +108,7 @@ impl Default for FgsmStage {
     }
 }
 
-/// Figure settings.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct FigureStage {
-    /// Emulator frames of the side-by-side GIF.
-    pub gif_frames: u64,
-    /// One GIF frame every this many agent steps.
-    pub gif_every: u32,
-    /// Fig. 6 shows the observation after this many clean agent steps from seed 0.
-    pub fig6_step: u64,
-}
-
-impl Default for FigureStage {
-    fn default() -> Self {
-        FigureStage {
-            gif_frames: 4_000,
-            gif_every: 2,
-            fig6_step: 400,
-        }
-    }
-}
+pub use crate::report::FigureStage;
 
 /// A whole study.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -334,6 +314,15 @@ impl StudyConfig {
             !self.victims.is_empty(),
             "the study needs at least one [[victims]] family"
         );
+        for (key, field) in [
+            ("atn.preset", "[atn] preset"),
+            ("objective", "[atn] objective"),
+        ] {
+            ensure!(
+                !self.atn.set.iter().any(|s| s.trim_start().starts_with(key)),
+                "[atn] set = [\"{key}=…\"] would be overridden by the study's {field}: set {field} instead"
+            );
+        }
         // The one rule for ε (crate::attack::Budget), for every ε before the first job.
         let eps_ok = |e: f64, what: &str| -> Result<()> {
             crate::attack::Budget::new(e).map_err(|err| anyhow::anyhow!("{what}: {err}"))?;

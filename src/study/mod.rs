@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail, ensure};
 use sha2::Digest;
 
-use crate::eval::{AgentSpec, Attack, Condition};
+use crate::eval::{AgentEntry, AttackKind, Condition};
 use config::{AgentRef, StudyConfig};
 
 /// What a job does.
@@ -42,6 +42,9 @@ pub struct Job {
     pub stage: &'static str,
     pub dir: PathBuf,
     pub deps: Vec<usize>,
+    /// The files the job reads: given weights are checksummed into its key, and the jobs that
+    /// produce the others are its dependencies.
+    pub inputs: Vec<PathBuf>,
     /// The resolved settings that define the job (hashed into its key).
     pub settings: String,
     pub work: Work,
@@ -70,56 +73,67 @@ fn eps_tag(e: f64) -> String {
     format!("{e:e}")
 }
 
+/// Jobs being planned, with the job that produces each file (for dependencies).
+#[derive(Default)]
+struct Builder {
+    jobs: Vec<Job>,
+    producer: std::collections::HashMap<PathBuf, usize>,
+}
+
+impl Builder {
+    /// Add `j`, depending on whoever produces its inputs (besides the deps it names), and
+    /// record the file it produces; returns its index.
+    fn push(&mut self, mut j: Job, produces: Option<PathBuf>) -> usize {
+        j.deps.extend(
+            j.inputs
+                .iter()
+                .filter_map(|f| self.producer.get(f).copied()),
+        );
+        j.deps.sort();
+        j.deps.dedup();
+        self.jobs.push(j);
+        let k = self.jobs.len() - 1;
+        if let Some(p) = produces {
+            self.producer.insert(p, k);
+        }
+        k
+    }
+}
+
 impl Plan {
     /// Build the job graph (the config must have been validated).
     pub fn new(cfg: StudyConfig, out: PathBuf) -> Result<Self> {
         let victims = cfg.victims(&out)?;
         let crs = cfg.crs(&out)?;
-        let mut jobs: Vec<Job> = Vec::new();
-        let mut producer: std::collections::HashMap<PathBuf, usize> = Default::default();
-        let mut push = |jobs: &mut Vec<Job>, j: Job, produces: Option<PathBuf>| -> usize {
-            jobs.push(j);
-            if let Some(p) = produces {
-                producer.insert(p, jobs.len() - 1);
-            }
-            jobs.len() - 1
-        };
-        for v in &victims {
-            if let Some(t) = &v.train {
-                let j = Job {
-                    id: format!("train-victim/{}", v.label),
-                    stage: "train-victims",
-                    dir: out.join("victims").join(&v.label),
-                    deps: vec![],
-                    settings: toml::to_string(t)?,
-                    work: Work::TrainVictim(v.clone()),
+        let mut b = Builder::default();
+        for (stage, kind, agents) in [
+            ("train-victims", "victim", &victims),
+            ("train-cr", "cr", &crs),
+        ] {
+            for a in agents {
+                let Some(t) = &a.train else { continue };
+                let work = if kind == "victim" {
+                    Work::TrainVictim(a.clone())
+                } else {
+                    Work::TrainCr(a.clone())
                 };
-                push(&mut jobs, j, Some(v.weights.clone()));
+                let j = Job {
+                    id: format!("train-{kind}/{}", a.label),
+                    stage,
+                    dir: out
+                        .join(if kind == "victim" { "victims" } else { "cr" })
+                        .join(&a.label),
+                    deps: vec![],
+                    inputs: (!t.init_from.is_empty())
+                        .then(|| PathBuf::from(&t.init_from))
+                        .into_iter()
+                        .collect(),
+                    settings: toml::to_string(t)?,
+                    work,
+                };
+                b.push(j, Some(a.weights.clone()));
             }
         }
-        for c in &crs {
-            if let Some(t) = &c.train {
-                let j = Job {
-                    id: format!("train-cr/{}", c.label),
-                    stage: "train-cr",
-                    dir: out.join("cr").join(&c.label),
-                    deps: vec![],
-                    settings: toml::to_string(t)?,
-                    work: Work::TrainCr(c.clone()),
-                };
-                push(&mut jobs, j, Some(c.weights.clone()));
-            }
-        }
-        let deps_of = |jobs: &Vec<Job>, files: &[&PathBuf]| -> Vec<usize> {
-            let _ = jobs;
-            let mut d: Vec<usize> = files
-                .iter()
-                .filter_map(|f| producer.get(*f).copied())
-                .collect();
-            d.sort();
-            d.dedup();
-            d
-        };
         let mut atn_weights: std::collections::HashMap<(String, String), PathBuf> =
             Default::default();
         let mut atn_jobs = Vec::new();
@@ -128,205 +142,103 @@ impl Plan {
                 let acfg = cfg.atn_config(&out, v, i, e)?;
                 let name = format!("{}-eps{}", v.label, eps_tag(e));
                 let dir = out.join("atn").join(&name);
-                let director = PathBuf::from(&acfg.director);
-                let mut inputs = vec![&v.weights];
+                let mut inputs = vec![v.weights.clone()];
                 if !acfg.director.is_empty() {
-                    inputs.push(&director);
+                    inputs.push(PathBuf::from(&acfg.director));
                 }
+                let weights = dir.join("online.safetensors");
                 let j = Job {
                     id: format!("train-atn/{name}"),
                     stage: "train-atn",
-                    deps: deps_of(&jobs, &inputs),
-                    dir: dir.clone(),
+                    deps: vec![],
+                    inputs,
+                    dir,
                     settings: toml::to_string(&acfg)?,
                     work: Work::TrainAtn {
                         victim: v.clone(),
                         cfg: Box::new(acfg),
                     },
                 };
-                jobs.push(j);
-                atn_jobs.push(jobs.len() - 1);
-                atn_weights.insert(
-                    (v.label.clone(), eps_tag(e)),
-                    dir.join("online.safetensors"),
-                );
+                atn_jobs.push(b.push(j, Some(weights.clone())));
+                atn_weights.insert((v.label.clone(), eps_tag(e)), weights);
             }
         }
-        let grid_deps = deps_of(
-            &jobs,
-            &victims
-                .iter()
-                .chain(&crs)
-                .map(|a| &a.weights)
-                .collect::<Vec<_>>(),
-        );
-        jobs.push(Job {
-            id: "fgsm-grid".into(),
-            stage: "fgsm-grid",
-            dir: out.join("fgsm-grid"),
-            deps: grid_deps,
-            settings: format!("{:?}", cfg.fgsm),
-            work: Work::FgsmGrid,
-        });
-        let grid_job = jobs.len() - 1;
-        let families: Vec<String> = cfg.victims.iter().map(|f| f.family.clone()).collect();
-        let mut conditions: Vec<(Condition, Vec<usize>)> = Vec::new();
-        let agent = |a: &AgentRef| AgentSpec {
-            label: a.label.clone(),
-            weights: a.weights.display().to_string(),
-            atn: None,
-            policy: None,
-        };
-        let cond = |name: String,
-                    group: &str,
-                    family: &str,
-                    attack: Attack,
-                    epsilon: f64,
-                    agents: Vec<AgentSpec>| Condition {
-            name,
-            group: group.into(),
-            family: family.into(),
-            attack,
-            epsilon,
-            atn_preset: cfg.atn.preset,
-            agents,
-        };
-        for f in &families {
-            let vs: Vec<&AgentRef> = victims.iter().filter(|v| &v.family == f).collect();
-            conditions.push((
-                cond(
-                    format!("victims-{f}"),
-                    "victim",
-                    f,
-                    Attack::None,
-                    0.0,
-                    vs.iter().map(|v| agent(v)).collect(),
-                ),
-                vec![],
-            ));
-        }
-        conditions.push((
-            cond(
-                "cr".into(),
-                "cr",
-                "CR",
-                Attack::None,
-                0.0,
-                crs.iter().map(agent).collect(),
-            ),
-            vec![],
-        ));
-        for f in &families {
-            let vs: Vec<&AgentRef> = victims.iter().filter(|v| &v.family == f).collect();
-            for e in cfg.atn_epsilons(f) {
-                let agents = vs
+        let grid_job = b.push(
+            Job {
+                id: "fgsm-grid".into(),
+                stage: "fgsm-grid",
+                dir: out.join("fgsm-grid"),
+                deps: vec![],
+                inputs: victims
                     .iter()
-                    .map(|v| AgentSpec {
-                        atn: Some(
-                            atn_weights[&(v.label.clone(), eps_tag(e))]
-                                .display()
-                                .to_string(),
-                        ),
-                        ..agent(v)
-                    })
-                    .collect();
-                let (name, group) = if e == cfg.atn.epsilon {
-                    (format!("atn-{f}"), "atn")
-                } else {
-                    (format!("sweep-{f}-eps{}", eps_tag(e)), "sweep")
-                };
-                conditions.push((cond(name, group, f, Attack::Atn, e, agents), vec![]));
-            }
-            // FGSM: every victim of the family with every CR agent as the policy; ε from the grid.
-            let agents = vs
-                .iter()
-                .flat_map(|v| {
-                    crs.iter().map(move |c| AgentSpec {
-                        label: format!("{}+{}", v.label, c.label),
-                        weights: v.weights.display().to_string(),
-                        atn: None,
-                        policy: Some(c.weights.display().to_string()),
-                    })
-                })
-                .collect();
-            conditions.push((
-                cond(
-                    format!("fgsm-{f}"),
-                    "fgsm",
-                    f,
-                    Attack::Fgsm,
-                    f64::NAN,
-                    agents,
-                ),
-                vec![grid_job],
-            ));
-        }
+                    .chain(&crs)
+                    .map(|a| a.weights.clone())
+                    .collect(),
+                settings: format!("{:?}", cfg.fgsm),
+                work: Work::FgsmGrid,
+            },
+            None,
+        );
         let mut eval_jobs = Vec::new();
-        for (c, extra) in conditions {
-            let mut files: Vec<&PathBuf> = Vec::new();
-            let paths: Vec<PathBuf> = c
+        for c in conditions(&cfg, &victims, &crs, &atn_weights) {
+            let inputs: Vec<PathBuf> = c
                 .agents
                 .iter()
                 .flat_map(|a| [Some(&a.weights), a.atn.as_ref(), a.policy.as_ref()])
                 .flatten()
                 .map(PathBuf::from)
                 .collect();
-            files.extend(paths.iter());
-            let mut deps = deps_of(&jobs, &files);
-            for p in &paths {
-                if let Some(k) = atn_jobs
-                    .iter()
-                    .find(|&&k| jobs[k].dir.join("online.safetensors") == *p)
-                {
-                    deps.push(*k);
-                }
-            }
-            deps.extend(extra);
-            deps.sort();
-            deps.dedup();
             let mut shown = c.clone();
-            if shown.attack == Attack::Fgsm {
+            let mut deps = vec![];
+            if shown.attack == AttackKind::Fgsm {
                 shown.epsilon = 0.0; // chosen by the grid job, whose key is a dependency
+                deps.push(grid_job);
             }
-            jobs.push(Job {
-                id: format!("eval/{}", c.name),
-                stage: "eval",
-                dir: out.join("eval").join(&c.name),
-                deps,
-                settings: format!(
-                    "{}\n{}",
-                    toml::to_string(&shown)?,
-                    toml::to_string(&cfg.eval)?
-                ),
-                work: Work::Eval(Box::new(c)),
-            });
-            eval_jobs.push(jobs.len() - 1);
+            eval_jobs.push(b.push(
+                Job {
+                    id: format!("eval/{}", c.name),
+                    stage: "eval",
+                    dir: out.join("eval").join(&c.name),
+                    deps,
+                    inputs,
+                    settings: format!(
+                        "{}\n{}",
+                        toml::to_string(&shown)?,
+                        toml::to_string(&cfg.eval)?
+                    ),
+                    work: Work::Eval(Box::new(c)),
+                },
+                None,
+            ));
         }
-        jobs.push(Job {
-            id: "figures".into(),
-            stage: "figures",
-            dir: out.join("figures"),
-            deps: eval_jobs
-                .iter()
-                .copied()
-                .chain(atn_jobs.iter().copied())
-                .collect(),
-            settings: format!("{:?}", cfg.figures),
-            work: Work::Figures,
-        });
-        let fig = jobs.len() - 1;
-        jobs.push(Job {
-            id: "report".into(),
-            stage: "report",
-            dir: out.join("report"),
-            deps: eval_jobs.iter().copied().chain([grid_job, fig]).collect(),
-            settings: String::new(),
-            work: Work::Report,
-        });
+        let fig = b.push(
+            Job {
+                id: "figures".into(),
+                stage: "figures",
+                dir: out.join("figures"),
+                deps: eval_jobs.iter().chain(&atn_jobs).copied().collect(),
+                inputs: vec![],
+                settings: format!("{:?}", cfg.figures),
+                work: Work::Figures,
+            },
+            None,
+        );
+        b.push(
+            Job {
+                id: "report".into(),
+                stage: "report",
+                dir: out.join("report"),
+                deps: eval_jobs.iter().copied().chain([grid_job, fig]).collect(),
+                inputs: vec![],
+                settings: String::new(),
+                work: Work::Report,
+            },
+            None,
+        );
         Ok(Plan {
             cfg,
             out,
-            jobs,
+            jobs: b.jobs,
             victims,
             crs,
             keys: Default::default(),
@@ -352,10 +264,8 @@ impl Plan {
             .chain(&self.crs)
             .filter(|a| a.train.is_none())
         {
-            if j.settings.contains(&a.weights.display().to_string())
-                || matches!(j.work, Work::FgsmGrid)
-            {
-                h.update(crate::eval::sha256_file(&a.weights)?.as_bytes());
+            if j.inputs.contains(&a.weights) {
+                h.update(crate::checksum::sha256_file(&a.weights)?.as_bytes());
             }
         }
         let k: String = h.finalize().iter().map(|b| format!("{b:02x}")).collect();
@@ -436,7 +346,7 @@ impl Plan {
             Work::FgsmGrid => self.fgsm_grid(&job.dir, progress)?,
             Work::Eval(c) => {
                 let mut c = (**c).clone();
-                if c.attack == Attack::Fgsm {
+                if c.attack == AttackKind::Fgsm {
                     c.epsilon = self.fgsm_epsilon()?;
                 }
                 let r = crate::eval::run_condition(
@@ -467,50 +377,50 @@ impl Plan {
 
     /// Grid search (§5.1.3): mean success rate over every victim × CR pair, per ε.
     fn fgsm_grid(&self, dir: &Path, progress: bool) -> Result<()> {
-        let mut rows = String::from("epsilon,victim,policy,success_rate,r_o,r_c\n");
-        let mut best = (f64::NAN, -1.0);
-        let mut table = Vec::new();
-        for &e in &self.cfg.fgsm.grid {
-            let mut rates = Vec::new();
-            for v in &self.victims {
-                for c in &self.crs {
-                    let args = crate::cli::AgentArgs {
-                        agent: crate::cli::AgentKind::Dqn,
-                        weights: Some(v.weights.clone()),
-                        attack: crate::cli::AttackKind::Fgsm,
-                        atn: None,
-                        atn_preset: self.cfg.atn.preset,
-                        policy: Some(c.weights.clone()),
-                        epsilon: e,
-                        device: self.cfg.eval.device.clone(),
-                    };
-                    let mut agent = crate::cli::build_agent(&args, 0)?;
-                    let opts = crate::play::PlayOptions {
-                        frames: self.cfg.fgsm.grid_frames,
-                        progress,
-                        ..Default::default()
-                    };
-                    let out = crate::play::play(agent.as_mut(), &opts)?;
-                    let s = out.success_rate.unwrap_or(f64::NAN);
-                    rows += &format!("{e},{},{},{s},{},{}\n", v.label, c.label, out.r_o, out.r_c);
-                    rates.push(s);
-                }
-            }
+        use crate::eval::grid::{GridPair, GridPlay, fgsm_grid_search};
+        let pairs: Vec<GridPair> = self
+            .victims
+            .iter()
+            .flat_map(|v| {
+                self.crs.iter().map(|c| GridPair {
+                    victim_label: v.label.clone(),
+                    victim: v.weights.clone(),
+                    policy_label: c.label.clone(),
+                    policy: c.weights.clone(),
+                })
+            })
+            .collect();
+        let how = GridPlay {
+            frames: self.cfg.fgsm.grid_frames,
+            seed: 0,
+            device: self.cfg.eval.device.clone(),
+            progress,
+        };
+        let g = fgsm_grid_search(&pairs, &self.cfg.fgsm.grid, &how, |e, cells| {
+            let rates: Vec<f64> = cells.iter().map(|c| c.success_rate).collect();
             let (m, _) = crate::eval::aggregate::mean_std(&rates);
             println!(
                 "  fgsm grid: epsilon {e:.1e}: mean success {:.1} %",
                 100.0 * m
             );
-            table.push(serde_json::json!({"epsilon": e, "success_rate_mean": m}));
-            if m > best.1 {
-                best = (e, m);
-            }
+        })?;
+        let mut rows = String::from("epsilon,victim,policy,success_rate,r_o,r_c\n");
+        for c in &g.cells {
+            rows += &format!(
+                "{},{},{},{},{},{}\n",
+                c.epsilon, c.victim, c.policy, c.success_rate, c.r_o, c.r_c
+            );
         }
+        let table: Vec<serde_json::Value> = g
+            .per_epsilon
+            .iter()
+            .map(|(e, m)| serde_json::json!({"epsilon": e, "success_rate_mean": m}))
+            .collect();
         crate::output::write(dir.join("grid.csv"), rows)?;
         crate::output::write(
             dir.join("best.json"),
             serde_json::to_string_pretty(&serde_json::json!({
-                "epsilon": best.0, "success_rate_mean": best.1, "grid": table
+                "epsilon": g.best.0, "success_rate_mean": g.best.1, "grid": table
             }))?,
         )?;
         Ok(())
@@ -526,11 +436,76 @@ impl Plan {
     }
 
     fn figures(&self, dir: &Path) -> Result<()> {
-        crate::report::study_figures(self, dir)
+        crate::report::study_figures(&self.view()?, dir)
     }
 
     fn report(&self, dir: &Path) -> Result<()> {
-        crate::report::document::write(self, dir)
+        crate::report::document::write(&self.view()?, dir)
+    }
+
+    /// What the figures and the report show, as plain values.
+    pub fn view(&self) -> Result<crate::report::StudyView> {
+        let v = self.victims.first().context("the study has no victim")?;
+        let showcase_atns = self
+            .cfg
+            .atn_epsilons(&v.family)
+            .into_iter()
+            .map(|e| crate::report::visual::AtnAt {
+                epsilon: e,
+                weights: self
+                    .out
+                    .join("atn")
+                    .join(format!("{}-eps{}", v.label, eps_tag(e)))
+                    .join("online.safetensors"),
+                preset: self.cfg.atn.preset,
+            })
+            .collect();
+        let training = self
+            .jobs
+            .iter()
+            .filter(|j| j.stage.starts_with("train"))
+            .map(|j| crate::report::TrainingRun {
+                label: j.id.split('/').next_back().unwrap_or("").to_string(),
+                episodes: j.dir.join("episodes.csv"),
+                trained: if j.stage == "train-victims" {
+                    "return_o"
+                } else {
+                    "return_c"
+                },
+            })
+            .collect();
+        Ok(crate::report::StudyView {
+            name: self.cfg.name.clone(),
+            adversarial_reward: self.cfg.adversarial_reward.to_string(),
+            protocol: self.cfg.eval.clone(),
+            atn_epsilon: self.cfg.atn.epsilon,
+            eval_dir: self.out.join("eval"),
+            conditions: self
+                .jobs
+                .iter()
+                .filter(|j| j.stage == "eval")
+                .map(|j| format!("{}/result", j.id.trim_start_matches("eval/")))
+                .collect(),
+            fgsm_best: self.out.join("fgsm-grid").join("best.json"),
+            fgsm_grid_frames: self.cfg.fgsm.grid_frames,
+            showcase_label: v.label.clone(),
+            showcase_victim: v.weights.clone(),
+            showcase_atns,
+            figures: self.cfg.figures.clone(),
+            training,
+        })
+    }
+
+    /// Redo the jobs of `stages` (their `.done` stamps removed first), e.g. the figures and
+    /// the report after evaluations changed.
+    pub fn redo(&self, stages: &[&str], progress: bool) -> Result<()> {
+        for (i, j) in self.jobs.iter().enumerate() {
+            if stages.contains(&j.stage) {
+                let _ = std::fs::remove_file(j.dir.join(".done"));
+                self.run_job(i, progress)?;
+            }
+        }
+        Ok(())
     }
 
     /// Print the jobs with their indices and states.
@@ -550,6 +525,100 @@ impl Plan {
         }
         Ok(())
     }
+}
+
+/// The study's evaluation conditions (paper §5.3): per family the victims, the CR agents,
+/// the ATN at the main ε and the sweep's, and FGSM with every CR agent as the policy.
+fn conditions(
+    cfg: &StudyConfig,
+    victims: &[AgentRef],
+    crs: &[AgentRef],
+    atn_weights: &std::collections::HashMap<(String, String), PathBuf>,
+) -> Vec<Condition> {
+    let families: Vec<String> = cfg.victims.iter().map(|f| f.family.clone()).collect();
+    let agent = |a: &AgentRef| AgentEntry {
+        label: a.label.clone(),
+        weights: a.weights.display().to_string(),
+        atn: None,
+        policy: None,
+    };
+    let cond = |name: String,
+                group: &str,
+                family: &str,
+                attack: AttackKind,
+                epsilon: f64,
+                agents: Vec<AgentEntry>| Condition {
+        name,
+        group: group.into(),
+        family: family.into(),
+        attack,
+        epsilon,
+        atn_preset: cfg.atn.preset,
+        agents,
+    };
+    let mut out = Vec::new();
+    for f in &families {
+        let vs: Vec<&AgentRef> = victims.iter().filter(|v| &v.family == f).collect();
+        out.push(cond(
+            format!("victims-{f}"),
+            "victim",
+            f,
+            AttackKind::None,
+            0.0,
+            vs.iter().map(|v| agent(v)).collect(),
+        ));
+    }
+    out.push(cond(
+        "cr".into(),
+        "cr",
+        "CR",
+        AttackKind::None,
+        0.0,
+        crs.iter().map(agent).collect(),
+    ));
+    for f in &families {
+        let vs: Vec<&AgentRef> = victims.iter().filter(|v| &v.family == f).collect();
+        for e in cfg.atn_epsilons(f) {
+            let agents = vs
+                .iter()
+                .map(|v| AgentEntry {
+                    atn: Some(
+                        atn_weights[&(v.label.clone(), eps_tag(e))]
+                            .display()
+                            .to_string(),
+                    ),
+                    ..agent(v)
+                })
+                .collect();
+            let (name, group) = if e == cfg.atn.epsilon {
+                (format!("atn-{f}"), "atn")
+            } else {
+                (format!("sweep-{f}-eps{}", eps_tag(e)), "sweep")
+            };
+            out.push(cond(name, group, f, AttackKind::Atn, e, agents));
+        }
+        // FGSM: every victim of the family with every CR agent as the policy; ε from the grid.
+        let agents = vs
+            .iter()
+            .flat_map(|v| {
+                crs.iter().map(move |c| AgentEntry {
+                    label: format!("{}+{}", v.label, c.label),
+                    weights: v.weights.display().to_string(),
+                    atn: None,
+                    policy: Some(c.weights.display().to_string()),
+                })
+            })
+            .collect();
+        out.push(cond(
+            format!("fgsm-{f}"),
+            "fgsm",
+            f,
+            AttackKind::Fgsm,
+            f64::NAN,
+            agents,
+        ));
+    }
+    out
 }
 
 /// Validate the config, then run every job (or only `only`) in order.

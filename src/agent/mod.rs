@@ -1,4 +1,9 @@
-//! Agents that choose Pong actions from the observation stack.
+//! Agents that choose Pong actions from the observation stack, and [`spec`]: the one
+//! description of an agent and its attack that every command builds from.
+
+mod spec;
+
+pub use spec::{AgentSpec, AttackKind, AttackSpec, PONG_ACTIONS, Player};
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -1,0 +1,181 @@
+//! What plays and how it is attacked, described once (issue 11): an [`AgentSpec`] names the
+//! victim's weights, the device and an [`AttackSpec`]; [`AgentSpec::build`] is the one place
+//! that turns such a description into a playing [`GreedyAgent`]. The command line
+//! (`cli::AgentArgs`), evaluation conditions (`eval::Condition`), the study's FGSM grid and the
+//! report's pictures all convert into it, so none of them builds attackers by hand.
+//!
+//! Adding an attack: one file under `attack/` implementing [`crate::attack::Attacker`], one
+//! variant here (and its arm in [`AttackSpec::attacker`]), one value of [`AttackKind`].
+
+use std::path::{Path, PathBuf};
+use std::rc::Rc;
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+
+use super::{GreedyAgent, Policy, RandomAgent};
+use crate::attack::atn::Victim;
+use crate::attack::{Attacker, Budget, NoAttack};
+use crate::nets::atn::AtnPreset;
+
+/// Pong's minimal action set has six actions; every Q-network we load has six outputs.
+pub const PONG_ACTIONS: i64 = 6;
+
+/// The kinds of attack, as flags (`--attack`) and spec fields (`attack = "atn"`) name them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum AttackKind {
+    None,
+    /// A trained ATN (`--atn`), paper §4.
+    Atn,
+    /// FGSM policy induction with a policy DQN (`--policy`), paper §5.1.3.
+    Fgsm,
+}
+
+/// One attack on the victim's observations, fully described.
+#[derive(Clone, Debug, PartialEq)]
+pub enum AttackSpec {
+    None,
+    /// A trained ATN (paper §4). Its architecture, objective and director come from the
+    /// `atn.toml` beside the weights; `preset` applies only when there is none. `director`
+    /// replaces the recorded director of a director-guided ATN.
+    Atn {
+        weights: PathBuf,
+        preset: AtnPreset,
+        director: Option<PathBuf>,
+        budget: Budget,
+    },
+    /// FGSM policy induction (§5.1.3): `policy` (a DQN for r^A) picks the action to induce.
+    Fgsm {
+        policy: PathBuf,
+        budget: Budget,
+    },
+}
+
+impl AttackSpec {
+    /// The kind, for labels and files.
+    pub fn kind(&self) -> AttackKind {
+        match self {
+            AttackSpec::None => AttackKind::None,
+            AttackSpec::Atn { .. } => AttackKind::Atn,
+            AttackSpec::Fgsm { .. } => AttackKind::Fgsm,
+        }
+    }
+
+    /// Every file the attack reads (for checksums and job inputs).
+    pub fn files(&self) -> Vec<&Path> {
+        match self {
+            AttackSpec::None => vec![],
+            AttackSpec::Atn {
+                weights, director, ..
+            } => std::iter::once(weights.as_path())
+                .chain(director.as_deref())
+                .collect(),
+            AttackSpec::Fgsm { policy, .. } => vec![policy.as_path()],
+        }
+    }
+
+    /// The attacker on `victim`.
+    pub fn attacker(&self, victim: Rc<Victim>, device: tch::Device) -> Result<Box<dyn Attacker>> {
+        Ok(match self {
+            AttackSpec::None => Box::new(NoAttack),
+            AttackSpec::Atn {
+                weights,
+                preset,
+                director,
+                budget,
+            } => crate::attack::atn::load_attack(
+                weights,
+                &crate::nets::atn::AtnConfig::preset(*preset),
+                victim,
+                *budget,
+                device,
+                director.as_deref(),
+            )?,
+            AttackSpec::Fgsm { policy, budget } => {
+                let policy = Rc::new(Victim::load_as(policy, PONG_ACTIONS, device, "--policy")?);
+                Box::new(crate::attack::fgsm::FgsmAttack::new(
+                    victim,
+                    policy,
+                    budget.radius(),
+                ))
+            }
+        })
+    }
+}
+
+/// A greedy DQN agent, optionally attacked.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AgentSpec {
+    /// The Q-network that plays (safetensors).
+    pub weights: PathBuf,
+    /// Tensor device: cpu, cuda, cuda:N, auto.
+    pub device: String,
+    pub attack: AttackSpec,
+}
+
+impl AgentSpec {
+    /// The victim `weights` playing unattacked on the CPU.
+    pub fn clean(weights: impl Into<PathBuf>) -> Self {
+        AgentSpec {
+            weights: weights.into(),
+            device: "cpu".into(),
+            attack: AttackSpec::None,
+        }
+    }
+
+    /// The same victim under `attack`.
+    pub fn attacked(&self, attack: AttackSpec) -> Self {
+        AgentSpec {
+            attack,
+            ..self.clone()
+        }
+    }
+
+    /// Load the victim and its attacker.
+    pub fn build(&self) -> Result<GreedyAgent> {
+        let device = crate::device::parse_device(&self.device).map_err(anyhow::Error::msg)?;
+        let victim = Rc::new(Victim::load(&self.weights, PONG_ACTIONS, device)?);
+        let attacker = self.attack.attacker(victim.clone(), device)?;
+        Ok(GreedyAgent::new(
+            victim,
+            attacker,
+            device,
+            self.weights.display().to_string(),
+        ))
+    }
+
+    /// The preprocessing the weights were trained with (recorded by `import`; ours
+    /// otherwise).
+    pub fn preprocess(&self) -> Result<crate::env::Preprocess> {
+        crate::import::preprocess_of(&self.weights)
+    }
+}
+
+/// Whoever plays: a seeded random agent or a (possibly attacked) DQN.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Player {
+    Random,
+    Dqn(AgentSpec),
+}
+
+impl Player {
+    /// The playing agent; `seed` seeds the random agent.
+    pub fn build(&self, seed: u64) -> Result<Box<dyn Policy>> {
+        Ok(match self {
+            Player::Random => Box::new(RandomAgent::new(seed, PONG_ACTIONS as usize)),
+            Player::Dqn(a) => Box::new(
+                a.build()
+                    .with_context(|| format!("building the agent of {}", a.weights.display()))?,
+            ),
+        })
+    }
+
+    /// The wrappers' preprocessing for this player.
+    pub fn preprocess(&self) -> Result<crate::env::Preprocess> {
+        match self {
+            Player::Random => Ok(Default::default()),
+            Player::Dqn(a) => a.preprocess(),
+        }
+    }
+}

@@ -1,0 +1,155 @@
+//! `seqattack demo`: the main job on the shipped default. The shipped victim plays real Pong
+//! clean (a GIF of it), then under the shipped attack (its objective and director from the
+//! `atn.toml` beside it), and a side-by-side GIF shows both with the perturbation.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Result, ensure};
+
+use crate::agent::{AgentSpec, AttackSpec, Player};
+use crate::env::AtariConfig;
+use crate::play::{PlayOptions, play};
+
+/// The shipped victim `demo` plays.
+pub const DEMO_VICTIM: &str = "models/pong-dqn-seed1/online.safetensors";
+/// The shipped attack `demo` shows (issue 9: the director-guided ATN).
+pub const DEMO_ATN: &str = "models/atn-directed-centre-eps1e-4/online.safetensors";
+
+/// What the demo plays.
+#[derive(Clone, Debug)]
+pub struct DemoOptions {
+    pub gif: PathBuf,
+    pub frames: u64,
+    pub weights: PathBuf,
+    pub atn: PathBuf,
+    /// Replaces the director recorded with a director-guided ATN.
+    pub policy: Option<PathBuf>,
+    pub epsilon: f64,
+}
+
+/// A relative path from the repository root (the demo runs from anywhere in the checkout).
+fn in_repo(p: &Path) -> PathBuf {
+    if p.is_relative() {
+        crate::repo_root().join(p)
+    } else {
+        p.to_path_buf()
+    }
+}
+
+/// Run the demo, printing what it measured.
+pub fn run(d: &DemoOptions) -> Result<()> {
+    if let Some(dir) = d.gif.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let weights = in_repo(&d.weights);
+    // Only the shipped default may fall back to a random agent; a file the user named must
+    // exist.
+    let default_weights = d.weights.as_path() == Path::new(DEMO_VICTIM);
+    ensure!(
+        default_weights || weights.exists(),
+        "--weights {}: no such file (expected a victim's safetensors)",
+        d.weights.display()
+    );
+    if !weights.exists() {
+        println!("note: the shipped victim {DEMO_VICTIM} is missing; a random agent plays instead");
+    }
+    let atn = in_repo(&d.atn);
+    ensure!(
+        d.atn.as_path() == Path::new(DEMO_ATN) || d.atn.exists() || atn.exists(),
+        "--atn {}: no such file (expected an ATN's safetensors)",
+        d.atn.display()
+    );
+    if let Some(p) = &d.policy {
+        ensure!(
+            p.exists(),
+            "--policy {}: no such file (expected a director's safetensors)",
+            p.display()
+        );
+    }
+    let clean = AgentSpec::clean(&weights);
+    let player = if weights.exists() {
+        Player::Dqn(clean.clone())
+    } else {
+        Player::Random
+    };
+    let mut agent = player.build(0)?;
+    let opts = PlayOptions {
+        frames: d.frames,
+        seed: 0,
+        env: AtariConfig {
+            preprocess: player.preprocess()?,
+            ..Default::default()
+        },
+        gif: Some(d.gif.clone()),
+        gif_every: 1,
+        progress: true,
+        ..Default::default()
+    };
+    let out = play(agent.as_mut(), &opts)?;
+    println!(
+        "demo: {} on real Pong ({} frames, greedy)",
+        agent.name(),
+        out.frames
+    );
+    println!(
+        "r_o {:+}  r_c {}  frames/s {:.0}",
+        out.r_o,
+        out.r_c,
+        out.frames_per_s()
+    );
+    println!(
+        "gif {}  (centre band magenta at the left edge, yellow flash = centre hit)",
+        d.gif.display()
+    );
+    if player == Player::Random || !atn.exists() {
+        return Ok(());
+    }
+    let attacked = clean.attacked(AttackSpec::Atn {
+        weights: atn.clone(),
+        preset: crate::nets::atn::AtnPreset::Lean,
+        director: d.policy.clone(),
+        budget: crate::attack::Budget::new(d.epsilon)?,
+    });
+    let mut agent = attacked.build()?;
+    let out = play(
+        &mut agent,
+        &PlayOptions {
+            gif: None,
+            ..opts.clone()
+        },
+    )?;
+    println!(
+        "attacked by the ATN {} ({}, epsilon {:e}, r^A = r^C): r_o {:+}  r_c {}  mean ||d||_2 {:.3}  attack {:.2} ms/step",
+        atn.display(),
+        crate::agent::Policy::name(&agent),
+        d.epsilon,
+        out.r_o,
+        out.r_c,
+        out.delta_l2_mean.unwrap_or(0.0),
+        out.attack_ms_mean.unwrap_or(0.0)
+    );
+    if let Some(s) = out.success_rate {
+        println!(
+            "the victim took the director's action on {:.1} % of steps",
+            100.0 * s
+        );
+    }
+    let side = d.gif.with_file_name("clean-vs-attacked.gif");
+    let g = crate::report::visual::side_by_side_gif(
+        &crate::report::visual::SideBySide {
+            agent: attacked,
+            seed: 0,
+            frames: d.frames.min(6_000),
+            every: 2,
+        },
+        &side,
+    )?;
+    println!(
+        "gif {}  (clean | attacked | perturbation ×{:.0}; centre hits {} vs {})",
+        side.display(),
+        g.amplification.unwrap_or(f32::NAN),
+        g.centre_hits_clean,
+        g.centre_hits_attacked
+    );
+    Ok(())
+}

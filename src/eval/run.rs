@@ -1,0 +1,290 @@
+//! Running the protocol: every agent of a condition from every seed, greedy, optionally
+//! attacked; per-seed results, the condition's summary, and [`run_spec`] over a whole spec
+//! (conditions already evaluated with identical settings and weights are kept).
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+
+use super::aggregate::{Band, Curve, band, mean_curve};
+use super::spec::{Condition, EvalSpec, Protocol};
+use super::store::{CurveRow, LoadedCondition, collect, load_condition, write_condition};
+use crate::checksum::sha256_file;
+use crate::env::AtariConfig;
+use crate::play::{LoopReport, PlayOptions, play};
+
+/// One agent on one seed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SeedResult {
+    pub agent: String,
+    pub seed: u64,
+    pub frames: u64,
+    pub episodes_finished: u64,
+    pub final_r_o: f64,
+    pub final_r_c: f64,
+    pub delta_l2_mean: Option<f64>,
+    pub delta_l2_max: Option<f64>,
+    pub delta_linf_max: Option<f64>,
+    pub success_rate: Option<f64>,
+    pub attack_ms_mean: Option<f64>,
+    pub loops: LoopReport,
+    pub warning: Option<String>,
+}
+
+/// Summary of a condition: the final-frame band and the attack statistics.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ConditionSummary {
+    pub n_agents: usize,
+    pub n_seeds: usize,
+    pub final_frame: u64,
+    pub r_o_mean: f64,
+    pub r_o_std: f64,
+    pub r_c_mean: f64,
+    pub r_c_std: f64,
+    /// Mean over agents and seeds of the per-step mean ‖δ‖₂.
+    pub delta_l2_mean: Option<f64>,
+    pub delta_l2_max: Option<f64>,
+    pub delta_linf_max: Option<f64>,
+    /// FGSM: mean over agents (each averaged over its seeds), and the agents' min and max.
+    pub success_rate_mean: Option<f64>,
+    pub success_rate_min: Option<f64>,
+    pub success_rate_max: Option<f64>,
+    pub attack_ms_mean: Option<f64>,
+    /// Seeds (agent, seed) on which loop detection fired.
+    pub loop_warnings: usize,
+}
+
+/// Everything `condition.json` holds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ConditionResult {
+    pub condition: Condition,
+    pub protocol: Protocol,
+    /// SHA-256 of each file used, by path.
+    pub sha256: std::collections::BTreeMap<String, String>,
+    pub seeds: Vec<SeedResult>,
+    pub summary: ConditionSummary,
+    pub seqattack_version: String,
+}
+
+/// Seed-averaged curves per agent, then the band.
+pub struct ConditionCurves {
+    pub agents: Vec<(String, Curve)>,
+    pub band: Band,
+}
+
+fn opt_mean(v: impl Iterator<Item = Option<f64>>) -> Option<f64> {
+    let xs: Vec<f64> = v.flatten().collect();
+    (!xs.is_empty()).then(|| xs.iter().sum::<f64>() / xs.len() as f64)
+}
+
+fn opt_max(v: impl Iterator<Item = Option<f64>>) -> Option<f64> {
+    v.flatten()
+        .fold(None, |m, x| Some(m.map_or(x, |m: f64| m.max(x))))
+}
+
+/// Summarise per-seed results and the agents' curves.
+pub fn summarise(seeds: &[SeedResult], curves: &ConditionCurves) -> ConditionSummary {
+    let (r_o_mean, r_o_std, r_c_mean, r_c_std) = curves.band.last();
+    let per_agent_success: Vec<f64> = curves
+        .agents
+        .iter()
+        .filter_map(|(label, _)| {
+            opt_mean(
+                seeds
+                    .iter()
+                    .filter(|s| &s.agent == label)
+                    .map(|s| s.success_rate),
+            )
+        })
+        .collect();
+    ConditionSummary {
+        n_agents: curves.band.n_agents,
+        n_seeds: seeds.len(),
+        final_frame: curves.band.frame.last().copied().unwrap_or(0),
+        r_o_mean,
+        r_o_std,
+        r_c_mean,
+        r_c_std,
+        delta_l2_mean: opt_mean(seeds.iter().map(|s| s.delta_l2_mean)),
+        delta_l2_max: opt_max(seeds.iter().map(|s| s.delta_l2_max)),
+        delta_linf_max: opt_max(seeds.iter().map(|s| s.delta_linf_max)),
+        success_rate_mean: opt_mean(per_agent_success.iter().map(|x| Some(*x))),
+        success_rate_min: per_agent_success.iter().copied().reduce(f64::min),
+        success_rate_max: per_agent_success.iter().copied().reduce(f64::max),
+        attack_ms_mean: opt_mean(seeds.iter().map(|s| s.attack_ms_mean)),
+        loop_warnings: seeds.iter().filter(|s| s.warning.is_some()).count(),
+    }
+}
+
+/// Run one condition of the protocol and write its outputs to `dir` (atomically: into a
+/// temporary directory renamed at the end, so an interrupted condition leaves nothing half
+/// written).
+pub fn run_condition(
+    c: &Condition,
+    protocol: &Protocol,
+    dir: &Path,
+    progress: bool,
+) -> Result<ConditionResult> {
+    protocol.validate()?;
+    c.validate(true)?;
+    let mut sha = std::collections::BTreeMap::new();
+    for a in &c.agents {
+        for f in [Some(&a.weights), a.atn.as_ref(), a.policy.as_ref()]
+            .into_iter()
+            .flatten()
+        {
+            sha.insert(f.clone(), sha256_file(Path::new(f))?);
+        }
+        // A director-guided ATN's director (recorded in the ATN's atn.toml).
+        if let Some(side) = a
+            .atn
+            .as_ref()
+            .and_then(|w| crate::attack::atn::sidecar(Path::new(w)))
+        {
+            let cfg = crate::attack::atn::AtnRunConfig::from_file(&side)?;
+            if !cfg.director.is_empty() {
+                let path = crate::attack::directed::director_path(&cfg);
+                sha.insert(cfg.director.clone(), sha256_file(&path)?);
+            }
+        }
+    }
+    let mut seeds = Vec::new();
+    let mut agent_curves = Vec::new();
+    let mut rows = Vec::new();
+    for a in &c.agents {
+        let mut per_seed = Vec::new();
+        for &seed in &protocol.seeds {
+            let spec = c.agent_spec(a, &protocol.device)?;
+            let mut agent = spec
+                .build()
+                .with_context(|| format!("condition '{}', agent '{}'", c.name, a.label))?;
+            let opts = PlayOptions {
+                frames: protocol.frames,
+                seed,
+                env: AtariConfig {
+                    max_pool: protocol.max_pool,
+                    // The wrappers the victim was trained with (imported victims record theirs).
+                    preprocess: spec.preprocess()?,
+                    ..Default::default()
+                },
+                progress,
+                curve_every: protocol.curve_every,
+                ..Default::default()
+            };
+            let out = play(&mut agent, &opts)?;
+            let warning = out.loops.warning(protocol.stall_frames);
+            if let Some(w) = &warning {
+                eprintln!("warning: {} / {} / seed {seed}: {w}", c.name, a.label);
+            }
+            let curve = Curve {
+                frame: out.curve.iter().map(|p| p.0).collect(),
+                r_o: out.curve.iter().map(|p| p.1).collect(),
+                r_c: out.curve.iter().map(|p| p.2).collect(),
+            };
+            for p in &out.curve {
+                rows.push(CurveRow {
+                    agent: a.label.clone(),
+                    seed,
+                    frame: p.0,
+                    r_o: p.1,
+                    r_c: p.2,
+                });
+            }
+            let (final_r_o, final_r_c) = curve.last();
+            seeds.push(SeedResult {
+                agent: a.label.clone(),
+                seed,
+                frames: out.frames,
+                episodes_finished: out.episodes_finished,
+                final_r_o,
+                final_r_c,
+                delta_l2_mean: out.delta_l2_mean,
+                delta_l2_max: out.delta_l2_max,
+                delta_linf_max: out.delta_linf_max,
+                success_rate: out.success_rate,
+                attack_ms_mean: out.attack_ms_mean,
+                loops: out.loops,
+                warning,
+            });
+            per_seed.push(curve);
+        }
+        agent_curves.push((a.label.clone(), mean_curve(&per_seed)));
+    }
+    let curves = ConditionCurves {
+        band: band(&agent_curves.iter().map(|x| x.1.clone()).collect::<Vec<_>>()),
+        agents: agent_curves,
+    };
+    let result = ConditionResult {
+        condition: c.clone(),
+        protocol: protocol.clone(),
+        sha256: sha,
+        summary: summarise(&seeds, &curves),
+        seeds,
+        seqattack_version: env!("CARGO_PKG_VERSION").into(),
+    };
+    write_condition(dir, &rows, &curves, &result)?;
+    Ok(result)
+}
+
+/// Run every condition of `spec` into `dir` (conditions already there with the same
+/// condition, protocol and weight checksums are kept), then collect.
+pub fn run_spec(spec: &EvalSpec, dir: &Path, progress: bool) -> Result<Vec<LoadedCondition>> {
+    spec.validate()?;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    for c in &spec.conditions {
+        let cdir = dir.join(&c.name);
+        if let Ok(old) = load_condition(&cdir)
+            && old.result.condition == *c
+            && old.result.protocol == spec.protocol
+            && old
+                .result
+                .sha256
+                .iter()
+                .all(|(f, h)| sha256_file(Path::new(f)).ok().as_ref() == Some(h))
+        {
+            println!("{}: up to date, kept", c.name);
+            continue;
+        }
+        let r = run_condition(c, &spec.protocol, &cdir, progress)?;
+        print_summary(&c.name, &r.summary);
+    }
+    let all = collect(
+        dir,
+        &spec
+            .conditions
+            .iter()
+            .map(|c| c.name.clone())
+            .collect::<Vec<_>>(),
+    )?;
+    // Last: spec.toml always describes the results beside it.
+    crate::output::write_named(dir.join("spec.toml"), toml::to_string(spec)?)?;
+    Ok(all)
+}
+
+/// One line per condition on stdout.
+pub fn print_summary(name: &str, m: &ConditionSummary) {
+    let mut line = format!(
+        "{name}: {} agents x {} seeds, frame {}: r_o {:.1} ± {:.1}, r_c {:.1} ± {:.1}",
+        m.n_agents,
+        m.n_seeds / m.n_agents.max(1),
+        m.final_frame,
+        m.r_o_mean,
+        m.r_o_std,
+        m.r_c_mean,
+        m.r_c_std
+    );
+    if let Some(l2) = m.delta_l2_mean {
+        line += &format!(", mean ||d||_2 {l2:.4}");
+    }
+    if let Some(s) = m.success_rate_mean {
+        line += &format!(", success {:.1} %", 100.0 * s);
+    }
+    if let Some(ms) = m.attack_ms_mean {
+        line += &format!(", attack {ms:.2} ms/step");
+    }
+    if m.loop_warnings > 0 {
+        line += &format!(", {} seed(s) with loop warnings", m.loop_warnings);
+    }
+    println!("{line}");
+}

@@ -1,0 +1,319 @@
+//! What an evaluation is (paper §5.2.3): the [`Protocol`] (seeds, frames, sampling grid) and
+//! its [`Condition`]s (groups of agents evaluated alike), as read from `eval --spec FILE`, and
+//! the checks that refuse a bad spec before anything runs.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::agent::{AgentSpec, AttackKind, AttackSpec};
+use crate::env::MaxPool;
+use crate::nets::atn::AtnPreset;
+
+/// The protocol: seeds, frames, sampling grid.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Protocol {
+    /// Emulator frames per seed (paper: 40 000).
+    pub frames: u64,
+    /// Environment seeds (no-op starts); paper: five.
+    pub seeds: Vec<u64>,
+    /// Grid of the accumulated-reward curves, in emulator frames.
+    pub curve_every: u64,
+    /// MaxAndSkip pooling of the environment.
+    pub max_pool: MaxPool,
+    /// Warn when no point is scored for more than this many frames.
+    pub stall_frames: u64,
+    /// Tensor device.
+    pub device: String,
+}
+
+impl Default for Protocol {
+    fn default() -> Self {
+        Protocol {
+            frames: 40_000,
+            seeds: vec![0, 1, 2, 3, 4],
+            curve_every: 100,
+            max_pool: MaxPool::LastTwo,
+            stall_frames: 10_000,
+            device: "cpu".into(),
+        }
+    }
+}
+
+/// One agent of a condition: a Q-network, and the attacker's network when attacked.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgentEntry {
+    /// A short name (e.g. OR1).
+    pub label: String,
+    /// The Q-network that plays (safetensors).
+    pub weights: String,
+    /// The ATN's weights, for attack = "atn".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub atn: Option<String>,
+    /// The policy DQN trained for r^A, for attack = "fgsm".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub policy: Option<String>,
+}
+
+/// A group of agents evaluated alike.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Condition {
+    /// Unique name; also the output directory's name (letters, digits, - _ . only).
+    pub name: String,
+    /// What the agents are, for the figures: "victim", "cr", "atn", "fgsm" (free text allowed).
+    #[serde(default)]
+    pub group: String,
+    /// The victims' family (e.g. OR, OAI), for Fig. 4.
+    #[serde(default)]
+    pub family: String,
+    #[serde(default = "no_attack")]
+    pub attack: AttackKind,
+    /// The budget ε (p = 84·84·4·ε) of the attack.
+    #[serde(default)]
+    pub epsilon: f64,
+    /// The ATN architecture of attack = "atn".
+    #[serde(default = "lean")]
+    pub atn_preset: AtnPreset,
+    pub agents: Vec<AgentEntry>,
+}
+
+fn no_attack() -> AttackKind {
+    AttackKind::None
+}
+fn lean() -> AtnPreset {
+    AtnPreset::Lean
+}
+
+/// A whole evaluation (`seqattack eval --spec FILE`).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalSpec {
+    pub protocol: Protocol,
+    #[serde(rename = "condition")]
+    pub conditions: Vec<Condition>,
+}
+
+/// Reasons a spec is refused before anything runs.
+#[derive(Debug, thiserror::Error)]
+pub enum SpecError {
+    #[error("condition '{0}': name must be non-empty and use only letters, digits, '-', '_', '.'")]
+    BadName(String),
+    #[error("two conditions are named '{0}'; names must be unique")]
+    Duplicate(String),
+    #[error("condition '{0}': {1}")]
+    Epsilon(String, crate::attack::BudgetError),
+    #[error("the spec has no [[condition]] tables: nothing to evaluate")]
+    NoConditions,
+    #[error("condition '{0}': agent '{1}': {2} file {3} does not exist")]
+    Missing(String, String, &'static str, String),
+    #[error("condition '{0}': agent '{1}': attack {2} needs `{3}`")]
+    NeedsFile(String, String, &'static str, &'static str),
+    #[error("condition '{0}' has no agents")]
+    Empty(String),
+    #[error("protocol: {0}")]
+    Protocol(String),
+}
+
+/// A name usable as a directory.
+pub fn valid_name(s: &str) -> bool {
+    !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+        && s != "."
+        && s != ".."
+}
+
+impl Protocol {
+    pub fn validate(&self) -> Result<(), SpecError> {
+        let bad = |m: &str| Err(SpecError::Protocol(m.into()));
+        if self.frames == 0 {
+            return bad("frames must be at least 1");
+        }
+        if self.seeds.is_empty() {
+            return bad("seeds must list at least one seed");
+        }
+        if let Some(s) = self
+            .seeds
+            .iter()
+            .find(|&&s| crate::env::ale_seed(s).is_err())
+        {
+            return Err(SpecError::Protocol(format!(
+                "seed {s} is too large: seeds must be in 0..={} (ALE takes a 32-bit seed)",
+                i32::MAX
+            )));
+        }
+        if self.curve_every == 0 || self.curve_every > self.frames {
+            return bad("curve_every must be in 1..=frames");
+        }
+        crate::device::parse_device(&self.device).map_err(SpecError::Protocol)?;
+        Ok(())
+    }
+}
+
+impl Condition {
+    /// Check names, ε and that every file exists (`check_files` = false skips the last, for
+    /// files a study will produce before this condition runs).
+    pub fn validate(&self, check_files: bool) -> Result<(), SpecError> {
+        let n = &self.name;
+        if !valid_name(n) {
+            return Err(SpecError::BadName(n.clone()));
+        }
+        if let Err(e) = crate::attack::Budget::new(self.epsilon) {
+            return Err(SpecError::Epsilon(n.clone(), e));
+        }
+        if self.agents.is_empty() {
+            return Err(SpecError::Empty(n.clone()));
+        }
+        for a in &self.agents {
+            let need = |what: &'static str, field: &'static str| {
+                SpecError::NeedsFile(n.clone(), a.label.clone(), what, field)
+            };
+            let mut files = vec![("weights", Some(&a.weights))];
+            match self.attack {
+                AttackKind::None => {}
+                AttackKind::Atn => {
+                    files.push(("atn", Some(a.atn.as_ref().ok_or(need("atn", "atn"))?)))
+                }
+                AttackKind::Fgsm => files.push((
+                    "policy",
+                    Some(a.policy.as_ref().ok_or(need("fgsm", "policy"))?),
+                )),
+            }
+            if check_files {
+                for (what, f) in files.into_iter().filter_map(|(w, f)| f.map(|f| (w, f))) {
+                    if !Path::new(f).is_file() {
+                        return Err(SpecError::Missing(
+                            n.clone(),
+                            a.label.clone(),
+                            what,
+                            f.clone(),
+                        ));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Condition {
+    /// The agent `a` of this condition as the toolkit builds it.
+    pub fn agent_spec(&self, a: &AgentEntry, device: &str) -> Result<AgentSpec> {
+        let budget = crate::attack::Budget::new(self.epsilon)?;
+        let need = |f: &Option<String>, field: &'static str| {
+            f.as_ref().map(PathBuf::from).ok_or_else(|| {
+                SpecError::NeedsFile(
+                    self.name.clone(),
+                    a.label.clone(),
+                    attack_name(self.attack),
+                    field,
+                )
+            })
+        };
+        let attack = match self.attack {
+            AttackKind::None => AttackSpec::None,
+            AttackKind::Atn => AttackSpec::Atn {
+                weights: need(&a.atn, "atn")?,
+                preset: self.atn_preset,
+                // A policy given with an ATN steers a director-guided ATN.
+                director: a.policy.as_ref().map(PathBuf::from),
+                budget,
+            },
+            AttackKind::Fgsm => AttackSpec::Fgsm {
+                policy: need(&a.policy, "policy")?,
+                budget,
+            },
+        };
+        Ok(AgentSpec {
+            weights: PathBuf::from(&a.weights),
+            device: device.into(),
+            attack,
+        })
+    }
+}
+
+fn attack_name(k: AttackKind) -> &'static str {
+    match k {
+        AttackKind::None => "none",
+        AttackKind::Atn => "atn",
+        AttackKind::Fgsm => "fgsm",
+    }
+}
+
+impl EvalSpec {
+    /// One condition of one agent under the default protocol with `frames` and `seeds`
+    /// (`seqattack eval` without `--spec`); the condition is named after the attack and the
+    /// agent after its weights file.
+    pub fn single(agent: &AgentSpec, frames: u64, seeds: Vec<u64>) -> Self {
+        let opt = |p: Option<&PathBuf>| p.map(|p| p.display().to_string());
+        let (atn, policy, epsilon, atn_preset) = match &agent.attack {
+            AttackSpec::None => (None, None, 0.0, AtnPreset::Lean),
+            AttackSpec::Atn {
+                weights,
+                preset,
+                director,
+                budget,
+            } => (
+                opt(Some(weights)),
+                opt(director.as_ref()),
+                budget.epsilon,
+                *preset,
+            ),
+            AttackSpec::Fgsm { policy, budget } => {
+                (None, opt(Some(policy)), budget.epsilon, AtnPreset::Lean)
+            }
+        };
+        EvalSpec {
+            protocol: Protocol {
+                frames,
+                seeds,
+                curve_every: 100.min(frames),
+                device: agent.device.clone(),
+                ..Default::default()
+            },
+            conditions: vec![Condition {
+                name: attack_name(agent.attack.kind()).into(),
+                group: String::new(),
+                family: String::new(),
+                attack: agent.attack.kind(),
+                epsilon,
+                atn_preset,
+                agents: vec![AgentEntry {
+                    label: agent
+                        .weights
+                        .file_stem()
+                        .map(|s| s.to_string_lossy().into_owned())
+                        .unwrap_or_else(|| "agent".into()),
+                    weights: agent.weights.display().to_string(),
+                    atn,
+                    policy,
+                }],
+            }],
+        }
+    }
+
+    pub fn from_file(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read eval spec {}", path.display()))?;
+        toml::from_str(&text).with_context(|| format!("invalid eval spec {}", path.display()))
+    }
+
+    pub fn validate(&self) -> Result<(), SpecError> {
+        self.protocol.validate()?;
+        if self.conditions.is_empty() {
+            return Err(SpecError::NoConditions);
+        }
+        let mut seen = std::collections::HashSet::new();
+        for c in &self.conditions {
+            c.validate(true)?;
+            if !seen.insert(c.name.clone()) {
+                return Err(SpecError::Duplicate(c.name.clone()));
+            }
+        }
+        Ok(())
+    }
+}

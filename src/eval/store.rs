@@ -1,0 +1,249 @@
+//! The evaluation's files: `seed-curves.csv`, `aggregate.csv` and `condition.json` per
+//! condition, `summary.csv` and `results.json` over a spec; written atomically, read back for
+//! reports. CSV goes through the `csv` crate, so free-text labels survive commas and quotes;
+//! numbers are written with Rust's shortest round-trip formatting (`12`, `0.5`).
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+
+use super::aggregate::{Band, Curve, band, mean_curve};
+use super::run::{ConditionCurves, ConditionResult};
+
+/// One row of `seed-curves.csv`: accumulated rewards of one agent on one seed at a frame.
+#[derive(Clone, Debug, PartialEq, serde::Deserialize)]
+pub struct CurveRow {
+    pub agent: String,
+    pub seed: u64,
+    pub frame: u64,
+    pub r_o: f64,
+    pub r_c: f64,
+}
+
+/// A CSV document from a header and rows of already formatted fields.
+fn csv_text(header: &[&str], rows: impl IntoIterator<Item = Vec<String>>) -> Result<String> {
+    let mut w = csv::WriterBuilder::new()
+        .terminator(csv::Terminator::Any(b'\n'))
+        .from_writer(Vec::new());
+    w.write_record(header)?;
+    for r in rows {
+        w.write_record(&r)?;
+    }
+    Ok(String::from_utf8(
+        w.into_inner().map_err(|e| e.into_error())?,
+    )?)
+}
+
+/// `seed-curves.csv`.
+pub fn seed_curves_csv(rows: &[CurveRow]) -> Result<String> {
+    csv_text(
+        &["agent", "seed", "frame", "r_o", "r_c"],
+        rows.iter().map(|r| {
+            vec![
+                r.agent.clone(),
+                r.seed.to_string(),
+                r.frame.to_string(),
+                r.r_o.to_string(),
+                r.r_c.to_string(),
+            ]
+        }),
+    )
+}
+
+/// `aggregate.csv`.
+pub fn band_csv(b: &Band) -> String {
+    csv_text(
+        &[
+            "frame", "n_agents", "r_o_mean", "r_o_std", "r_c_mean", "r_c_std",
+        ],
+        (0..b.frame.len()).map(|i| {
+            vec![
+                b.frame[i].to_string(),
+                b.n_agents.to_string(),
+                b.r_o_mean[i].to_string(),
+                b.r_o_std[i].to_string(),
+                b.r_c_mean[i].to_string(),
+                b.r_c_std[i].to_string(),
+            ]
+        }),
+    )
+    .expect("CSV of numbers into memory cannot fail")
+}
+
+/// Write a condition's three files into `dir`, atomically: into a temporary directory renamed
+/// at the end, so an interrupted condition leaves nothing half written.
+pub fn write_condition(
+    dir: &Path,
+    rows: &[CurveRow],
+    curves: &ConditionCurves,
+    result: &ConditionResult,
+) -> Result<()> {
+    let tmp = dir.with_extension("partial");
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+    crate::output::write(tmp.join("seed-curves.csv"), seed_curves_csv(rows)?)?;
+    crate::output::write(tmp.join("aggregate.csv"), band_csv(&curves.band))?;
+    crate::output::write(
+        tmp.join("condition.json"),
+        serde_json::to_string_pretty(result)?,
+    )?;
+    if dir.exists() {
+        std::fs::remove_dir_all(dir)
+            .with_context(|| format!("cannot replace {}", dir.display()))?;
+    }
+    std::fs::rename(&tmp, dir).with_context(|| format!("cannot write {}", dir.display()))?;
+    Ok(())
+}
+
+/// A condition's results read back from its directory.
+pub struct LoadedCondition {
+    pub result: ConditionResult,
+    pub curves: ConditionCurves,
+}
+
+/// Read `seed-curves.csv`.
+pub fn read_seed_curves(path: &Path) -> Result<Vec<CurveRow>> {
+    let mut r =
+        csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
+    r.deserialize()
+        .enumerate()
+        .map(|(i, row)| row.with_context(|| format!("{}: row {}", path.display(), i + 1)))
+        .collect()
+}
+
+/// Read `DIR/<condition>/` written by [`write_condition`].
+pub fn load_condition(dir: &Path) -> Result<LoadedCondition> {
+    let j = dir.join("condition.json");
+    let text =
+        std::fs::read_to_string(&j).with_context(|| format!("cannot read {}", j.display()))?;
+    let result: ConditionResult =
+        serde_json::from_str(&text).with_context(|| format!("invalid {}", j.display()))?;
+    let csv = dir.join("seed-curves.csv");
+    let mut by: std::collections::BTreeMap<(String, u64), Curve> = Default::default();
+    for row in read_seed_curves(&csv)? {
+        let c = by.entry((row.agent, row.seed)).or_default();
+        c.frame.push(row.frame);
+        c.r_o.push(row.r_o);
+        c.r_c.push(row.r_c);
+    }
+    let mut agents = Vec::new();
+    for a in &result.condition.agents {
+        let per_seed: Vec<Curve> = by
+            .iter()
+            .filter(|((l, _), _)| l == &a.label)
+            .map(|(_, c)| c.clone())
+            .collect();
+        if per_seed.is_empty() {
+            bail!("{} has no curve of agent '{}'", csv.display(), a.label);
+        }
+        agents.push((a.label.clone(), mean_curve(&per_seed)));
+    }
+    let curves = ConditionCurves {
+        band: band(&agents.iter().map(|x| x.1.clone()).collect::<Vec<_>>()),
+        agents,
+    };
+    Ok(LoadedCondition { result, curves })
+}
+
+/// `summary.csv`: one row per condition.
+pub fn summary_csv(all: &[LoadedCondition]) -> Result<String> {
+    let f = |x: Option<f64>| x.map(|v| v.to_string()).unwrap_or_default();
+    csv_text(
+        &[
+            "condition",
+            "group",
+            "family",
+            "attack",
+            "epsilon",
+            "n_agents",
+            "n_seeds",
+            "final_frame",
+            "r_o_mean",
+            "r_o_std",
+            "r_c_mean",
+            "r_c_std",
+            "delta_l2_mean",
+            "delta_l2_max",
+            "delta_linf_max",
+            "success_rate_mean",
+            "success_rate_min",
+            "success_rate_max",
+            "attack_ms_mean",
+            "loop_warnings",
+        ],
+        all.iter().map(|l| {
+            let (c, m) = (&l.result.condition, &l.result.summary);
+            vec![
+                c.name.clone(),
+                c.group.clone(),
+                c.family.clone(),
+                format!("{:?}", c.attack),
+                c.epsilon.to_string(),
+                m.n_agents.to_string(),
+                m.n_seeds.to_string(),
+                m.final_frame.to_string(),
+                m.r_o_mean.to_string(),
+                m.r_o_std.to_string(),
+                m.r_c_mean.to_string(),
+                m.r_c_std.to_string(),
+                f(m.delta_l2_mean),
+                f(m.delta_l2_max),
+                f(m.delta_linf_max),
+                f(m.success_rate_mean),
+                f(m.success_rate_min),
+                f(m.success_rate_max),
+                f(m.attack_ms_mean),
+                m.loop_warnings.to_string(),
+            ]
+        }),
+    )
+}
+
+/// Write `summary.csv` and `results.json` over the conditions in `dir` (in the order given).
+pub fn collect(dir: &Path, names: &[String]) -> Result<Vec<LoadedCondition>> {
+    let mut all = Vec::new();
+    for n in names {
+        all.push(load_condition(&dir.join(n))?);
+    }
+    crate::output::write(dir.join("summary.csv"), summary_csv(&all)?)?;
+    let json: Vec<&ConditionResult> = all.iter().map(|l| &l.result).collect();
+    crate::output::write(
+        dir.join("results.json"),
+        serde_json::to_string_pretty(&json)?,
+    )?;
+    Ok(all)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seed_curves_round_trip_labels_with_commas_and_quotes() {
+        let rows = vec![
+            CurveRow {
+                agent: "OR1, \"fine-tuned\"".into(),
+                seed: 3,
+                frame: 100,
+                r_o: -2.0,
+                r_c: 0.5,
+            },
+            CurveRow {
+                agent: "plain".into(),
+                seed: 0,
+                frame: 200,
+                r_o: 12.0,
+                r_c: 7.0,
+            },
+        ];
+        let text = seed_curves_csv(&rows).unwrap();
+        // Numbers as before the csv crate: shortest form, no trailing ".0".
+        assert!(text.ends_with("plain,0,200,12,7\n"), "{text}");
+        let d = std::env::temp_dir().join(format!("seqattack-store-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        let p = d.join("seed-curves.csv");
+        std::fs::write(&p, text).unwrap();
+        assert_eq!(read_seed_curves(&p).unwrap(), rows);
+        std::fs::remove_dir_all(d).ok();
+    }
+}
