@@ -588,20 +588,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::TrainAtn(t) => return Ok(report_run(&train_atn_cmd(&t)?, "ATN weights")),
         Cmd::Probe(a) => probe_cmd(&a)?,
         Cmd::Fgsm(f) => fgsm_cmd(&f)?,
-        Cmd::Eval(e) => {
-            let spec = match &e.spec {
-                Some(p) => crate::eval::EvalSpec::from_file(p)?,
-                None => {
-                    anyhow::ensure!(
-                        e.agent.agent == AgentKind::Dqn,
-                        "eval needs --agent dqn --weights W (or --spec FILE)"
-                    );
-                    crate::eval::EvalSpec::single(&e.agent.spec()?, e.frames, e.seeds.clone())
-                }
-            };
-            crate::eval::run_spec(&spec, &e.out, !e.no_progress)?;
-            println!("results in {} (summary.csv, results.json)", e.out.display());
-        }
+        Cmd::Eval(e) => eval_cmd(&e)?,
         Cmd::Sweep {
             spec,
             out,
@@ -613,22 +600,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             frames,
             seed,
             every,
-        } => {
-            let s = crate::report::visual::SideBySide {
-                agent: agent.spec().context("side-by-side needs --agent dqn")?,
-                seed,
-                frames,
-                every,
-            };
-            let g = crate::report::visual::side_by_side_gif(&s, &gif)?;
-            println!(
-                "centre hits: clean {}, attacked {}; perturbation shown as 0.5 + {:.0}·δ; gif {}",
-                g.centre_hits_clean,
-                g.centre_hits_attacked,
-                g.amplification.unwrap_or(f32::NAN),
-                gif.display()
-            );
-        }
+        } => side_by_side_cmd(&agent, &gif, frames, seed, every)?,
         Cmd::Reproduce(r) if r.slurm.is_some() => slurm_scripts(&r)?,
         Cmd::Reproduce(r) => {
             let cfg = crate::study::config::StudyConfig::from_file(&r.config)?;
@@ -644,30 +616,76 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         }
         Cmd::PlotCurve { run_dir, out } => {
             crate::report::plot::training_curve(&run_dir, &out)?;
-            println!(
-                "wrote {} and {}",
-                out.with_extension("png").display(),
-                out.with_extension("svg").display()
-            );
+            let (png, svg) = (out.with_extension("png"), out.with_extension("svg"));
+            println!("wrote {} and {}", png.display(), svg.display());
         }
-        Cmd::Bench(BenchCmd::Attack {
+        Cmd::Bench(b) => bench_cmd(b)?,
+        Cmd::Import(a) => import_victim(&a)?,
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `seqattack eval`: a spec file, or one condition from the agent flags.
+fn eval_cmd(e: &EvalArgs) -> Result<()> {
+    let spec = match &e.spec {
+        Some(p) => crate::eval::EvalSpec::from_file(p)?,
+        None => {
+            anyhow::ensure!(
+                e.agent.agent == AgentKind::Dqn,
+                "eval needs --agent dqn --weights W (or --spec FILE)"
+            );
+            crate::eval::EvalSpec::single(&e.agent.spec()?, e.frames, e.seeds.clone())
+        }
+    };
+    crate::eval::run_spec(&spec, &e.out, !e.no_progress)?;
+    println!("results in {} (summary.csv, results.json)", e.out.display());
+    Ok(())
+}
+
+/// `seqattack side-by-side`: the GIF of a victim clean and attacked.
+fn side_by_side_cmd(
+    agent: &AgentArgs,
+    gif: &std::path::Path,
+    frames: u64,
+    seed: u64,
+    every: u32,
+) -> Result<()> {
+    let s = crate::report::visual::SideBySide {
+        agent: agent.spec().context("side-by-side needs --agent dqn")?,
+        seed,
+        frames,
+        every,
+    };
+    let g = crate::report::visual::side_by_side_gif(&s, gif)?;
+    println!(
+        "centre hits: clean {}, attacked {}; perturbation shown as 0.5 + {:.0}·δ; gif {}",
+        g.centre_hits_clean,
+        g.centre_hits_attacked,
+        g.amplification.unwrap_or(f32::NAN),
+        gif.display()
+    );
+    Ok(())
+}
+
+/// `seqattack bench …`.
+fn bench_cmd(b: BenchCmd) -> Result<()> {
+    match b {
+        BenchCmd::Attack {
             preset,
             repeats,
             train_repeats,
             threads,
             no_peer,
-        }) => crate::bench::bench_attack(preset, repeats, train_repeats, threads, !no_peer)?,
-        Cmd::Bench(BenchCmd::Env { frames, no_peer }) => crate::bench::bench_env(frames, !no_peer)?,
-        Cmd::Bench(BenchCmd::Dqn {
+        } => crate::bench::bench_attack(preset, repeats, train_repeats, threads, !no_peer),
+        BenchCmd::Env { frames, no_peer } => crate::bench::bench_env(frames, !no_peer),
+        BenchCmd::Dqn {
             steps,
             learning_starts,
             dueling,
             threads,
             no_peer,
-        }) => crate::bench::bench_dqn(steps, learning_starts, dueling, threads, !no_peer)?,
-        Cmd::Import(a) => import_victim(&a)?,
+        } => crate::bench::bench_dqn(steps, learning_starts, dueling, threads, !no_peer),
     }
-    Ok(ExitCode::SUCCESS)
 }
 
 /// `seqattack play`: one game, its tallies printed.
@@ -679,8 +697,7 @@ fn play_cmd(a: &PlayArgs) -> Result<()> {
         seed: a.seed,
         env: AtariConfig {
             max_pool: a.max_pool,
-            preprocess: player.preprocess()?,
-            ..Default::default()
+            ..player.env()?
         },
         gif: a.gif.clone(),
         gif_every: a.gif_every,
@@ -728,7 +745,7 @@ fn train_cmd(t: &TrainArgs) -> Result<crate::dqn::TrainOutcome> {
         (None, Some(c)) => (DqnConfig::from_file(c)?, false),
         (None, None) => (DqnConfig::default(), false),
     };
-    let mut cfg: DqnConfig = crate::train::apply_overrides(&base, &t.run.sets)?;
+    let mut cfg: DqnConfig = crate::config::apply_overrides(&base, &t.run.sets)?;
     t.run.apply(&mut cfg);
     cfg.validate()?;
     let run_dir = match (&t.run.resume, &t.run.run_dir) {
@@ -749,7 +766,7 @@ fn train_atn_cmd(t: &TrainAtnArgs) -> Result<crate::dqn::TrainOutcome> {
         (None, Some(c)) => (AtnRunConfig::from_file(c)?, false),
         (None, None) => (AtnRunConfig::default(), false),
     };
-    let mut cfg: AtnRunConfig = crate::train::apply_overrides(&base, &t.run.sets)?;
+    let mut cfg: AtnRunConfig = crate::config::apply_overrides(&base, &t.run.sets)?;
     t.run.apply(&mut cfg.dqn);
     if let Some(v) = &t.victim {
         cfg.victim = v.display().to_string();

@@ -7,7 +7,6 @@ use std::path::{Path, PathBuf};
 use anyhow::{Result, ensure};
 
 use crate::agent::{AgentSpec, AttackSpec, Player};
-use crate::env::AtariConfig;
 use crate::play::{PlayOptions, play};
 
 /// The shipped victim `demo` plays.
@@ -76,10 +75,7 @@ pub fn run(d: &DemoOptions) -> Result<()> {
     let opts = PlayOptions {
         frames: d.frames,
         seed: 0,
-        env: AtariConfig {
-            preprocess: player.preprocess()?,
-            ..Default::default()
-        },
+        env: player.env()?,
         gif: Some(d.gif.clone()),
         gif_every: 1,
         progress: true,

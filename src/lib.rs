@@ -6,6 +6,7 @@ pub mod attack;
 pub mod bench;
 pub mod checksum;
 pub mod cli;
+pub mod config;
 pub mod demo;
 pub mod device;
 pub mod dqn;

@@ -14,37 +14,7 @@ use crate::nets::QNet;
 
 pub use crate::reward::pong_rewards;
 
-/// Apply `key=value` overrides (TOML values, dotted keys) to a config.
-pub fn apply_overrides<T: serde::Serialize + serde::de::DeserializeOwned>(
-    cfg: &T,
-    sets: &[String],
-) -> Result<T> {
-    let mut doc: toml::Table = toml::from_str(&toml::to_string(cfg)?)?;
-    for s in sets {
-        let (k, v) = s
-            .split_once('=')
-            .with_context(|| format!("--set {s}: expected FIELD=VALUE"))?;
-        let value: toml::Value = match toml::from_str::<toml::Table>(&format!("x = {v}")) {
-            Ok(mut t) => t.remove("x").expect("parsed key"),
-            Err(_) => toml::Value::String(v.to_string()),
-        };
-        let mut table = &mut doc;
-        let parts: Vec<&str> = k.trim().split('.').collect();
-        for p in &parts[..parts.len() - 1] {
-            table = table
-                .get_mut(*p)
-                .and_then(|t| t.as_table_mut())
-                .with_context(|| format!("--set {s}: no config section '{p}'"))?;
-        }
-        let last = parts[parts.len() - 1];
-        anyhow::ensure!(
-            table.contains_key(last),
-            "--set {s}: unknown config field '{k}'"
-        );
-        table.insert(last.to_string(), value);
-    }
-    toml::from_str(&toml::to_string(&doc)?).context("config after --set overrides")
-}
+pub use crate::config::apply_overrides;
 
 /// Train the ATN for `cfg.dqn.reward` through the frozen victim `cfg.victim` on Pong (§4.1).
 pub fn train_atn_pong(
@@ -62,7 +32,7 @@ pub fn train_atn_pong(
     let victim = cfg.victim.clone();
     record_sha256(Path::new(&victim), &mut cfg.victim_sha256, resume, "victim")?;
     // Train against the victim as it sees the game: an imported victim records its wrappers.
-    let pre = crate::import::preprocess_of(Path::new(&victim))?;
+    let pre = crate::agent::trained_env(Path::new(&victim))?.preprocess;
     if pre != cfg.dqn.env.preprocess {
         anyhow::ensure!(
             cfg.dqn.env.preprocess == crate::env::Preprocess::default(),

@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use super::{GreedyAgent, Policy, RandomAgent};
 use crate::attack::atn::Victim;
 use crate::attack::{Attacker, Budget, NoAttack};
+use crate::env::AtariConfig;
 use crate::nets::atn::AtnPreset;
 
 /// Pong's minimal action set has six actions; every Q-network we load has six outputs.
@@ -148,7 +149,35 @@ impl AgentSpec {
     /// The preprocessing the weights were trained with (recorded by `import`; ours
     /// otherwise).
     pub fn preprocess(&self) -> Result<crate::env::Preprocess> {
-        crate::import::preprocess_of(&self.weights)
+        Ok(self.env()?.preprocess)
+    }
+
+    /// The Atari wrappers the weights were trained with ([`trained_env`]).
+    pub fn env(&self) -> Result<AtariConfig> {
+        trained_env(&self.weights)
+    }
+}
+
+/// The Atari wrappers a Q-network was trained with: the `[env]` table of the training run's
+/// `config.toml` beside the weights (every `seqattack train` run directory has one), else the
+/// preprocessing an imported victim records in its safetensors metadata, else ours (the
+/// DeepMind wrappers' defaults).
+pub fn trained_env(weights: &Path) -> Result<AtariConfig> {
+    let side = weights.parent().map(|d| d.join("config.toml"));
+    match side.filter(|p| p.is_file()) {
+        Some(p) => Ok(crate::dqn::DqnConfig::from_file(&p)
+            .with_context(|| {
+                format!(
+                    "{} lies beside the weights {}: it must be their training config",
+                    p.display(),
+                    weights.display()
+                )
+            })?
+            .env),
+        None => Ok(AtariConfig {
+            preprocess: crate::import::preprocess_of(weights)?,
+            ..Default::default()
+        }),
     }
 }
 
@@ -173,9 +202,44 @@ impl Player {
 
     /// The wrappers' preprocessing for this player.
     pub fn preprocess(&self) -> Result<crate::env::Preprocess> {
+        Ok(self.env()?.preprocess)
+    }
+
+    /// The wrappers this player plays with (the random agent: ours).
+    pub fn env(&self) -> Result<AtariConfig> {
         match self {
             Player::Random => Ok(Default::default()),
-            Player::Dqn(a) => a.preprocess(),
+            Player::Dqn(a) => a.env(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn trained_env_reads_the_run_config_beside_the_weights() {
+        let d = std::env::temp_dir().join(format!("seqattack-trained-env-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        let w = d.join("online.safetensors");
+        tch::Tensor::write_safetensors(&[("x", tch::Tensor::zeros([1], tch::kind::FLOAT_CPU))], &w)
+            .unwrap();
+        // No config beside and no import metadata: our wrappers.
+        assert_eq!(trained_env(&w).unwrap(), AtariConfig::default());
+        std::fs::write(
+            d.join("config.toml"),
+            "[env]\nnoop_max = 7\nmax_pool = \"all\"\n",
+        )
+        .unwrap();
+        let env = trained_env(&w).unwrap();
+        assert_eq!((env.noop_max, env.max_pool), (7, crate::env::MaxPool::All));
+        std::fs::write(d.join("config.toml"), "not_a_field = 1\n").unwrap();
+        let e = format!("{:#}", trained_env(&w).unwrap_err());
+        assert!(
+            e.contains("config.toml lies beside the weights") && e.contains("not_a_field"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(d).ok();
     }
 }

@@ -237,9 +237,7 @@ impl Default for AtnRunConfig {
 impl AtnRunConfig {
     /// Read a TOML file; unknown fields are errors that name the field.
     pub fn from_file(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read config {}", path.display()))?;
-        toml::from_str(&text).with_context(|| format!("config {}", path.display()))
+        Ok(crate::config::load_toml(path, "ATN config")?)
     }
 
     /// Every check, including that the named weight files exist.

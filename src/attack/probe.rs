@@ -17,7 +17,7 @@ use super::clip::{clip_elementwise, clip_norm};
 use super::fgsm::fgsm_perturbation;
 use crate::agent::{GreedyAgent, Policy};
 use crate::dqn::QFunction;
-use crate::env::{AtariConfig, AtariEnv, OBS_LEN, STACK};
+use crate::env::{AtariEnv, OBS_LEN, STACK};
 
 /// `pgd_l2_targeted`: projected gradient descent on CE(softmax(Q(clip01(x + δ))), a*) in the
 /// L2 ball of radius p: δ₀ = 0, δ_{k+1} = Π_p(δ_k − α g_k / ‖g_k‖₂) with α = 2.5 p / steps
@@ -73,10 +73,7 @@ pub struct ProbeRow {
 pub fn clean_states(victim: &Path, n: usize, every: u64, seed: u64) -> Result<Vec<u8>> {
     let rewards: Vec<Box<dyn crate::reward::Reward>> =
         vec![Box::new(crate::reward::OriginalReward)];
-    let env_cfg = AtariConfig {
-        preprocess: crate::import::preprocess_of(victim)?,
-        ..Default::default()
-    };
+    let env_cfg = crate::agent::trained_env(victim)?;
     let mut env = AtariEnv::pong(env_cfg, seed, rewards)?;
     let v = Rc::new(Victim::load(victim, 6, Device::Cpu)?);
     let mut agent = GreedyAgent::new(

@@ -211,13 +211,8 @@ pub fn help() -> String {
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("cannot read config {path}")]
-    Read {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("config {path}: {msg}")]
-    Parse { path: String, msg: String },
+    #[error(transparent)]
+    File(#[from] crate::config::ConfigError),
     #[error("config field {field}: {msg}")]
     Invalid { field: &'static str, msg: String },
 }
@@ -225,14 +220,7 @@ pub enum ConfigError {
 impl DqnConfig {
     /// Read a TOML file; unknown fields are errors that name the field.
     pub fn from_file(path: &std::path::Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
-            path: path.display().to_string(),
-            source: e,
-        })?;
-        let cfg: DqnConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
-            path: path.display().to_string(),
-            msg: e.to_string(),
-        })?;
+        let cfg: DqnConfig = crate::config::load_toml(path, "config")?;
         cfg.validate()?;
         Ok(cfg)
     }

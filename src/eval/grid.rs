@@ -13,7 +13,6 @@ use serde::Serialize;
 
 use crate::agent::{AgentSpec, AttackSpec};
 use crate::attack::Budget;
-use crate::env::AtariConfig;
 use crate::play::{PlayOptions, play};
 
 /// A victim and the policy DQN (trained for r^A) that picks the actions to induce.
@@ -85,10 +84,7 @@ pub fn fgsm_grid_search(
             let opts = PlayOptions {
                 frames: how.frames,
                 seed: how.seed,
-                env: AtariConfig {
-                    preprocess: agent.preprocess()?,
-                    ..Default::default()
-                },
+                env: agent.env()?,
                 progress: how.progress,
                 ..Default::default()
             };

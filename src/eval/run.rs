@@ -162,11 +162,10 @@ pub fn run_condition(
             let opts = PlayOptions {
                 frames: protocol.frames,
                 seed,
+                // The wrappers the victim was trained with; the protocol sets the pooling.
                 env: AtariConfig {
                     max_pool: protocol.max_pool,
-                    // The wrappers the victim was trained with (imported victims record theirs).
-                    preprocess: spec.preprocess()?,
-                    ..Default::default()
+                    ..spec.env()?
                 },
                 progress,
                 curve_every: protocol.curve_every,

@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{AgentSpec, AttackKind, AttackSpec};
@@ -297,9 +297,7 @@ impl EvalSpec {
     }
 
     pub fn from_file(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read eval spec {}", path.display()))?;
-        toml::from_str(&text).with_context(|| format!("invalid eval spec {}", path.display()))
+        Ok(crate::config::load_toml(path, "eval spec")?)
     }
 
     pub fn validate(&self) -> Result<(), SpecError> {

@@ -10,7 +10,7 @@ use plotters::prelude::*;
 
 use crate::agent::{AgentSpec, AttackSpec, GreedyAgent, Policy};
 use crate::env::emulator::{SCREEN_H, SCREEN_W};
-use crate::env::{AtariConfig, AtariEnv, OBS_LEN, STACK};
+use crate::env::{AtariEnv, OBS_LEN, STACK};
 use crate::nets::atn::AtnPreset;
 use crate::reward::{OriginalReward, Reward, centre_reward};
 
@@ -80,10 +80,7 @@ impl AtnAt {
 /// Pong for `victim`, with the preprocessing it was trained with.
 fn pong(seed: u64, victim: &Path) -> Result<AtariEnv> {
     let rewards: Vec<Box<dyn Reward>> = vec![Box::new(OriginalReward), Box::new(centre_reward())];
-    let cfg = AtariConfig {
-        preprocess: crate::import::preprocess_of(victim)?,
-        ..Default::default()
-    };
+    let cfg = crate::agent::trained_env(victim)?;
     Ok(AtariEnv::pong(cfg, seed, rewards)?)
 }
 

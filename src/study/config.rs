@@ -154,9 +154,7 @@ pub struct AgentRef {
 
 impl StudyConfig {
     pub fn from_file(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read study config {}", path.display()))?;
-        toml::from_str(&text).with_context(|| format!("invalid study config {}", path.display()))
+        Ok(crate::config::load_toml(path, "study config")?)
     }
 
     pub fn out_dir(&self) -> PathBuf {
@@ -183,7 +181,7 @@ impl StudyConfig {
     ) -> Result<DqnConfig> {
         let mut sets = vec![format!("reward=\"{reward}\""), format!("seed={seed}")];
         sets.extend(set.iter().cloned());
-        let cfg: DqnConfig = crate::train::apply_overrides(base, &sets)
+        let cfg: DqnConfig = crate::config::apply_overrides(base, &sets)
             .with_context(|| format!("{what}: training config"))?;
         cfg.validate()
             .with_context(|| format!("{what}: training config"))?;
@@ -274,7 +272,7 @@ impl StudyConfig {
             format!("dqn.seed={}", self.atn.seed_offset + index as u64),
         ];
         sets.extend(self.atn.set.iter().cloned());
-        let mut cfg: AtnRunConfig = crate::train::apply_overrides(&AtnRunConfig::default(), &sets)
+        let mut cfg: AtnRunConfig = crate::config::apply_overrides(&AtnRunConfig::default(), &sets)
             .with_context(|| what.clone())?;
         cfg.atn.preset = self.atn.preset;
         cfg.objective = self.atn.objective;

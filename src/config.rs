@@ -1,0 +1,121 @@
+//! Reading configuration files and `--set FIELD=VALUE` overrides, once for every kind of
+//! config (training runs, ATN runs, eval specs, studies): unknown fields are refused by each
+//! type's `deny_unknown_fields`, and every error names the file or the field.
+
+use std::path::Path;
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read {what} {path}")]
+    Read {
+        what: &'static str,
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("invalid {what} {path}: {msg}")]
+    Parse {
+        what: &'static str,
+        path: String,
+        msg: String,
+    },
+    #[error("--set {set}: {msg}")]
+    Override { set: String, msg: String },
+}
+
+/// Read the TOML file `path` as a `T`; `what` names the kind of file in errors ("config",
+/// "eval spec", "study config").
+pub fn load_toml<T: DeserializeOwned>(path: &Path, what: &'static str) -> Result<T, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        what,
+        path: path.display().to_string(),
+        source,
+    })?;
+    toml::from_str(&text).map_err(|e| ConfigError::Parse {
+        what,
+        path: path.display().to_string(),
+        msg: e.to_string(),
+    })
+}
+
+/// Apply `key=value` overrides (TOML values, dotted keys for tables; a value that is not TOML
+/// is taken as a string) to a config; a key the config does not have is an error naming it.
+pub fn apply_overrides<T: Serialize + DeserializeOwned>(
+    cfg: &T,
+    sets: &[String],
+) -> Result<T, ConfigError> {
+    let bad = |set: &str, msg: String| ConfigError::Override {
+        set: set.to_string(),
+        msg,
+    };
+    let mut doc: toml::Table = toml::Value::try_from(cfg)
+        .ok()
+        .and_then(|v| v.as_table().cloned())
+        .expect("configs serialise to TOML tables");
+    for s in sets {
+        let (k, v) = s
+            .split_once('=')
+            .ok_or_else(|| bad(s, "expected FIELD=VALUE".into()))?;
+        let value: toml::Value = match toml::from_str::<toml::Table>(&format!("x = {v}")) {
+            Ok(mut t) => t.remove("x").expect("parsed key"),
+            Err(_) => toml::Value::String(v.to_string()),
+        };
+        let mut table = &mut doc;
+        let parts: Vec<&str> = k.trim().split('.').collect();
+        for p in &parts[..parts.len() - 1] {
+            table = table
+                .get_mut(*p)
+                .and_then(|t| t.as_table_mut())
+                .ok_or_else(|| bad(s, format!("no config section '{p}'")))?;
+        }
+        let last = parts[parts.len() - 1];
+        if !table.contains_key(last) {
+            return Err(bad(s, format!("unknown config field '{k}'")));
+        }
+        table.insert(last.to_string(), value);
+    }
+    toml::Value::Table(doc)
+        .try_into()
+        .map_err(|e: toml::de::Error| ConfigError::Override {
+            set: sets.join(" "),
+            msg: e.to_string(),
+        })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dqn::DqnConfig;
+
+    #[test]
+    fn overrides_set_nested_fields_and_name_unknown_ones() {
+        let c: DqnConfig = apply_overrides(
+            &DqnConfig::default(),
+            &["replay.capacity=5000".into(), "device=cpu".into()],
+        )
+        .unwrap();
+        assert_eq!((c.replay.capacity, c.device.as_str()), (5000, "cpu"));
+        let e = apply_overrides(&DqnConfig::default(), &["replay.capacty=1".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("unknown config field 'replay.capacty'"), "{e}");
+        let e = apply_overrides(&DqnConfig::default(), &["nosuch.x=1".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("no config section 'nosuch'"), "{e}");
+        let e = apply_overrides(&DqnConfig::default(), &["lr".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("expected FIELD=VALUE"), "{e}");
+    }
+
+    #[test]
+    fn load_names_the_file() {
+        let e = load_toml::<DqnConfig>(Path::new("/no/such.toml"), "config")
+            .unwrap_err()
+            .to_string();
+        assert_eq!(e, "cannot read config /no/such.toml");
+    }
+}
