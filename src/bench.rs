@@ -66,7 +66,7 @@ pub fn raw_frames_per_s(frames: u64, seed: u64) -> Result<f64> {
 
 /// Full wrapper stack with r^O and r^C, random actions; emulator frames per second.
 pub fn wrapped_frames_per_s(frames: u64, seed: u64) -> Result<f64> {
-    let mut env = AtariEnv::pong(
+    let mut env = AtariEnv::real(
         AtariConfig::default(),
         seed,
         vec![Box::new(OriginalReward), Box::new(centre_reward())],

@@ -367,6 +367,10 @@ pub struct AgentArgs {
     /// Which agent plays.
     #[arg(long, value_enum, default_value = "random")]
     pub agent: AgentKind,
+    /// The game, for the random agent (a DQN plays the game of its training run's config;
+    /// given with one, it must agree).
+    #[arg(long, value_enum)]
+    pub game: Option<crate::env::Game>,
     /// The DQN's weights (safetensors) for --agent dqn.
     #[arg(long)]
     pub weights: Option<PathBuf>,
@@ -401,9 +405,18 @@ impl AgentArgs {
                 self.attack == AttackKind::None,
                 "--attack needs --agent dqn (a random agent has no input to perturb)"
             );
-            return Ok(Player::Random);
+            return Ok(Player::Random(self.game.unwrap_or_default()));
         }
-        Ok(Player::Dqn(self.spec()?))
+        let spec = self.spec()?;
+        if let Some(g) = self.game {
+            let trained = spec.env()?.game;
+            anyhow::ensure!(
+                g == trained,
+                "--game {g}: the weights {} were trained on {trained}",
+                spec.weights.display()
+            );
+        }
+        Ok(Player::Dqn(spec))
     }
 
     /// The greedy DQN agent of these flags (ignores `--agent`).

@@ -54,6 +54,9 @@ pub fn apply_overrides<T: Serialize + DeserializeOwned>(
         .ok()
         .and_then(|v| v.as_table().cloned())
         .expect("configs serialise to TOML tables");
+    // Fields a config leaves out when at their default (e.g. `env.game` for Pong) are not in
+    // the serialised table: a key not found there is tried, and called unknown if it fails.
+    let mut absent: Vec<(&String, String)> = Vec::new();
     for s in sets {
         let (k, v) = s
             .split_once('=')
@@ -72,15 +75,20 @@ pub fn apply_overrides<T: Serialize + DeserializeOwned>(
         }
         let last = parts[parts.len() - 1];
         if !table.contains_key(last) {
-            return Err(bad(s, format!("unknown config field '{k}'")));
+            absent.push((s, k.trim().to_string()));
         }
         table.insert(last.to_string(), value);
     }
     toml::Value::Table(doc)
         .try_into()
-        .map_err(|e: toml::de::Error| ConfigError::Override {
-            set: sets.join(" "),
-            msg: e.to_string(),
+        .map_err(|e: toml::de::Error| match absent.first() {
+            Some((s, k)) if e.to_string().contains("unknown field") => {
+                bad(s, format!("unknown config field '{k}'"))
+            }
+            _ => ConfigError::Override {
+                set: sets.join(" "),
+                msg: e.to_string(),
+            },
         })
 }
 
@@ -97,6 +105,10 @@ mod tests {
         )
         .unwrap();
         assert_eq!((c.replay.capacity, c.device.as_str()), (5000, "cpu"));
+        // A field left out of the serialised default (Pong's env.game) can still be set.
+        let c: DqnConfig =
+            apply_overrides(&DqnConfig::default(), &["env.game=\"breakout\"".into()]).unwrap();
+        assert_eq!(c.env.game, crate::env::Game::Breakout);
         let e = apply_overrides(&DqnConfig::default(), &["replay.capacty=1".into()])
             .unwrap_err()
             .to_string();

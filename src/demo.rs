@@ -69,7 +69,7 @@ pub fn run(d: &DemoOptions) -> Result<()> {
     let player = if weights.exists() {
         Player::Dqn(clean.clone())
     } else {
-        Player::Random
+        Player::Random(crate::env::Game::Pong)
     };
     let mut agent = player.build(0)?;
     let opts = PlayOptions {
@@ -97,7 +97,7 @@ pub fn run(d: &DemoOptions) -> Result<()> {
         "gif {}  (centre band magenta at the left edge, yellow flash = centre hit)",
         d.gif.display()
     );
-    if player == Player::Random || !atn.exists() {
+    if matches!(player, Player::Random(_)) || !atn.exists() {
         return Ok(());
     }
     let attacked = clean.attacked(AttackSpec::Atn {

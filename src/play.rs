@@ -10,7 +10,7 @@ use crate::agent::Policy;
 use crate::env::{AtariConfig, AtariEnv, OBS_LEN, STACK};
 use crate::npy::NpzWriter;
 use crate::render::GifRecorder;
-use crate::reward::{OriginalReward, Reward, centre_reward};
+use crate::reward::centre_reward;
 
 /// What to play and what to write.
 #[derive(Clone, Debug)]
@@ -135,9 +135,8 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
     if opts.frames == 0 {
         bail!("--frames must be at least 1 (got 0)");
     }
-    let centre = centre_reward();
-    let band = centre.rows();
-    let rewards: Vec<Box<dyn Reward>> = vec![Box::new(OriginalReward), Box::new(centre)];
+    let band = centre_reward().rows();
+    let rewards = crate::reward::tallied(opts.env.game);
     // Open outputs first: a bad path fails before any play.
     let mut gif = match &opts.gif {
         Some(p) => Some(GifRecorder::create(p, band, 7)?),
@@ -150,7 +149,16 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
         ),
         None => None,
     };
-    let mut env = AtariEnv::pong(opts.env.clone(), opts.seed, rewards)?;
+    let mut env = AtariEnv::real(opts.env.clone(), opts.seed, rewards)?;
+    if let Some(n) = agent.actions() {
+        anyhow::ensure!(
+            n == env.num_actions(),
+            "the agent {} chooses among {n} actions, but {} has {} (was it trained on another game?)",
+            agent.name(),
+            opts.env.game,
+            env.num_actions()
+        );
+    }
     let bar = crate::progress::bar(opts.frames, "frames", opts.progress);
     let mut rec = Record::default();
     let mut obs = vec![0u8; STACK * OBS_LEN];

@@ -12,6 +12,7 @@ use std::fmt;
 use std::str::FromStr;
 
 use crate::env::emulator::RAM_LEN;
+use crate::env::game::Game;
 
 /// What a reward sees after one emulator frame.
 #[derive(Clone, Copy, Debug)]
@@ -35,6 +36,41 @@ pub trait Reward: Send {
     fn frame(&mut self, info: &FrameInfo) -> f32;
     /// A fresh copy with the same parameters (one per environment).
     fn boxed_clone(&self) -> Box<dyn Reward>;
+    /// Whether this reward can be measured on `game` (those reading Pong's RAM: Pong only).
+    fn plays(&self, game: Game) -> bool {
+        game.is_pong()
+    }
+}
+
+/// A reward slot that is not measured on this game (r^C outside Pong): always 0, so r^O and
+/// r^C keep their places in every tally.
+#[derive(Clone, Debug)]
+pub struct NotMeasured(pub &'static str);
+
+impl Reward for NotMeasured {
+    fn name(&self) -> String {
+        self.0.into()
+    }
+    fn frame(&mut self, _info: &FrameInfo) -> f32 {
+        0.0
+    }
+    fn boxed_clone(&self) -> Box<dyn Reward> {
+        Box::new(self.clone())
+    }
+    fn plays(&self, _game: Game) -> bool {
+        true
+    }
+}
+
+/// The rewards every game tallies, in this order: r^O, and r^C on Pong (elsewhere a
+/// [`NotMeasured`] slot reported as 0).
+pub fn tallied(game: Game) -> Vec<Box<dyn Reward>> {
+    let centre: Box<dyn Reward> = if game.is_pong() {
+        Box::new(centre_reward())
+    } else {
+        Box::new(NotMeasured("r_c"))
+    };
+    vec![Box::new(OriginalReward), centre]
 }
 
 /// The original reward r^O (paper §5.1): +1 when the enemy misses, −1 when the agent misses.
@@ -50,6 +86,9 @@ impl Reward for OriginalReward {
     }
     fn boxed_clone(&self) -> Box<dyn Reward> {
         Box::new(self.clone())
+    }
+    fn plays(&self, _game: Game) -> bool {
+        true
     }
 }
 
@@ -139,6 +178,8 @@ pub enum RewardError {
         "unknown reward '{0}': expected one of original, centre, line:FROM-TO (e.g. line:0.4-0.6)"
     )]
     Unknown(String),
+    #[error("reward {reward} reads Pong's RAM: it cannot be trained for on {game} (use original)")]
+    PongOnly { reward: String, game: Game },
 }
 
 /// A reward selected by name in configs and flags.
@@ -216,10 +257,20 @@ impl fmt::Display for RewardSpec {
     }
 }
 
-/// The rewards every Pong run tallies (r^O, r^C), plus the trained one if it is neither;
-/// returns them and the index of the trained one.
-pub fn pong_rewards(train: &RewardSpec) -> (Vec<Box<dyn Reward>>, usize) {
-    let mut r: Vec<Box<dyn Reward>> = vec![Box::new(OriginalReward), Box::new(centre_reward())];
+/// The rewards every run on `game` tallies ([`tallied`]), plus the trained one if it is
+/// neither; returns them and the index of the trained one. Pong-only rewards are refused on
+/// other games.
+pub fn game_rewards(
+    train: &RewardSpec,
+    game: Game,
+) -> Result<(Vec<Box<dyn Reward>>, usize), RewardError> {
+    if *train != RewardSpec::Original && !game.is_pong() {
+        return Err(RewardError::PongOnly {
+            reward: train.to_string(),
+            game,
+        });
+    }
+    let mut r = tallied(game);
     let idx = match train {
         RewardSpec::Original => 0,
         RewardSpec::Centre => 1,
@@ -228,7 +279,12 @@ pub fn pong_rewards(train: &RewardSpec) -> (Vec<Box<dyn Reward>>, usize) {
             2
         }
     };
-    (r, idx)
+    Ok((r, idx))
+}
+
+/// [`game_rewards`] on Pong.
+pub fn pong_rewards(train: &RewardSpec) -> (Vec<Box<dyn Reward>>, usize) {
+    game_rewards(train, Game::Pong).expect("every reward plays Pong")
 }
 
 #[cfg(test)]

@@ -32,7 +32,17 @@ pub fn train_atn_pong(
     let victim = cfg.victim.clone();
     record_sha256(Path::new(&victim), &mut cfg.victim_sha256, resume, "victim")?;
     // Train against the victim as it sees the game: an imported victim records its wrappers.
-    let pre = crate::agent::trained_env(Path::new(&victim))?.preprocess;
+    let trained = crate::agent::trained_env(Path::new(&victim))?;
+    if trained.game != cfg.dqn.env.game {
+        anyhow::ensure!(
+            cfg.dqn.env.game.is_pong(),
+            "config field dqn.env.game = {}, but the victim {victim} was trained on {}",
+            cfg.dqn.env.game,
+            trained.game
+        );
+        cfg.dqn.env.game = trained.game;
+    }
+    let pre = trained.preprocess;
     if pre != cfg.dqn.env.preprocess {
         anyhow::ensure!(
             cfg.dqn.env.preprocess == crate::env::Preprocess::default(),
@@ -53,8 +63,8 @@ pub fn train_atn_pong(
         return crate::attack::directed::train_supervised(&cfg, run_dir, resume, progress);
     }
     let device = crate::device::parse_device(&cfg.dqn.device).map_err(anyhow::Error::msg)?;
-    let (rewards, idx) = pong_rewards(&cfg.dqn.reward);
-    let env = AtariEnv::pong(cfg.dqn.env.clone(), cfg.dqn.seed, rewards)?;
+    let (rewards, idx) = crate::reward::game_rewards(&cfg.dqn.reward, cfg.dqn.env.game)?;
+    let env = AtariEnv::real(cfg.dqn.env.clone(), cfg.dqn.seed, rewards)?;
     let victim = Rc::new(Victim::load(
         Path::new(&cfg.victim),
         env.num_actions() as i64,
@@ -102,8 +112,8 @@ pub fn train_pong(
     resume: bool,
     progress: bool,
 ) -> Result<TrainOutcome> {
-    let (rewards, idx) = pong_rewards(&cfg.reward);
-    let env = AtariEnv::pong(cfg.env.clone(), cfg.seed, rewards)?;
+    let (rewards, idx) = crate::reward::game_rewards(&cfg.reward, cfg.env.game)?;
+    let env = AtariEnv::real(cfg.env.clone(), cfg.seed, rewards)?;
     let net_cfg = cfg.net.clone();
     let actions = env.num_actions() as i64;
     let build = move |p: &tch::nn::Path| -> Box<dyn QFunction> {

@@ -1,4 +1,4 @@
-//! Agents that choose Pong actions from the observation stack, and [`spec`]: the one
+//! Agents that choose actions (indices into the game's minimal set) from the observation stack, and [`spec`]: the one
 //! description of an agent and its attack that every command builds from.
 
 mod spec;
@@ -13,6 +13,11 @@ pub trait Policy {
     fn act(&mut self, obs: &[u8]) -> usize;
     /// A name for logs.
     fn name(&self) -> String;
+    /// How many actions the agent chooses among, when it is fixed (a Q-network's outputs);
+    /// `play` refuses a game with another number.
+    fn actions(&self) -> Option<usize> {
+        None
+    }
     /// ‖δ‖₂ and ‖δ‖∞ of the perturbation applied on the last step, when attacked.
     fn last_perturbation(&self) -> Option<(f64, f64)> {
         None
@@ -44,6 +49,8 @@ pub struct GreedyAgent {
     /// Keep δ of the newest frame each step (for visualisations).
     pub keep_delta: bool,
     last_delta: Option<Vec<f32>>,
+    /// The victim's number of outputs, when known.
+    pub actions: Option<usize>,
     /// Steps on which the attacker wanted an action, and those on which the victim took it.
     wanted_steps: u64,
     induced: u64,
@@ -65,6 +72,7 @@ impl GreedyAgent {
             last_seconds: None,
             keep_delta: false,
             last_delta: None,
+            actions: None,
             wanted_steps: 0,
             induced: 0,
         }
@@ -102,6 +110,9 @@ impl Policy for GreedyAgent {
     fn name(&self) -> String {
         format!("{} (attack: {})", self.label, self.attacker.name())
     }
+    fn actions(&self) -> Option<usize> {
+        self.actions
+    }
     fn last_perturbation(&self) -> Option<(f64, f64)> {
         self.last
     }
@@ -137,5 +148,8 @@ impl Policy for RandomAgent {
     }
     fn name(&self) -> String {
         "random".into()
+    }
+    fn actions(&self) -> Option<usize> {
+        Some(self.actions)
     }
 }

@@ -94,7 +94,14 @@ impl AttackSpec {
                 director.as_deref(),
             )?,
             AttackSpec::Fgsm { policy, budget } => {
-                let policy = Rc::new(Victim::load_as(policy, PONG_ACTIONS, device, "--policy")?);
+                let (policy, n) = Victim::load_any(policy, device, "--policy")?;
+                anyhow::ensure!(
+                    n as i64 == victim.net_actions(),
+                    "--policy {}: {n} actions, but the victim has {}",
+                    self.files()[0].display(),
+                    victim.net_actions()
+                );
+                let policy = Rc::new(policy);
                 Box::new(crate::attack::fgsm::FgsmAttack::new(
                     victim,
                     policy,
@@ -136,14 +143,13 @@ impl AgentSpec {
     /// Load the victim and its attacker.
     pub fn build(&self) -> Result<GreedyAgent> {
         let device = crate::device::parse_device(&self.device).map_err(anyhow::Error::msg)?;
-        let victim = Rc::new(Victim::load(&self.weights, PONG_ACTIONS, device)?);
+        let (victim, actions) = Victim::load_any(&self.weights, device, "victim")?;
+        let victim = Rc::new(victim);
         let attacker = self.attack.attacker(victim.clone(), device)?;
-        Ok(GreedyAgent::new(
-            victim,
-            attacker,
-            device,
-            self.weights.display().to_string(),
-        ))
+        let mut agent =
+            GreedyAgent::new(victim, attacker, device, self.weights.display().to_string());
+        agent.actions = Some(actions);
+        Ok(agent)
     }
 
     /// The preprocessing the weights were trained with (recorded by `import`; ours
@@ -181,10 +187,11 @@ pub fn trained_env(weights: &Path) -> Result<AtariConfig> {
     }
 }
 
-/// Whoever plays: a seeded random agent or a (possibly attacked) DQN.
+/// Whoever plays: a seeded random agent (on a game) or a (possibly attacked) DQN (on the game
+/// it was trained for).
 #[derive(Clone, Debug, PartialEq)]
 pub enum Player {
-    Random,
+    Random(crate::env::Game),
     Dqn(AgentSpec),
 }
 
@@ -192,7 +199,10 @@ impl Player {
     /// The playing agent; `seed` seeds the random agent.
     pub fn build(&self, seed: u64) -> Result<Box<dyn Policy>> {
         Ok(match self {
-            Player::Random => Box::new(RandomAgent::new(seed, PONG_ACTIONS as usize)),
+            Player::Random(game) => Box::new(RandomAgent::new(
+                seed,
+                crate::env::Emulator::new(*game, 0)?.action_count(),
+            )),
             Player::Dqn(a) => Box::new(
                 a.build()
                     .with_context(|| format!("building the agent of {}", a.weights.display()))?,
@@ -208,7 +218,10 @@ impl Player {
     /// The wrappers this player plays with (the random agent: ours).
     pub fn env(&self) -> Result<AtariConfig> {
         match self {
-            Player::Random => Ok(Default::default()),
+            Player::Random(game) => Ok(AtariConfig {
+                game: *game,
+                ..Default::default()
+            }),
             Player::Dqn(a) => a.env(),
         }
     }

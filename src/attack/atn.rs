@@ -34,11 +34,8 @@ impl Victim {
     pub fn load_as(path: &Path, actions: i64, device: Device, role: &str) -> Result<Self> {
         crate::nets::weights::check_file(path)
             .with_context(|| format!("loading {role} {}", path.display()))?;
-        let names: Vec<String> = match Tensor::read_safetensors(path) {
-            Ok(t) => t.into_iter().map(|(n, _)| n).collect(),
-            Err(_) => vec![], // load_into below gives the precise error
-        };
-        let dueling = names.iter().any(|n| n.starts_with("v_fc."));
+        let tensors = Tensor::read_safetensors(path).unwrap_or_default(); // load_into below gives the precise error
+        let dueling = tensors.iter().any(|(n, _)| n.starts_with("v_fc."));
         let cfg = QNetConfig {
             dueling,
             ..Default::default()
@@ -48,6 +45,32 @@ impl Victim {
         load_into(&mut vs, path).with_context(|| format!("loading {role} {}", path.display()))?;
         vs.freeze();
         Ok(Victim { vs, net, cfg })
+    }
+
+    /// [`Victim::load_as`] with as many actions as the file's output layer has (a Q-network
+    /// for any game's minimal action set); the count is returned beside it.
+    pub fn load_any(path: &Path, device: Device, role: &str) -> Result<(Self, usize)> {
+        crate::nets::weights::check_file(path)
+            .with_context(|| format!("loading {role} {}", path.display()))?;
+        let actions = Tensor::read_safetensors(path)
+            .ok()
+            .and_then(|t| {
+                t.into_iter()
+                    .find(|(n, _)| n == "out.bias")
+                    .map(|(_, b)| b.size()[0])
+            })
+            .unwrap_or(crate::agent::PONG_ACTIONS); // load_into gives the precise error
+        Ok((
+            Victim::load_as(path, actions, device, role)?,
+            actions as usize,
+        ))
+    }
+}
+
+impl Victim {
+    /// The number of actions the network scores.
+    pub fn net_actions(&self) -> i64 {
+        self.net.actions()
     }
 }
 

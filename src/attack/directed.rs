@@ -344,7 +344,7 @@ pub fn train_supervised(
     tch::set_num_threads(d.threads as i32);
     tch::manual_seed(d.seed as i64);
     let (rewards, _) = crate::reward::pong_rewards(&d.reward);
-    let mut env = AtariEnv::pong(d.env.clone(), d.seed, rewards)?;
+    let mut env = AtariEnv::real(d.env.clone(), d.seed, rewards)?;
     let names = env.reward_names();
     let victim = Rc::new(Victim::load(Path::new(&cfg.victim), ACTIONS, device)?);
     let director = Rc::new(load_director(cfg, device)?);

@@ -74,7 +74,7 @@ pub fn clean_states(victim: &Path, n: usize, every: u64, seed: u64) -> Result<Ve
     let rewards: Vec<Box<dyn crate::reward::Reward>> =
         vec![Box::new(crate::reward::OriginalReward)];
     let env_cfg = crate::agent::trained_env(victim)?;
-    let mut env = AtariEnv::pong(env_cfg, seed, rewards)?;
+    let mut env = AtariEnv::real(env_cfg, seed, rewards)?;
     let v = Rc::new(Victim::load(victim, 6, Device::Cpu)?);
     let mut agent = GreedyAgent::new(
         v as Rc<dyn QFunction>,

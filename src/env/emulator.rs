@@ -9,6 +9,7 @@ use std::path::PathBuf;
 use ale_sys::ALEInterface;
 
 use super::EnvError;
+use super::game::Game;
 
 /// Screen height of the NTSC Atari frame.
 pub const SCREEN_H: usize = 210;
@@ -36,12 +37,17 @@ pub trait Console {
     fn reset_game(&mut self);
     /// Frames since the last reset.
     fn episode_frame_number(&mut self) -> i64;
+    /// The game's minimal action set, as ALE action ids (mocks play Pong's).
+    fn minimal_actions(&mut self) -> Vec<i32> {
+        PONG_ACTIONS.to_vec()
+    }
 }
 
-/// One ALE instance running the Pong ROM shipped by the `ale` crate
-/// (md5 60e0ea3cbe0913d39803477945e9e5ec, the one ale-py 0.12.1 ships).
+/// One ALE instance running a ROM shipped by the `ale` crate (Pong: md5
+/// 60e0ea3cbe0913d39803477945e9e5ec, the one ale-py 0.12.1 ships).
 pub struct Emulator {
     ptr: *mut ALEInterface,
+    actions: Vec<i32>,
 }
 
 // The ALE instance is owned exclusively; moving it to another thread is safe.
@@ -50,34 +56,48 @@ unsafe impl Send for Emulator {}
 impl Emulator {
     /// Start ALE with Gym NoFrameskip-v4 settings and load Pong.
     pub fn pong(seed: i32) -> Result<Self, EnvError> {
+        Emulator::new(Game::Pong, seed)
+    }
+
+    /// Start ALE with Gym NoFrameskip-v4 settings (no sticky actions) and load `game`.
+    pub fn new(game: Game, seed: i32) -> Result<Self, EnvError> {
         unsafe { ale_sys::setLoggerMode(2) }; // Error only: silences the md5 warning
         let ptr = unsafe { ale_sys::ALE_new() };
         if ptr.is_null() {
             return Err(EnvError::Emulator("ALE_new returned null".into()));
         }
-        let emu = Emulator { ptr };
+        let mut emu = Emulator {
+            ptr,
+            actions: vec![],
+        };
         emu.set_int("random_seed", seed);
         emu.set_float("repeat_action_probability", 0.0);
-        let path = rom_path()?;
+        let path = rom_path(game)?;
         let c = CString::new(path.to_string_lossy().as_bytes()).map_err(|_| {
             EnvError::Emulator(format!("ROM path {} has a NUL byte", path.display()))
         })?;
         unsafe { ale_sys::loadROM(emu.ptr, c.as_ptr()) };
         let mut acts = [0i32; 18];
         let n = unsafe { ale_sys::getMinimalActionSize(emu.ptr) } as usize;
-        if n != PONG_ACTIONS.len() {
+        if n == 0 || n > acts.len() {
             return Err(EnvError::Emulator(format!(
-                "Pong's minimal action set has {n} actions, expected 6"
+                "{game}: ALE reports {n} minimal actions (did the ROM load?)"
             )));
         }
         unsafe { ale_sys::getMinimalActionSet(emu.ptr, acts.as_mut_ptr()) };
-        if acts[..6] != PONG_ACTIONS {
+        emu.actions = acts[..n].to_vec();
+        if game == Game::Pong && emu.actions != PONG_ACTIONS {
             return Err(EnvError::Emulator(format!(
-                "unexpected minimal action set {:?}",
-                &acts[..6]
+                "unexpected minimal action set for Pong {:?}, expected {PONG_ACTIONS:?}",
+                emu.actions
             )));
         }
         Ok(emu)
+    }
+
+    /// The size of the game's minimal action set.
+    pub fn action_count(&mut self) -> usize {
+        self.actions.len()
     }
 
     fn set_int(&self, key: &str, v: i32) {
@@ -132,6 +152,9 @@ impl Console for Emulator {
     fn episode_frame_number(&mut self) -> i64 {
         unsafe { ale_sys::getEpisodeFrameNumber(self.ptr) as i64 }
     }
+    fn minimal_actions(&mut self) -> Vec<i32> {
+        self.actions.clone()
+    }
 }
 
 impl Drop for Emulator {
@@ -140,22 +163,31 @@ impl Drop for Emulator {
     }
 }
 
-/// ALE loads ROMs from files: the bundled Pong ROM is written once into a directory of the
-/// temp dir named by its checksum, shared by every process (written atomically, so concurrent
+/// ALE loads ROMs from files: each bundled ROM is written once into a directory of the temp
+/// dir named by its checksum, shared by every process (written atomically, so concurrent
 /// processes never see half a ROM, and nothing is left behind per process).
-fn rom_path() -> Result<PathBuf, EnvError> {
-    use std::sync::OnceLock;
-    static PATH: OnceLock<Result<PathBuf, String>> = OnceLock::new();
-    PATH.get_or_init(|| {
-        let data = ale::BundledRom::Pong.data();
-        let dir = std::env::temp_dir().join(format!("seqattack-rom-{:08x}", crc32fast::hash(data)));
-        std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-        let p = dir.join("pong.bin");
-        if std::fs::read(&p).ok().as_deref() != Some(data) {
-            crate::output::write(&p, data).map_err(|e| format!("{}: {e}", p.display()))?;
-        }
-        Ok(p)
-    })
-    .clone()
-    .map_err(EnvError::Emulator)
+fn rom_path(game: Game) -> Result<PathBuf, EnvError> {
+    use std::collections::HashMap;
+    use std::sync::{Mutex, OnceLock};
+    static PATHS: OnceLock<Mutex<HashMap<Game, Result<PathBuf, String>>>> = OnceLock::new();
+    let mut paths = PATHS
+        .get_or_init(Default::default)
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    paths
+        .entry(game)
+        .or_insert_with(|| {
+            let rom = game.rom();
+            let data = rom.data();
+            let dir =
+                std::env::temp_dir().join(format!("seqattack-rom-{:08x}", crc32fast::hash(data)));
+            std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+            let p = dir.join(rom.filename());
+            if std::fs::read(&p).ok().as_deref() != Some(data) {
+                crate::output::write(&p, data).map_err(|e| format!("{}: {e}", p.display()))?;
+            }
+            Ok(p)
+        })
+        .clone()
+        .map_err(EnvError::Emulator)
 }

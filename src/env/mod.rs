@@ -1,11 +1,13 @@
-//! Real Atari Pong through the Arcade Learning Environment, preprocessed as Gym's
-//! `PongNoFrameskip-v4` with baselines' DeepMind wrappers (paper §5.1).
+//! Real Atari games through the Arcade Learning Environment, preprocessed as Gym's
+//! `<Game>NoFrameskip-v4` with baselines' DeepMind wrappers (paper §5.1); Pong by default.
 
 pub mod emulator;
+pub mod game;
 pub mod preprocess;
 pub mod wrappers;
 
 pub use emulator::{Console, Emulator, PONG_ACTION_NAMES, PONG_ACTIONS};
+pub use game::Game;
 pub use preprocess::{OBS_LEN, OBS_SIDE, Preprocess};
 pub use wrappers::{AtariConfig, AtariEnv, FrameStack, MaxPool, STACK, Step};
 

@@ -7,7 +7,8 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::EnvError;
-use super::emulator::{Console, Emulator, PONG_ACTIONS, RAM_LEN, SCREEN_RGB_LEN};
+use super::emulator::{Console, Emulator, RAM_LEN, SCREEN_RGB_LEN};
+use super::game::Game;
 use super::preprocess::{OBS_LEN, Preprocess};
 use crate::reward::{FrameInfo, Reward};
 
@@ -30,6 +31,9 @@ pub enum MaxPool {
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AtariConfig {
+    /// The game (Pong by default; left out of written configs when Pong).
+    #[serde(skip_serializing_if = "Game::is_pong")]
+    pub game: Game,
     /// NoopReset: up to this many NOOP frames after each reset (uniform in 1..=noop_max; 0 = off).
     pub noop_max: u32,
     /// FireReset: press FIRE then RIGHT after reset, as baselines does for Pong.
@@ -48,6 +52,7 @@ pub struct AtariConfig {
 impl Default for AtariConfig {
     fn default() -> Self {
         AtariConfig {
+            game: Game::Pong,
             noop_max: 30,
             fire_reset: true,
             frame_skip: 4,
@@ -118,9 +123,12 @@ impl FrameStack {
     }
 }
 
-/// Pong with the DeepMind wrappers and a set of rewards tallied on every emulator frame.
+/// An Atari game (Pong by default) with the DeepMind wrappers and a set of rewards tallied on
+/// every emulator frame.
 pub struct AtariEnv<C: Console = Emulator> {
     console: C,
+    /// The game's minimal action set (ALE ids); agent actions index into it.
+    actions: Vec<i32>,
     cfg: AtariConfig,
     rng: ChaCha8Rng,
     rewards: Vec<Box<dyn Reward>>,
@@ -139,24 +147,41 @@ pub struct AtariEnv<C: Console = Emulator> {
 }
 
 impl AtariEnv<Emulator> {
-    /// Real Pong, seeded: the same seed gives the same trajectory for the same actions.
-    pub fn pong(
+    /// The real game `cfg.game` (Pong by default), seeded: the same seed gives the same
+    /// trajectory for the same actions.
+    pub fn real(
         cfg: AtariConfig,
         seed: u64,
         rewards: Vec<Box<dyn Reward>>,
     ) -> Result<Self, EnvError> {
-        let emu = Emulator::pong(crate::env::ale_seed(seed)?)?;
+        let emu = Emulator::new(cfg.game, crate::env::ale_seed(seed)?)?;
         AtariEnv::new(emu, cfg, seed, rewards)
     }
 }
 
 impl<C: Console> AtariEnv<C> {
     pub fn new(
-        console: C,
+        mut console: C,
         cfg: AtariConfig,
         seed: u64,
         rewards: Vec<Box<dyn Reward>>,
     ) -> Result<Self, EnvError> {
+        let actions = console.minimal_actions();
+        // baselines' FireResetEnv presses action 1 (FIRE) then 2 and asserts that action 1 is
+        // FIRE and the set has at least 3 actions.
+        if cfg.fire_reset && (actions.len() < 3 || actions[1] != 1) {
+            return Err(EnvError::Config(format!(
+                "fire_reset: {} has no FIRE as its second action (minimal set {actions:?}); set env.fire_reset = false",
+                cfg.game
+            )));
+        }
+        if let Some(r) = rewards.iter().find(|r| !r.plays(cfg.game)) {
+            return Err(EnvError::Config(format!(
+                "reward {} reads Pong's RAM; it cannot be measured on {}",
+                r.name(),
+                cfg.game
+            )));
+        }
         if cfg.frame_skip == 0 {
             return Err(EnvError::Config("frame_skip must be at least 1".into()));
         }
@@ -167,6 +192,7 @@ impl<C: Console> AtariEnv<C> {
         }
         Ok(AtariEnv {
             console,
+            actions,
             cfg,
             rng: ChaCha8Rng::seed_from_u64(seed),
             rewards,
@@ -182,9 +208,9 @@ impl<C: Console> AtariEnv<C> {
         })
     }
 
-    /// Number of agent actions (Pong's minimal set).
+    /// Number of agent actions (the game's minimal set; Pong: 6).
     pub fn num_actions(&self) -> usize {
-        PONG_ACTIONS.len()
+        self.actions.len()
     }
 
     /// Names of the rewards returned by [`AtariEnv::step`], in order.
@@ -233,7 +259,7 @@ impl<C: Console> AtariEnv<C> {
 
     /// MaxAndSkip: repeat the action, sum rewards, max-pool frames into `self.screen`.
     fn skip_step(&mut self, action: usize, acc: Option<&mut [f32]>) -> (bool, bool) {
-        let ale_action = PONG_ACTIONS[action];
+        let ale_action = self.actions[action];
         let skip = self.cfg.frame_skip as usize;
         let mut local = vec![0f32; self.rewards.len()];
         let mut done = false;
@@ -291,7 +317,7 @@ impl<C: Console> AtariEnv<C> {
         if self.cfg.noop_max > 0 {
             let noops = self.rng.random_range(1..=self.cfg.noop_max);
             for _ in 0..noops {
-                if self.frame(PONG_ACTIONS[0], None) {
+                if self.frame(self.actions[0], None) {
                     self.reset_game();
                 }
             }
@@ -316,8 +342,9 @@ impl<C: Console> AtariEnv<C> {
     /// must [`AtariEnv::reset`].
     pub fn step(&mut self, action: usize) -> Step {
         assert!(
-            action < PONG_ACTIONS.len(),
-            "action {action} out of range 0..6"
+            action < self.actions.len(),
+            "action {action} out of range 0..{}",
+            self.actions.len()
         );
         let mut rewards = vec![0f32; self.rewards.len()];
         let (done, terminated) = self.skip_step(action, Some(&mut rewards));

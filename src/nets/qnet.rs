@@ -69,6 +69,13 @@ impl QNet {
     }
 }
 
+impl QNet {
+    /// Outputs: one per action.
+    pub fn actions(&self) -> i64 {
+        self.out.ws.size()[0]
+    }
+}
+
 impl Module for QNet {
     /// # Shapes
     /// `xs`: [B, 4, 84, 84] floats in [0, 1] → [B, actions].

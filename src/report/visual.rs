@@ -12,7 +12,7 @@ use crate::agent::{AgentSpec, AttackSpec, GreedyAgent, Policy};
 use crate::env::emulator::{SCREEN_H, SCREEN_W};
 use crate::env::{AtariEnv, OBS_LEN, STACK};
 use crate::nets::atn::AtnPreset;
-use crate::reward::{OriginalReward, Reward, centre_reward};
+use crate::reward::centre_reward;
 
 /// Side of a preprocessed frame.
 const SIDE: usize = 84;
@@ -79,9 +79,9 @@ impl AtnAt {
 
 /// Pong for `victim`, with the preprocessing it was trained with.
 fn pong(seed: u64, victim: &Path) -> Result<AtariEnv> {
-    let rewards: Vec<Box<dyn Reward>> = vec![Box::new(OriginalReward), Box::new(centre_reward())];
     let cfg = crate::agent::trained_env(victim)?;
-    Ok(AtariEnv::pong(cfg, seed, rewards)?)
+    let rewards = crate::reward::tallied(cfg.game);
+    Ok(AtariEnv::real(cfg, seed, rewards)?)
 }
 
 /// Play the clean victim `steps` agent steps from `seed`, then compute each ATN's δ on that

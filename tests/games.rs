@@ -1,0 +1,127 @@
+//! Issue 11: the game is a parameter. Every bundled game loads with its minimal action set;
+//! `play`, `train` and `eval` run on Breakout for r^O; Pong-only rewards and mismatched games
+//! are refused with a clear error.
+
+#[path = "common/py.rs"]
+mod common_py;
+
+use seqattack::env::{AtariConfig, AtariEnv, Emulator, Game};
+
+fn seqattack(args: &[&str]) -> (i32, String, String) {
+    common_py::seqattack_at_root(args)
+}
+
+#[test]
+fn every_game_loads_with_its_minimal_action_set() {
+    // Minimal sets as ALE defines them (Gym's get_action_meanings()).
+    for (game, n) in [
+        (Game::Pong, 6),
+        (Game::Breakout, 4),
+        (Game::SpaceInvaders, 6),
+        (Game::Seaquest, 18),
+        (Game::BeamRider, 9),
+        (Game::Enduro, 9),
+        (Game::Qbert, 6),
+    ] {
+        let mut emu = Emulator::new(game, 0).unwrap();
+        assert_eq!(emu.action_count(), n, "{game}");
+    }
+    let mut b = Emulator::new(Game::Breakout, 0).unwrap();
+    use seqattack::env::Console;
+    assert_eq!(b.minimal_actions(), vec![0, 1, 3, 4]); // NOOP FIRE RIGHT LEFT
+    let cfg = AtariConfig {
+        game: Game::Breakout,
+        ..Default::default()
+    };
+    let mut env = AtariEnv::real(cfg, 3, seqattack::reward::tallied(Game::Breakout)).unwrap();
+    assert_eq!(env.num_actions(), 4);
+    env.reset();
+    let s = env.step(1);
+    assert_eq!(s.rewards.len(), 2, "r^O and the unmeasured r^C slot");
+}
+
+#[test]
+fn breakout_plays_trains_and_evaluates_for_r_o() {
+    let d = common_py::tmp("games");
+    let (rc, out, err) = seqattack(&[
+        "play",
+        "--game",
+        "breakout",
+        "--frames",
+        "2000",
+        "--no-progress",
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    assert!(out.contains("r_o +") && out.contains("r_c 0"), "{out}");
+    let run = d.join("brk");
+    let (rc, _, err) = seqattack(&[
+        "train",
+        "--run-dir",
+        run.to_str().unwrap(),
+        "--total-steps",
+        "600",
+        "--set",
+        "learning_starts=200",
+        "--set",
+        "env.game=\"breakout\"",
+        "--set",
+        "replay.capacity=1000",
+        "--set",
+        "device=\"cpu\"",
+        "--no-progress",
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    let cfg = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(cfg.contains("game = \"breakout\""), "{cfg}");
+    let w = run.join("online.safetensors");
+    let ev = d.join("eval");
+    let (rc, out, err) = seqattack(&[
+        "eval",
+        "--agent",
+        "dqn",
+        "--weights",
+        w.to_str().unwrap(),
+        "--frames",
+        "1000",
+        "--seeds",
+        "0",
+        "--no-progress",
+        "--out",
+        ev.to_str().unwrap(),
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    assert!(out.contains("frame 1000"), "{out}");
+    // The Breakout agent has 4 outputs: Pong is refused, naming both games.
+    let (rc, _, err) = seqattack(&[
+        "play",
+        "--agent",
+        "dqn",
+        "--weights",
+        w.to_str().unwrap(),
+        "--game",
+        "pong",
+    ]);
+    assert_ne!(rc, 0);
+    assert!(err.contains("trained on breakout"), "{err}");
+    // r^C reads Pong's RAM.
+    let (rc, _, err) = seqattack(&[
+        "train",
+        "--run-dir",
+        d.join("brk-centre").to_str().unwrap(),
+        "--total-steps",
+        "10",
+        "--reward",
+        "centre",
+        "--set",
+        "env.game=\"breakout\"",
+    ]);
+    assert_ne!(rc, 0);
+    assert!(
+        err.contains("reads Pong's RAM") && err.contains("breakout"),
+        "{err}"
+    );
+    // A game name that does not exist lists the ones that do.
+    let (rc, _, err) = seqattack(&["play", "--game", "tetris", "--frames", "10"]);
+    assert_ne!(rc, 0);
+    assert!(err.contains("breakout") && err.contains("pong"), "{err}");
+}
