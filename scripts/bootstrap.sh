@@ -66,6 +66,11 @@ if [ ! -f .venv/.seqattack-pydeps-1 ]; then
   pipi -r scripts/requirements-test.txt
   touch .venv/.seqattack-pydeps-1
 fi
+if [ ! -f .venv/.seqattack-tb-1 ]; then
+  log "pip install TensorBoard's event reader (pinned, no dependencies beyond it)"
+  pipi --no-deps -r scripts/requirements-tb.txt
+  touch .venv/.seqattack-tb-1
+fi
 
 # 3. Release build
 SITE=$("$VPY" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')

@@ -87,6 +87,17 @@ pub enum Cmd {
     /// Speed measured side by side with a Python peer.
     #[command(subcommand)]
     Bench(BenchCmd),
+    /// Average the weights of several networks of one architecture (e.g. checkpoints of one
+    /// training run: stochastic weight averaging), recording each input's path and SHA-256 in
+    /// the output's safetensors metadata.
+    AverageWeights {
+        /// Where the averaged weights go (safetensors).
+        #[arg(long)]
+        out: PathBuf,
+        /// The weight files to average.
+        #[arg(required = true, num_args = 1..)]
+        inputs: Vec<PathBuf>,
+    },
     /// Bring your own victim: convert a CleanRL or Stable-Baselines3 DQN checkpoint into our
     /// safetensors (a restricted reader: nothing in the pickle is run), recording where each
     /// tensor came from and the preprocessing that codebase trains with.
@@ -634,6 +645,11 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         }
         Cmd::Bench(b) => bench_cmd(b)?,
         Cmd::Import(a) => import_victim(&a)?,
+        Cmd::AverageWeights { out, inputs } => {
+            let (mean, meta) = crate::nets::weights::average(&inputs)?;
+            crate::nets::weights::save_with_metadata(&mean, &meta, &out)?;
+            println!("averaged {} networks into {}", inputs.len(), out.display());
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

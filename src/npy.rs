@@ -60,13 +60,8 @@ element!(u32, "<u4");
 element!(f32, "<f4");
 element!(f64, "<f8");
 
-/// Encode one array as `.npy` bytes.
-pub fn encode<T: Element>(data: &[T], shape: &[usize]) -> Vec<u8> {
-    assert_eq!(
-        data.len(),
-        shape.iter().product::<usize>(),
-        "shape/data mismatch"
-    );
+/// The `.npy` header (magic, version 1.0, padded dict) of an array of `T` with `shape`.
+fn header<T: Element>(shape: &[usize]) -> Vec<u8> {
     let shape_s = match shape.len() {
         1 => format!("({},)", shape[0]),
         _ => format!(
@@ -86,11 +81,40 @@ pub fn encode<T: Element>(data: &[T], shape: &[usize]) -> Vec<u8> {
     let unpadded = 10 + header.len() + 1;
     header.push_str(&" ".repeat((64 - unpadded % 64) % 64));
     header.push('\n');
-    let mut out = Vec::with_capacity(10 + header.len() + data.len() * 8);
+    let mut out = Vec::with_capacity(10 + header.len());
     out.extend_from_slice(b"\x93NUMPY\x01\x00");
     out.extend_from_slice(&(header.len() as u16).to_le_bytes());
     out.extend_from_slice(header.as_bytes());
-    T::write_le(data, &mut out);
+    out
+}
+
+/// Write one array as `.npy` to `w`, streaming: the data goes out in chunks of at most 1 MiB,
+/// so a 700 MB replay snapshot never exists twice in memory.
+pub fn write_npy<T: Element>(
+    w: &mut impl Write,
+    data: &[T],
+    shape: &[usize],
+) -> std::io::Result<()> {
+    assert_eq!(
+        data.len(),
+        shape.iter().product::<usize>(),
+        "shape/data mismatch"
+    );
+    w.write_all(&header::<T>(shape))?;
+    let per_chunk = (1 << 20) / std::mem::size_of::<T>().max(1);
+    let mut buf = Vec::with_capacity(1 << 20);
+    for chunk in data.chunks(per_chunk.max(1)) {
+        buf.clear();
+        T::write_le(chunk, &mut buf);
+        w.write_all(&buf)?;
+    }
+    Ok(())
+}
+
+/// Encode one array as `.npy` bytes.
+pub fn encode<T: Element>(data: &[T], shape: &[usize]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(128 + std::mem::size_of_val(data));
+    write_npy(&mut out, data, shape).expect("writing into memory cannot fail");
     out
 }
 
@@ -222,9 +246,7 @@ impl<W: Write + Seek> NpzWriter<W> {
         self.zip
             .start_file(format!("{name}.npy"), opts)
             .map_err(|e| err(e.to_string()))?;
-        self.zip
-            .write_all(&encode(data, shape))
-            .map_err(|e| err(e.to_string()))
+        write_npy(&mut self.zip, data, shape).map_err(|e| err(e.to_string()))
     }
     pub fn finish(self) -> Result<W, NpyError> {
         self.zip.finish().map_err(|e| NpyError::Zip {
@@ -311,5 +333,21 @@ mod tests {
         assert_eq!(get::<f32>(&m, "a").unwrap().0, vec![1.5, 2.5]);
         assert_eq!(get::<u8>(&m, "b").unwrap().1, vec![3, 4]);
         assert!(matches!(get::<u8>(&m, "c"), Err(NpyError::Missing(_))));
+    }
+
+    #[test]
+    fn arrays_larger_than_a_chunk_stream_through_unchanged() {
+        // 3 MB of f64 spans three 1 MiB chunks and a partial one.
+        let xs: Vec<f64> = (0..393_217).map(|i| i as f64 * 0.5 - 7.0).collect();
+        let b = encode(&xs, &[xs.len()]);
+        assert_eq!(decode("x", &b).unwrap().to_vec::<f64>("x").unwrap(), xs);
+        let dir = std::env::temp_dir().join(format!("npz-big-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("big.npz");
+        let mut w = NpzWriter::create(&p).unwrap();
+        w.add("x", &xs, &[xs.len()]).unwrap();
+        w.finish().unwrap();
+        assert_eq!(get::<f64>(&read_npz(&p).unwrap(), "x").unwrap().0, xs);
+        std::fs::remove_dir_all(dir).ok();
     }
 }

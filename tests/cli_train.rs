@@ -107,17 +107,40 @@ fn killed_training_resumes_and_atn_trains_on_its_checkpoint() {
         "{train}"
     );
     assert!(atn.join("checkpoints/latest").exists() && atn.join("atn.toml").exists());
-    // Resume with a larger budget.
+    // Resume with a larger budget: the replay memory (not saved here) refills for
+    // learning_starts steps, then the ATN learns again (updates continue, weights change).
+    let updates = |csv: &str, step: &str| -> u64 {
+        let head: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+        let col = head.iter().position(|h| *h == "updates").unwrap();
+        let row = csv
+            .lines()
+            .find(|l| l.starts_with(&format!("{step},")))
+            .unwrap_or_else(|| panic!("no row {step} in\n{csv}"));
+        row.split(',').nth(col).unwrap().parse().unwrap()
+    };
+    let before = updates(&train, "150");
+    let weights_before = std::fs::read(atn.join("online.safetensors")).unwrap();
     let out = ok(bin()
         .args([
             "train-atn",
             "--resume",
             atn.to_str().unwrap(),
             "--total-steps",
-            "220",
+            "400",
         ])
         .args(common));
-    assert!(out.contains("finished after 220 steps"), "{out}");
+    assert!(out.contains("finished after 400 steps"), "{out}");
+    let train = std::fs::read_to_string(atn.join("train.csv")).unwrap();
+    let after = updates(&train, "400");
+    assert!(
+        after >= before + 20,
+        "updates {before} at step 150, {after} at 400: the resumed run must learn"
+    );
+    assert_ne!(
+        std::fs::read(atn.join("online.safetensors")).unwrap(),
+        weights_before,
+        "the resumed run left the ATN unchanged"
+    );
     // The ATN plays against the victim through `play`.
     let out = ok(bin()
         .args([

@@ -50,9 +50,38 @@ fn png_size(p: &Path) -> (u32, u32) {
 fn quick_study_end_to_end_then_skip_then_redo_one_stage() {
     let out = common_py::tmp("reproduce-quick");
     let o = out.to_str().unwrap();
+    // The plan, before anything runs: every job pending; the counts below come from it.
+    let (ok, list, stderr) = quick(o, &["--list"]);
+    assert!(ok, "{stderr}");
+    let jobs: Vec<&str> = list.lines().skip(1).collect();
+    let n = jobs.len();
+    assert!(
+        n > 0 && jobs.iter().all(|l| l.contains(" pending ")),
+        "{list}"
+    );
+    // The stages in running order: trainings, the FGSM grid, one evaluation per condition,
+    // figures, report (victims, CR agents and conditions as experiments/quick.toml has them).
+    let stage = |l: &str| l.split_whitespace().nth(2).unwrap_or("").to_string();
+    let stages: Vec<String> = jobs.iter().map(|l| stage(l)).collect();
+    let mut order = stages.clone();
+    order.dedup();
+    assert_eq!(
+        order,
+        [
+            "train-victims",
+            "train-cr",
+            "train-atn",
+            "fgsm-grid",
+            "eval",
+            "figures",
+            "report"
+        ],
+        "{list}"
+    );
+    let figures_job = stages.iter().position(|s| s == "figures").unwrap();
     let (ok, stdout, stderr) = quick(o, &["--no-progress"]);
     assert!(ok, "reproduce failed:\n{stdout}\n{stderr}");
-    assert!(stdout.contains("14 of 14 jobs run"), "{stdout}");
+    assert!(stdout.contains(&format!("{n} of {n} jobs run")), "{stdout}");
 
     // Training runs: weights and logs.
     for run in [
@@ -141,32 +170,40 @@ fn quick_study_end_to_end_then_skip_then_redo_one_stage() {
         );
     }
     let html = std::fs::read_to_string(out.join("report/report.html")).unwrap();
-    assert_eq!(html.matches("data:image/png;base64,").count(), 7);
+    assert_eq!(
+        html.matches("data:image/png;base64,").count(),
+        seqattack::report::FIGURES.len()
+    );
     assert!(html.contains("data:image/gif;base64,"));
     let summary = std::fs::read_to_string(out.join("report/summary.csv")).unwrap();
-    assert_eq!(summary.lines().count(), 6);
+    let evals = stages.iter().filter(|s| *s == "eval").count();
+    assert_eq!(summary.lines().count(), evals + 1, "{summary}");
 
     // Second run: nothing to do.
     let (ok, stdout, _) = quick(o, &["--no-progress"]);
-    assert!(ok && stdout.contains("0 of 14 jobs run"), "{stdout}");
+    assert!(
+        ok && stdout.contains(&format!("0 of {n} jobs run")),
+        "{stdout}"
+    );
 
     // Delete one evaluation: only it is redone.
     std::fs::remove_dir_all(out.join("eval/cr")).unwrap();
     let (ok, stdout, stderr) = quick(o, &["--no-progress"]);
     assert!(ok, "{stderr}");
-    assert!(stdout.contains("1 of 14 jobs run"), "{stdout}");
+    assert!(stdout.contains(&format!("1 of {n} jobs run")), "{stdout}");
     assert!(stdout.contains("eval/cr: running"), "{stdout}");
 
     // A single job by index; its dependencies are done.
     let (ok, list, _) = quick(o, &["--list"]);
     assert!(
-        ok && list.lines().filter(|l| l.contains(" done ")).count() == 14,
+        ok && list.lines().filter(|l| l.contains(" done ")).count() == n,
         "{list}"
     );
     std::fs::remove_file(out.join("figures/.done")).unwrap();
-    let (ok, stdout, stderr) = quick(o, &["--job", "12", "--no-progress"]);
+    let job = figures_job.to_string();
+    let (ok, stdout, stderr) = quick(o, &["--job", &job, "--no-progress"]);
     assert!(
-        ok && stdout.contains("[12] figures: running"),
+        ok && stdout.contains(&format!("[{figures_job}] figures: running")),
         "{stdout}{stderr}"
     );
 
@@ -332,7 +369,7 @@ fn slurm_matches_local(local: &Path) {
         "--list",
     ]);
     assert!(
-        ok && list.lines().filter(|l| l.contains(" done ")).count() == 14,
+        ok && list.lines().skip(1).all(|l| l.contains(" done ")),
         "not every job is done after Slurm:\n{list}"
     );
     let read = |d: &Path, f: &str| std::fs::read_to_string(d.join(f)).unwrap();

@@ -43,6 +43,8 @@ pub enum WeightsError {
     },
     #[error("weights {path}: tensor '{name}' holds non-finite values (NaN or infinity)")]
     NonFinite { path: String, name: String },
+    #[error("weights {path}: {msg}")]
+    Mismatch { path: String, msg: String },
     #[error(transparent)]
     Manifest(#[from] crate::manifest::ManifestError),
 }
@@ -283,6 +285,95 @@ pub fn save_with_metadata(
     })
 }
 
+/// The element-wise mean of networks with identical tensors (names and shapes), e.g. several
+/// checkpoints of one training run: stochastic weight averaging (Izmailov et al. 2018, "Averaging
+/// weights leads to wider optima"), computed in f64. Returns the tensors and the metadata to
+/// record (`averaged_from`: each input's path and SHA-256).
+#[allow(clippy::type_complexity)]
+pub fn average(
+    paths: &[std::path::PathBuf],
+) -> Result<
+    (
+        Vec<(String, Tensor)>,
+        std::collections::BTreeMap<String, String>,
+    ),
+    WeightsError,
+> {
+    let first = paths.first().ok_or_else(|| WeightsError::Mismatch {
+        path: String::new(),
+        msg: "nothing to average: give at least one weights file".into(),
+    })?;
+    let read = |p: &Path| -> Result<Vec<(String, Tensor)>, WeightsError> {
+        check_file(p)?;
+        let mut t = Tensor::read_safetensors(p).map_err(|e| WeightsError::Read {
+            path: p.display().to_string(),
+            msg: e.to_string(),
+        })?;
+        t.sort_by(|a, b| a.0.cmp(&b.0));
+        for (name, x) in &t {
+            if !bool::try_from(x.isfinite().all()).unwrap_or(false) {
+                return Err(WeightsError::NonFinite {
+                    path: p.display().to_string(),
+                    name: name.clone(),
+                });
+            }
+        }
+        Ok(t)
+    };
+    let base = read(first)?;
+    let mut sum: Vec<(String, Tensor)> = base
+        .iter()
+        .map(|(n, t)| (n.clone(), t.to_kind(tch::Kind::Double)))
+        .collect();
+    let mut sources = vec![serde_json::json!({
+        "path": first.display().to_string(),
+        "sha256": crate::checksum::sha256_file(first).map_err(|e| WeightsError::Read {
+            path: first.display().to_string(), msg: e.to_string() })?,
+    })];
+    for p in &paths[1..] {
+        let t = read(p)?;
+        let names = |v: &[(String, Tensor)]| v.iter().map(|x| x.0.clone()).collect::<Vec<_>>();
+        if names(&t) != names(&base) {
+            return Err(WeightsError::Mismatch {
+                path: p.display().to_string(),
+                msg: format!(
+                    "tensors {:?} differ from {}'s {:?}: only networks of one architecture average",
+                    names(&t),
+                    first.display(),
+                    names(&base)
+                ),
+            });
+        }
+        for ((name, acc), (_, x)) in sum.iter_mut().zip(&t) {
+            if acc.size() != x.size() {
+                return Err(WeightsError::Shape {
+                    path: p.display().to_string(),
+                    name: name.clone(),
+                    found: x.size(),
+                    expected: acc.size(),
+                });
+            }
+            *acc = &*acc + x.to_kind(tch::Kind::Double);
+        }
+        sources.push(serde_json::json!({
+            "path": p.display().to_string(),
+            "sha256": crate::checksum::sha256_file(p).map_err(|e| WeightsError::Read {
+                path: p.display().to_string(), msg: e.to_string() })?,
+        }));
+    }
+    let n = paths.len() as f64;
+    let mean = sum
+        .into_iter()
+        .map(|(name, t)| (name, (t / n).to_kind(tch::Kind::Float)))
+        .collect();
+    let mut meta = std::collections::BTreeMap::new();
+    meta.insert(
+        "averaged_from".to_string(),
+        serde_json::Value::Array(sources).to_string(),
+    );
+    Ok((mean, meta))
+}
+
 /// Save all variables of `vs` to `path` atomically (temp file, then rename).
 pub fn save_atomic(vs: &nn::VarStore, path: &Path) -> Result<(), WeightsError> {
     let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
@@ -306,4 +397,47 @@ pub fn save_tensors_atomic(tensors: &[(String, Tensor)], path: &Path) -> Result<
         path: p,
         msg: e.to_string(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn average_is_the_elementwise_mean_and_refuses_other_architectures() {
+        let d = std::env::temp_dir().join(format!("seqattack-avg-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        let write = |name: &str, t: Vec<(&str, Tensor)>| {
+            let p = d.join(name);
+            Tensor::write_safetensors(&t, &p).unwrap();
+            p
+        };
+        let t = |v: &[f32]| Tensor::from_slice(v);
+        let a = write(
+            "a.safetensors",
+            vec![("w", t(&[1., 2., 3.])), ("b", t(&[0.]))],
+        );
+        let b = write(
+            "b.safetensors",
+            vec![("w", t(&[3., 2., -3.])), ("b", t(&[1.]))],
+        );
+        let (mean, meta) = average(&[a.clone(), b.clone()]).unwrap();
+        let get =
+            |n: &str| Vec::<f32>::try_from(&mean.iter().find(|x| x.0 == n).unwrap().1).unwrap();
+        assert_eq!(get("w"), vec![2.0, 2.0, 0.0]);
+        assert_eq!(get("b"), vec![0.5]);
+        assert!(meta["averaged_from"].contains("a.safetensors"));
+        assert!(meta["averaged_from"].contains(&crate::checksum::sha256_file(&b).unwrap()));
+        let c = write("c.safetensors", vec![("w", t(&[1., 2.])), ("b", t(&[0.]))]);
+        let e = average(&[a.clone(), c]).unwrap_err().to_string();
+        assert!(e.contains("tensor 'w' has shape [2]"), "{e}");
+        let other = write("e.safetensors", vec![("v", t(&[1., 2., 3.]))]);
+        let e = average(&[a, other]).unwrap_err().to_string();
+        assert!(
+            e.contains("only networks of one architecture average"),
+            "{e}"
+        );
+        assert!(average(&[]).is_err());
+        std::fs::remove_dir_all(d).ok();
+    }
 }
