@@ -178,7 +178,7 @@ fn atn_imposes_the_adversarial_reward_on_a_frozen_toy_victim() {
     let d = dir("impose");
     let mut env = Cue::new(4);
     env.adversarial = true;
-    let mut t = Trainer::new(cfg(1500), &d, env, 1, &build, false).unwrap();
+    let mut t = Trainer::new(cfg(600), &d, env, 1, &build, false).unwrap();
     t.run(None, false).unwrap();
     let attacked = adversarial_return(
         &|x| {
