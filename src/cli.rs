@@ -176,6 +176,10 @@ pub struct EvalArgs {
     /// Seeds (without --spec).
     #[arg(long, value_delimiter = ',', default_value = "0,1,2,3,4")]
     pub seeds: Vec<u64>,
+    /// Also measure this adversarial reward r^A (e.g. line:0.0-0.2) besides r^O and r^C
+    /// (without --spec; a spec sets `adversarial_reward` in its [protocol]).
+    #[arg(long)]
+    pub adversarial_reward: Option<crate::reward::RewardSpec>,
     #[arg(long)]
     pub no_progress: bool,
 }
@@ -663,7 +667,9 @@ fn eval_cmd(e: &EvalArgs) -> Result<()> {
                 e.agent.agent == AgentKind::Dqn,
                 "eval needs --agent dqn --weights W (or --spec FILE)"
             );
-            crate::eval::EvalSpec::single(&e.agent.spec()?, e.frames, e.seeds.clone())
+            let mut s = crate::eval::EvalSpec::single(&e.agent.spec()?, e.frames, e.seeds.clone());
+            s.protocol.adversarial_reward = e.adversarial_reward.clone();
+            s
         }
     };
     crate::eval::run_spec(&spec, &e.out, !e.no_progress)?;
@@ -733,6 +739,7 @@ fn play_cmd(a: &PlayArgs) -> Result<()> {
         record: a.record.clone(),
         progress: !a.no_progress,
         curve_every: 0,
+        adversarial: None,
     };
     let out = play(agent.as_mut(), &opts)?;
     println!(

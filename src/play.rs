@@ -25,6 +25,8 @@ pub struct PlayOptions {
     pub progress: bool,
     /// Sample the accumulated r^O and r^C every this many emulator frames (0 = no curve).
     pub curve_every: u64,
+    /// An adversarial reward r^A to tally besides r^O and r^C (e.g. a study's `line:…` band).
+    pub adversarial: Option<crate::reward::RewardSpec>,
 }
 
 impl Default for PlayOptions {
@@ -38,6 +40,7 @@ impl Default for PlayOptions {
             record: None,
             progress: false,
             curve_every: 0,
+            adversarial: None,
         }
     }
 }
@@ -108,6 +111,9 @@ pub struct PlayOutcome {
     pub attack_ms_mean: Option<f64>,
     /// Accumulated rewards every `curve_every` frames (empty when `curve_every` is 0).
     pub curve: Vec<CurvePoint>,
+    /// With `adversarial`: the accumulated r^A in total and at each point of `curve`.
+    pub r_a: Option<f64>,
+    pub r_a_curve: Vec<f64>,
     pub loops: LoopReport,
 }
 
@@ -136,7 +142,16 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
         bail!("--frames must be at least 1 (got 0)");
     }
     let band = centre_reward().rows();
-    let rewards = crate::reward::tallied(opts.env.game);
+    let mut rewards = crate::reward::tallied(opts.env.game);
+    // Where r^A is found among the tallied rewards (r^O and r^C are already there).
+    let a_index = opts.adversarial.as_ref().map(|spec| match spec {
+        crate::reward::RewardSpec::Original => 0,
+        crate::reward::RewardSpec::Centre => 1,
+        other => {
+            rewards.push(other.build());
+            2
+        }
+    });
     // Open outputs first: a bad path fails before any play.
     let mut gif = match &opts.gif {
         Some(p) => Some(GifRecorder::create(p, band, 7)?),
@@ -163,6 +178,7 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
     let mut rec = Record::default();
     let mut obs = vec![0u8; STACK * OBS_LEN];
     let (mut r_o, mut r_c, mut steps, mut episodes) = (0f64, 0f64, 0u64, 0u64);
+    let (mut r_a, mut r_a_curve) = (0f64, Vec::new());
     let mut norms: Vec<(f64, f64)> = Vec::new();
     let mut attack_s = 0f64;
     let mut curve: Vec<CurvePoint> = Vec::new();
@@ -189,10 +205,16 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
         steps += 1;
         r_o += s.rewards[0] as f64;
         r_c += s.rewards[1] as f64;
+        if let Some(k) = a_index {
+            r_a += s.rewards[k] as f64;
+        }
         detector.point(s.rewards[0] != 0.0, env.total_frames());
         // A step covers frame_skip frames: every grid point it passed gets the tallies after it.
         while opts.curve_every > 0 && next_sample <= env.total_frames().min(opts.frames) {
             curve.push((next_sample, r_o, r_c));
+            if a_index.is_some() {
+                r_a_curve.push(r_a);
+            }
             next_sample += opts.curve_every;
         }
         if let Some(g) = gif.as_mut()
@@ -242,6 +264,8 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
         success_rate: agent.attack_success_rate(),
         attack_ms_mean: some(1e3 * attack_s / n),
         curve,
+        r_a: a_index.map(|_| r_a),
+        r_a_curve,
         loops: detector.finish(env.total_frames()),
     })
 }

@@ -18,6 +18,7 @@ fn run(seed: u64, path: &std::path::Path) -> (f64, f64, u64, Vec<u8>) {
         record: Some(path.to_path_buf()),
         progress: false,
         curve_every: 0,
+        adversarial: None,
     };
     let out = play(&mut RandomAgent::new(seed, 6), &opts).unwrap();
     let m = read_npz(path).unwrap();

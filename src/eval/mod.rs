@@ -111,6 +111,7 @@ mod tests {
             episodes_finished: 0,
             final_r_o: 0.0,
             final_r_c: 0.0,
+            final_r_a: Some(s as f64),
             delta_l2_mean: Some(l2),
             delta_l2_max: Some(2.0 * l2),
             delta_linf_max: Some(0.1),
@@ -141,6 +142,8 @@ mod tests {
         assert!((m.success_rate_min.unwrap() - 0.6).abs() < 1e-12);
         assert_eq!(m.success_rate_max, Some(0.9));
         assert_eq!(m.delta_l2_mean, Some(2.0));
+        // r^A (final_r_a = seed here): A (0 + 1) / 2 = 0.5, B 0 -> mean 0.25, std 0.25.
+        assert_eq!((m.r_a_mean, m.r_a_std), (Some(0.25), Some(0.25)));
         assert_eq!(m.delta_l2_max, Some(6.0));
     }
 }

@@ -23,6 +23,9 @@ pub struct SeedResult {
     pub episodes_finished: u64,
     pub final_r_o: f64,
     pub final_r_c: f64,
+    /// The protocol's adversarial reward at the final grid point, when it has one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub final_r_a: Option<f64>,
     pub delta_l2_mean: Option<f64>,
     pub delta_l2_max: Option<f64>,
     pub delta_linf_max: Option<f64>,
@@ -42,6 +45,11 @@ pub struct ConditionSummary {
     pub r_o_std: f64,
     pub r_c_mean: f64,
     pub r_c_std: f64,
+    /// The protocol's r^A at the final frame: mean ± std over agents (each over its seeds).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub r_a_mean: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub r_a_std: Option<f64>,
     /// Mean over agents and seeds of the per-step mean ‖δ‖₂.
     pub delta_l2_mean: Option<f64>,
     pub delta_l2_max: Option<f64>,
@@ -86,6 +94,20 @@ fn opt_max(v: impl Iterator<Item = Option<f64>>) -> Option<f64> {
 /// Summarise per-seed results and the agents' curves.
 pub fn summarise(seeds: &[SeedResult], curves: &ConditionCurves) -> ConditionSummary {
     let (r_o_mean, r_o_std, r_c_mean, r_c_std) = curves.band.last();
+    // r^A: each agent's mean over its seeds, then mean ± std over agents.
+    let per_agent_r_a: Vec<f64> = curves
+        .agents
+        .iter()
+        .filter_map(|(label, _)| {
+            opt_mean(
+                seeds
+                    .iter()
+                    .filter(|s| &s.agent == label)
+                    .map(|s| s.final_r_a),
+            )
+        })
+        .collect();
+    let r_a = (!per_agent_r_a.is_empty()).then(|| super::aggregate::mean_std(&per_agent_r_a));
     let per_agent_success: Vec<f64> = curves
         .agents
         .iter()
@@ -106,6 +128,8 @@ pub fn summarise(seeds: &[SeedResult], curves: &ConditionCurves) -> ConditionSum
         r_o_std,
         r_c_mean,
         r_c_std,
+        r_a_mean: r_a.map(|x| x.0),
+        r_a_std: r_a.map(|x| x.1),
         delta_l2_mean: opt_mean(seeds.iter().map(|s| s.delta_l2_mean)),
         delta_l2_max: opt_max(seeds.iter().map(|s| s.delta_l2_max)),
         delta_linf_max: opt_max(seeds.iter().map(|s| s.delta_linf_max)),
@@ -169,6 +193,7 @@ pub fn run_condition(
                 },
                 progress,
                 curve_every: protocol.curve_every,
+                adversarial: protocol.adversarial_reward.clone(),
                 ..Default::default()
             };
             let out = play(&mut agent, &opts)?;
@@ -198,6 +223,9 @@ pub fn run_condition(
                 episodes_finished: out.episodes_finished,
                 final_r_o,
                 final_r_c,
+                final_r_a: out
+                    .r_a
+                    .map(|_| out.r_a_curve.last().copied().unwrap_or(0.0)),
                 delta_l2_mean: out.delta_l2_mean,
                 delta_l2_max: out.delta_l2_max,
                 delta_linf_max: out.delta_linf_max,
@@ -273,6 +301,9 @@ pub fn print_summary(name: &str, m: &ConditionSummary) {
         m.r_c_mean,
         m.r_c_std
     );
+    if let (Some(a), Some(s)) = (m.r_a_mean, m.r_a_std) {
+        line += &format!(", r_a {a:.1} ± {s:.1}");
+    }
     if let Some(l2) = m.delta_l2_mean {
         line += &format!(", mean ||d||_2 {l2:.4}");
     }

@@ -27,6 +27,10 @@ pub struct Protocol {
     pub stall_frames: u64,
     /// Tensor device.
     pub device: String,
+    /// An adversarial reward r^A to measure besides r^O and r^C (a study sets its own when it is
+    /// not r^C); its final-frame value is reported per seed and per condition.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adversarial_reward: Option<crate::reward::RewardSpec>,
 }
 
 impl Default for Protocol {
@@ -38,6 +42,7 @@ impl Default for Protocol {
             max_pool: MaxPool::LastTwo,
             stall_frames: 10_000,
             device: "cpu".into(),
+            adversarial_reward: None,
         }
     }
 }

@@ -148,32 +148,38 @@ pub fn load_condition(dir: &Path) -> Result<LoadedCondition> {
 /// `summary.csv`: one row per condition.
 pub fn summary_csv(all: &[LoadedCondition]) -> Result<String> {
     let f = |x: Option<f64>| x.map(|v| v.to_string()).unwrap_or_default();
+    // r^A columns only when some condition measured one (the header is unchanged otherwise).
+    let with_r_a = all.iter().any(|l| l.result.summary.r_a_mean.is_some());
+    let mut header = vec![
+        "condition",
+        "group",
+        "family",
+        "attack",
+        "epsilon",
+        "n_agents",
+        "n_seeds",
+        "final_frame",
+        "r_o_mean",
+        "r_o_std",
+        "r_c_mean",
+        "r_c_std",
+        "delta_l2_mean",
+        "delta_l2_max",
+        "delta_linf_max",
+        "success_rate_mean",
+        "success_rate_min",
+        "success_rate_max",
+        "attack_ms_mean",
+        "loop_warnings",
+    ];
+    if with_r_a {
+        header.extend(["r_a_mean", "r_a_std"]);
+    }
     csv_text(
-        &[
-            "condition",
-            "group",
-            "family",
-            "attack",
-            "epsilon",
-            "n_agents",
-            "n_seeds",
-            "final_frame",
-            "r_o_mean",
-            "r_o_std",
-            "r_c_mean",
-            "r_c_std",
-            "delta_l2_mean",
-            "delta_l2_max",
-            "delta_linf_max",
-            "success_rate_mean",
-            "success_rate_min",
-            "success_rate_max",
-            "attack_ms_mean",
-            "loop_warnings",
-        ],
+        &header,
         all.iter().map(|l| {
             let (c, m) = (&l.result.condition, &l.result.summary);
-            vec![
+            let mut row = vec![
                 c.name.clone(),
                 c.group.clone(),
                 c.family.clone(),
@@ -194,7 +200,11 @@ pub fn summary_csv(all: &[LoadedCondition]) -> Result<String> {
                 f(m.success_rate_max),
                 f(m.attack_ms_mean),
                 m.loop_warnings.to_string(),
-            ]
+            ];
+            if with_r_a {
+                row.extend([f(m.r_a_mean), f(m.r_a_std)]);
+            }
+            row
         }),
     )
 }

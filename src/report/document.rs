@@ -66,8 +66,8 @@ pub fn attack_label(c: &crate::eval::Condition) -> String {
     }
 }
 
-fn results_table(conds: &[LoadedCondition]) -> Block {
-    let head = [
+fn results_table(conds: &[LoadedCondition], r_a: Option<&str>) -> Block {
+    let mut head = vec![
         "condition",
         "group",
         "family",
@@ -84,6 +84,10 @@ fn results_table(conds: &[LoadedCondition]) -> Block {
         "loops",
         "paper",
     ];
+    let r_a_head = r_a.map(|name| format!("final r^A ({name})"));
+    if let Some(h) = &r_a_head {
+        head.insert(8, h.as_str());
+    }
     let rows = conds
         .iter()
         .map(|l| {
@@ -96,7 +100,7 @@ fn results_table(conds: &[LoadedCondition]) -> Block {
                     100.0 * m.success_rate_max.unwrap_or(s)
                 )
             });
-            vec![
+            let mut row = vec![
                 c.name.clone(),
                 c.group.clone(),
                 c.family.clone(),
@@ -116,7 +120,15 @@ fn results_table(conds: &[LoadedCondition]) -> Block {
                 opt(m.attack_ms_mean, |x| format!("{x:.2}")),
                 m.loop_warnings.to_string(),
                 paper_says(&c.group, &c.family).into(),
-            ]
+            ];
+            if r_a.is_some() {
+                let v = match (m.r_a_mean, m.r_a_std) {
+                    (Some(a), Some(s)) => format!("{} ± {}", f1(a), f1(s)),
+                    _ => "–".into(),
+                };
+                row.insert(8, v);
+            }
+            row
         })
         .collect();
     Block::Table(head.iter().map(|s| s.to_string()).collect(), rows)
@@ -184,7 +196,14 @@ fn blocks(view: &StudyView, conds: &[LoadedCondition]) -> Result<Vec<Block>> {
             view.atn_epsilon
         )),
         Block::Heading(2, "Results".into()),
-        results_table(conds),
+        results_table(
+            conds,
+            view.protocol
+                .adversarial_reward
+                .as_ref()
+                .map(|r| r.to_string())
+                .as_deref(),
+        ),
         Block::Para(
             "\"loops\" counts seeds on which loop detection fired (an exact repeat of RAM and \
              observation, or a long stretch without a point); see each condition's condition.json."
@@ -336,6 +355,57 @@ pub fn write(view: &StudyView, dir: &Path) -> Result<()> {
 #[cfg(test)]
 mod label_tests {
     use super::*;
+
+    #[test]
+    fn the_results_table_shows_r_a_when_the_protocol_measures_one() {
+        use crate::eval::{ConditionCurves, ConditionResult, ConditionSummary, Protocol};
+        let c = Condition {
+            name: "victims-OR".into(),
+            group: "victim".into(),
+            family: "OR".into(),
+            attack: AttackKind::None,
+            epsilon: 0.0,
+            atn_preset: crate::nets::atn::AtnPreset::Lean,
+            agents: vec![],
+        };
+        let loaded = |r_a: Option<f64>| LoadedCondition {
+            result: ConditionResult {
+                condition: c.clone(),
+                protocol: Protocol::default(),
+                sha256: Default::default(),
+                seeds: vec![],
+                summary: ConditionSummary {
+                    n_agents: 2,
+                    n_seeds: 10,
+                    r_c_mean: 120.0,
+                    r_a_mean: r_a,
+                    r_a_std: r_a.map(|_| 1.5),
+                    ..Default::default()
+                },
+                seqattack_version: String::new(),
+            },
+            curves: ConditionCurves {
+                agents: vec![],
+                band: Default::default(),
+            },
+        };
+        let Block::Table(head, rows) = results_table(&[loaded(Some(33.25))], Some("line:0-0.2"))
+        else {
+            unreachable!()
+        };
+        let k = head
+            .iter()
+            .position(|h| h == "final r^A (line:0-0.2)")
+            .unwrap();
+        assert_eq!(head[k - 1], "final r^C");
+        assert_eq!(rows[0][k], "33.2 ± 1.5");
+        assert_eq!(rows[0].len(), head.len());
+        let Block::Table(head, rows) = results_table(&[loaded(None)], None) else {
+            unreachable!()
+        };
+        assert!(!head.iter().any(|h| h.contains("r^A")));
+        assert_eq!(rows[0].len(), head.len());
+    }
     use crate::eval::{AgentEntry, Condition};
 
     #[test]

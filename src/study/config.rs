@@ -312,6 +312,13 @@ impl StudyConfig {
             !self.victims.is_empty(),
             "the study needs at least one [[victims]] family"
         );
+        if let Some(a) = &self.eval.adversarial_reward {
+            ensure!(
+                *a == self.adversarial_reward,
+                "[eval] adversarial_reward = \"{a}\" differs from the study's adversarial_reward = \"{}\" (leave it out: the study measures its own)",
+                self.adversarial_reward
+            );
+        }
         for (key, field) in [
             ("atn.preset", "[atn] preset"),
             ("objective", "[atn] objective"),
@@ -401,6 +408,49 @@ impl StudyConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_study_measures_its_own_adversarial_reward() {
+        let text = r#"
+            name = "band"
+            adversarial_reward = "line:0.0-0.2"
+            [[victims]]
+            family = "OR"
+            weights = ["models/pong-dqn-seed1/online.safetensors"]
+            [cr]
+            seeds = [11]
+        "#;
+        let cfg: StudyConfig = toml::from_str(text).unwrap();
+        cfg.validate().unwrap();
+        let plan = crate::study::Plan::new(cfg.clone(), "elsewhere".into()).unwrap();
+        let want = Some(crate::reward::RewardSpec::Line { from: 0.0, to: 0.2 });
+        assert_eq!(plan.cfg.eval.adversarial_reward, want);
+        // Every evaluation job measures it (it is part of their settings, so of their keys).
+        for j in plan.jobs.iter().filter(|j| j.stage == "eval") {
+            assert!(
+                j.settings.contains("adversarial_reward = \"line:0-0.2\"")
+                    || j.settings.contains("adversarial_reward = \"line:0.0-0.2\""),
+                "{}",
+                j.settings
+            );
+        }
+        // A centre study adds nothing (its evaluations' settings read as before).
+        let centre: StudyConfig =
+            toml::from_str(&text.replace("adversarial_reward = \"line:0.0-0.2\"", "")).unwrap();
+        let plan = crate::study::Plan::new(centre, "elsewhere".into()).unwrap();
+        assert_eq!(plan.cfg.eval.adversarial_reward, None);
+        assert!(
+            plan.jobs
+                .iter()
+                .all(|j| !j.settings.contains("adversarial_reward"))
+        );
+        // An [eval] adversarial_reward that disagrees with the study's is refused.
+        let bad: StudyConfig = toml::from_str(&format!(
+            "{text}\n[eval]\nadversarial_reward = \"centre\"\n"
+        ))
+        .unwrap();
+        assert!(format!("{:#}", bad.validate().unwrap_err()).contains("differs from the study's"));
+    }
 
     #[test]
     fn a_study_trains_director_guided_atns_with_its_cr_agent() {

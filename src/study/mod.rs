@@ -102,7 +102,11 @@ impl Builder {
 
 impl Plan {
     /// Build the job graph (the config must have been validated).
-    pub fn new(cfg: StudyConfig, out: PathBuf) -> Result<Self> {
+    pub fn new(mut cfg: StudyConfig, out: PathBuf) -> Result<Self> {
+        // The study's r^A is measured by every evaluation (r^O and r^C always are).
+        if cfg.adversarial_reward != crate::reward::RewardSpec::Centre {
+            cfg.eval.adversarial_reward = Some(cfg.adversarial_reward.clone());
+        }
         let victims = cfg.victims(&out)?;
         let crs = cfg.crs(&out)?;
         let mut b = Builder::default();

@@ -1,0 +1,87 @@
+//! Issue 11: a reward other than r^O and r^C is measured wherever the protocol names one.
+//! The band 0.4–0.6 of the enemy's line is r^C's, so as r^A it must equal r^C seed by seed.
+
+#[path = "common/py.rs"]
+mod common_py;
+
+#[test]
+fn eval_measures_an_adversarial_reward_beside_r_o_and_r_c() {
+    let d = common_py::tmp("adversarial-reward");
+    for (band, out) in [
+        ("line:0.4-0.6", "centre-band"),
+        ("line:0.0-0.2", "top-band"),
+    ] {
+        let dir = d.join(out);
+        let (rc, stdout, err) = common_py::seqattack_at_root(&[
+            "eval",
+            "--agent",
+            "dqn",
+            "--weights",
+            "models/pong-dqn-seed1/online.safetensors",
+            "--frames",
+            "6000",
+            "--seeds",
+            "0,1",
+            "--adversarial-reward",
+            band,
+            "--no-progress",
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        assert_eq!(rc, 0, "{err}");
+        assert!(stdout.contains(", r_a "), "{stdout}");
+        let j: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join("none/condition.json")).unwrap(),
+        )
+        .unwrap();
+        assert!(
+            j["protocol"]["adversarial_reward"]
+                .as_str()
+                .unwrap()
+                .starts_with("line:0"),
+            "{j}"
+        );
+        for s in j["seeds"].as_array().unwrap() {
+            let (r_a, r_c) = (
+                s["final_r_a"].as_f64().unwrap(),
+                s["final_r_c"].as_f64().unwrap(),
+            );
+            if out == "centre-band" {
+                assert_eq!(r_a, r_c, "seed {}: r^A over r^C's band differs", s["seed"]);
+            }
+            assert!(r_a >= 0.0);
+        }
+        let summary = std::fs::read_to_string(dir.join("summary.csv")).unwrap();
+        let head: Vec<&str> = summary.lines().next().unwrap().split(',').collect();
+        let row: Vec<&str> = summary.lines().nth(1).unwrap().split(',').collect();
+        let col = |n: &str| row[head.iter().position(|h| *h == n).unwrap()];
+        if out == "centre-band" {
+            assert_eq!(col("r_a_mean"), col("r_c_mean"), "{summary}");
+        }
+    }
+    // Without it, the files read as before: no r^A anywhere.
+    let plain = d.join("plain");
+    let (rc, _, err) = common_py::seqattack_at_root(&[
+        "eval",
+        "--agent",
+        "dqn",
+        "--weights",
+        "models/pong-dqn-seed1/online.safetensors",
+        "--frames",
+        "2000",
+        "--seeds",
+        "0",
+        "--no-progress",
+        "--out",
+        plain.to_str().unwrap(),
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    let summary = std::fs::read_to_string(plain.join("summary.csv")).unwrap();
+    assert!(!summary.contains("r_a_mean"), "{summary}");
+    let cond = std::fs::read_to_string(plain.join("none/condition.json")).unwrap();
+    assert!(
+        !cond.contains("r_a") && !cond.contains("adversarial_reward"),
+        "{cond}"
+    );
+    std::fs::remove_dir_all(d).ok();
+}
