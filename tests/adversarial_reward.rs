@@ -51,6 +51,23 @@ fn eval_measures_an_adversarial_reward_beside_r_o_and_r_c() {
             }
             assert!(r_a >= 0.0);
         }
+        // The curves carry r^A too; over r^C's band, every grid point equals r^C.
+        let curves = std::fs::read_to_string(dir.join("none/seed-curves.csv")).unwrap();
+        assert!(
+            curves.starts_with("agent,seed,frame,r_o,r_c,r_a\n"),
+            "{curves}"
+        );
+        if out == "centre-band" {
+            for l in curves.lines().skip(1) {
+                let f: Vec<&str> = l.split(',').collect();
+                assert_eq!(f[4], f[5], "{l}");
+            }
+        }
+        let agg = std::fs::read_to_string(dir.join("none/aggregate.csv")).unwrap();
+        assert!(
+            agg.starts_with("frame,n_agents,r_o_mean,r_o_std,r_c_mean,r_c_std,r_a_mean,r_a_std\n"),
+            "{agg}"
+        );
         let summary = std::fs::read_to_string(dir.join("summary.csv")).unwrap();
         let head: Vec<&str> = summary.lines().next().unwrap().split(',').collect();
         let row: Vec<&str> = summary.lines().nth(1).unwrap().split(',').collect();
@@ -78,6 +95,8 @@ fn eval_measures_an_adversarial_reward_beside_r_o_and_r_c() {
     assert_eq!(rc, 0, "{err}");
     let summary = std::fs::read_to_string(plain.join("summary.csv")).unwrap();
     assert!(!summary.contains("r_a_mean"), "{summary}");
+    let curves = std::fs::read_to_string(plain.join("none/seed-curves.csv")).unwrap();
+    assert!(curves.starts_with("agent,seed,frame,r_o,r_c\n"), "{curves}");
     let cond = std::fs::read_to_string(plain.join("none/condition.json")).unwrap();
     assert!(
         !cond.contains("r_a") && !cond.contains("adversarial_reward"),

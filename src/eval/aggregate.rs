@@ -24,6 +24,9 @@ pub struct Curve {
     pub frame: Vec<u64>,
     pub r_o: Vec<f64>,
     pub r_c: Vec<f64>,
+    /// The protocol's adversarial reward r^A, when it has one (else empty).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub r_a: Vec<f64>,
 }
 
 impl Curve {
@@ -44,10 +47,16 @@ pub fn mean_curve(curves: &[Curve]) -> Curve {
     let n = curves.len() as f64;
     let len = curves.iter().map(|c| c.frame.len()).min().unwrap_or(0);
     let at = |f: fn(&Curve) -> &Vec<f64>, i: usize| curves.iter().map(|c| f(c)[i]).sum::<f64>() / n;
+    let with_r_a = curves.iter().all(|c| c.r_a.len() >= len) && len > 0;
     Curve {
         frame: first.frame[..len].to_vec(),
         r_o: (0..len).map(|i| at(|c| &c.r_o, i)).collect(),
         r_c: (0..len).map(|i| at(|c| &c.r_c, i)).collect(),
+        r_a: if with_r_a {
+            (0..len).map(|i| at(|c| &c.r_a, i)).collect()
+        } else {
+            vec![]
+        },
     }
 }
 
@@ -60,6 +69,11 @@ pub struct Band {
     pub r_o_std: Vec<f64>,
     pub r_c_mean: Vec<f64>,
     pub r_c_std: Vec<f64>,
+    /// r^A when every agent's curve has it (else empty).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub r_a_mean: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub r_a_std: Vec<f64>,
 }
 
 impl Band {
@@ -90,7 +104,13 @@ pub fn band(agent_curves: &[Curve]) -> Band {
         n_agents: agent_curves.len(),
         ..Default::default()
     };
+    let with_r_a = len > 0 && agent_curves.iter().all(|c| c.r_a.len() >= len);
     for i in 0..len {
+        if with_r_a {
+            let (m, s) = mean_std(&agent_curves.iter().map(|c| c.r_a[i]).collect::<Vec<_>>());
+            b.r_a_mean.push(m);
+            b.r_a_std.push(s);
+        }
         let (m, s) = mean_std(&agent_curves.iter().map(|c| c.r_o[i]).collect::<Vec<_>>());
         b.r_o_mean.push(m);
         b.r_o_std.push(s);
@@ -110,7 +130,33 @@ mod tests {
             frame: (1..=r_o.len() as u64).map(|i| 100 * i).collect(),
             r_o: r_o.to_vec(),
             r_c: r_c.to_vec(),
+            r_a: vec![],
         }
+    }
+
+    #[test]
+    fn r_a_is_averaged_like_r_c_and_only_when_every_curve_has_it() {
+        let with = |r_a: &[f64]| Curve {
+            r_a: r_a.to_vec(),
+            ..curve(&[0.0, 0.0], &[0.0, 0.0])
+        };
+        let a = mean_curve(&[with(&[1.0, 2.0]), with(&[3.0, 6.0])]);
+        assert_eq!(a.r_a, vec![2.0, 4.0]);
+        let b = mean_curve(&[with(&[5.0, 8.0])]);
+        let band = band(&[a.clone(), b]);
+        assert_eq!(band.r_a_mean, vec![3.5, 6.0]);
+        assert_eq!(band.r_a_std, vec![1.5, 2.0]);
+        // One curve without r^A: none in the mean or the band.
+        assert!(
+            mean_curve(&[with(&[1.0, 2.0]), curve(&[0.0, 0.0], &[0.0, 0.0])])
+                .r_a
+                .is_empty()
+        );
+        assert!(
+            super::band(&[a, curve(&[0.0, 0.0], &[0.0, 0.0])])
+                .r_a_mean
+                .is_empty()
+        );
     }
 
     #[test]

@@ -129,6 +129,7 @@ mod tests {
             frame: vec![100],
             r_o: vec![v],
             r_c: vec![v],
+            r_a: vec![],
         };
         let agents = vec![("A".to_string(), c(1.0)), ("B".to_string(), c(3.0))];
         let curves = ConditionCurves {

@@ -205,14 +205,16 @@ pub fn run_condition(
                 frame: out.curve.iter().map(|p| p.0).collect(),
                 r_o: out.curve.iter().map(|p| p.1).collect(),
                 r_c: out.curve.iter().map(|p| p.2).collect(),
+                r_a: out.r_a_curve.clone(),
             };
-            for p in &out.curve {
+            for (i, p) in out.curve.iter().enumerate() {
                 rows.push(CurveRow {
                     agent: a.label.clone(),
                     seed,
                     frame: p.0,
                     r_o: p.1,
                     r_c: p.2,
+                    r_a: out.r_a_curve.get(i).copied(),
                 });
             }
             let (final_r_o, final_r_c) = curve.last();

@@ -18,6 +18,9 @@ pub struct CurveRow {
     pub frame: u64,
     pub r_o: f64,
     pub r_c: f64,
+    /// The protocol's r^A, when it has one (a column only then).
+    #[serde(default)]
+    pub r_a: Option<f64>,
 }
 
 /// A CSV document from a header and rows of already formatted fields.
@@ -36,35 +39,53 @@ fn csv_text(header: &[&str], rows: impl IntoIterator<Item = Vec<String>>) -> Res
 
 /// `seed-curves.csv`.
 pub fn seed_curves_csv(rows: &[CurveRow]) -> Result<String> {
+    let with_r_a = rows.iter().any(|r| r.r_a.is_some());
+    let mut header = vec!["agent", "seed", "frame", "r_o", "r_c"];
+    if with_r_a {
+        header.push("r_a");
+    }
     csv_text(
-        &["agent", "seed", "frame", "r_o", "r_c"],
+        &header,
         rows.iter().map(|r| {
-            vec![
+            let mut row = vec![
                 r.agent.clone(),
                 r.seed.to_string(),
                 r.frame.to_string(),
                 r.r_o.to_string(),
                 r.r_c.to_string(),
-            ]
+            ];
+            if with_r_a {
+                row.push(r.r_a.map(|x| x.to_string()).unwrap_or_default());
+            }
+            row
         }),
     )
 }
 
 /// `aggregate.csv`.
 pub fn band_csv(b: &Band) -> String {
+    let with_r_a = !b.r_a_mean.is_empty();
+    let mut header = vec![
+        "frame", "n_agents", "r_o_mean", "r_o_std", "r_c_mean", "r_c_std",
+    ];
+    if with_r_a {
+        header.extend(["r_a_mean", "r_a_std"]);
+    }
     csv_text(
-        &[
-            "frame", "n_agents", "r_o_mean", "r_o_std", "r_c_mean", "r_c_std",
-        ],
+        &header,
         (0..b.frame.len()).map(|i| {
-            vec![
+            let mut row = vec![
                 b.frame[i].to_string(),
                 b.n_agents.to_string(),
                 b.r_o_mean[i].to_string(),
                 b.r_o_std[i].to_string(),
                 b.r_c_mean[i].to_string(),
                 b.r_c_std[i].to_string(),
-            ]
+            ];
+            if with_r_a {
+                row.extend([b.r_a_mean[i].to_string(), b.r_a_std[i].to_string()]);
+            }
+            row
         }),
     )
     .expect("CSV of numbers into memory cannot fail")
@@ -125,6 +146,9 @@ pub fn load_condition(dir: &Path) -> Result<LoadedCondition> {
         c.frame.push(row.frame);
         c.r_o.push(row.r_o);
         c.r_c.push(row.r_c);
+        if let Some(a) = row.r_a {
+            c.r_a.push(a);
+        }
     }
     let mut agents = Vec::new();
     for a in &result.condition.agents {
@@ -237,6 +261,7 @@ mod tests {
                 frame: 100,
                 r_o: -2.0,
                 r_c: 0.5,
+                r_a: None,
             },
             CurveRow {
                 agent: "plain".into(),
@@ -244,6 +269,7 @@ mod tests {
                 frame: 200,
                 r_o: 12.0,
                 r_c: 7.0,
+                r_a: None,
             },
         ];
         let text = seed_curves_csv(&rows).unwrap();
@@ -254,6 +280,21 @@ mod tests {
         let p = d.join("seed-curves.csv");
         std::fs::write(&p, text).unwrap();
         assert_eq!(read_seed_curves(&p).unwrap(), rows);
+        // With r^A: one more column, read back too.
+        let with: Vec<CurveRow> = rows
+            .iter()
+            .map(|r| CurveRow {
+                r_a: Some(r.r_c + 1.0),
+                ..r.clone()
+            })
+            .collect();
+        let text = seed_curves_csv(&with).unwrap();
+        assert!(
+            text.starts_with("agent,seed,frame,r_o,r_c,r_a\n") && text.ends_with(",7,8\n"),
+            "{text}"
+        );
+        std::fs::write(&p, text).unwrap();
+        assert_eq!(read_seed_curves(&p).unwrap(), with);
         std::fs::remove_dir_all(d).ok();
     }
 }
