@@ -241,7 +241,12 @@ fn blocks(view: &StudyView, conds: &[LoadedCondition]) -> Result<Vec<Block>> {
         b.push(Block::Table(vec!["ε".into(), "mean success".into()], rows));
     }
     b.push(Block::Heading(2, "Figures".into()));
-    for (stem, caption) in super::FIGURES {
+    let r_a_figure = view
+        .protocol
+        .adversarial_reward
+        .is_some()
+        .then_some(super::FIG_R_A);
+    for (stem, caption) in super::FIGURES.into_iter().chain(r_a_figure) {
         b.push(Block::Image(
             format!("../figures/{stem}.png"),
             caption.into(),

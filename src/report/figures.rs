@@ -27,6 +27,8 @@ pub const PALETTE: [RGBColor; 8] = [
 pub enum Which {
     Original,
     Centre,
+    /// The protocol's adversarial reward r^A (when it measures one).
+    Adversarial,
 }
 
 impl Which {
@@ -34,6 +36,7 @@ impl Which {
         match self {
             Which::Original => "accumulated r^O",
             Which::Centre => "accumulated r^C",
+            Which::Adversarial => "accumulated r^A",
         }
     }
 }
@@ -190,6 +193,7 @@ fn band_series(l: &LoadedCondition, which: Which, color: RGBColor) -> BandSeries
     let (mean, std) = match which {
         Which::Original => (b.r_o_mean.clone(), b.r_o_std.clone()),
         Which::Centre => (b.r_c_mean.clone(), b.r_c_std.clone()),
+        Which::Adversarial => (b.r_a_mean.clone(), b.r_a_std.clone()),
     };
     BandSeries {
         label: legend(l),
@@ -347,4 +351,51 @@ pub fn sweep_csv(families: &[(String, Vec<SweepPoint>)]) -> String {
         }
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::{ConditionCurves, ConditionResult, ConditionSummary, Protocol};
+
+    #[test]
+    fn the_r_a_figure_plots_the_adversarial_band() {
+        let band = crate::eval::aggregate::band(&[crate::eval::aggregate::Curve {
+            frame: vec![100, 200, 300],
+            r_o: vec![0.0, -1.0, -1.0],
+            r_c: vec![0.0, 1.0, 1.0],
+            r_a: vec![0.0, 2.0, 5.0],
+        }]);
+        assert_eq!(band.r_a_mean, vec![0.0, 2.0, 5.0]);
+        let l = LoadedCondition {
+            result: ConditionResult {
+                condition: crate::eval::Condition {
+                    name: "victims-OR".into(),
+                    group: "victim".into(),
+                    family: "OR".into(),
+                    attack: crate::eval::AttackKind::None,
+                    epsilon: 0.0,
+                    atn_preset: crate::nets::atn::AtnPreset::Lean,
+                    agents: vec![],
+                },
+                protocol: Protocol::default(),
+                sha256: Default::default(),
+                seeds: vec![],
+                summary: ConditionSummary::default(),
+                seqattack_version: String::new(),
+            },
+            curves: ConditionCurves {
+                agents: vec![],
+                band,
+            },
+        };
+        let s = band_series(&l, Which::Adversarial, PALETTE[0]);
+        assert_eq!(s.mean, vec![0.0, 2.0, 5.0]);
+        assert_eq!(Which::Adversarial.label(), "accumulated r^A");
+        let d = std::env::temp_dir().join(format!("seqattack-fig3c-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        accumulated(&[&l], Which::Adversarial, "r^A", &d.join("fig3c")).unwrap();
+        assert!(d.join("fig3c.png").is_file() && d.join("fig3c.svg").is_file());
+        std::fs::remove_dir_all(d).ok();
+    }
 }

@@ -105,6 +105,13 @@ pub const FIGURES: [(&str, &str); 7] = [
     ),
 ];
 
+/// The figure of the study's adversarial reward r^A over frames, written when the study
+/// measures one other than r^C (its `adversarial_reward`).
+pub const FIG_R_A: (&str, &str) = (
+    "fig3c",
+    "Fig. 3c: accumulated r^A (the study's adversarial reward) of victims, CR agents and attacked victims",
+);
+
 /// The side-by-side GIF's file name.
 pub const GIF: &str = "attack-side-by-side.gif";
 
@@ -181,6 +188,14 @@ pub fn study_figures(v: &StudyView, dir: &Path) -> Result<()> {
         &format!("Accumulated r^C over {frame} frames"),
         &dir.join("fig3b"),
     )?;
+    if let Some(r) = &v.protocol.adversarial_reward {
+        accumulated(
+            &main,
+            Which::Adversarial,
+            &format!("Accumulated r^A = {r} over {frame} frames"),
+            &dir.join(FIG_R_A.0),
+        )?;
+    }
     let base = pick(&conds, &["atn", "fgsm"]);
     accumulated(
         &base,
