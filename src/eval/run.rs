@@ -94,32 +94,18 @@ fn opt_max(v: impl Iterator<Item = Option<f64>>) -> Option<f64> {
 /// Summarise per-seed results and the agents' curves.
 pub fn summarise(seeds: &[SeedResult], curves: &ConditionCurves) -> ConditionSummary {
     let (r_o_mean, r_o_std, r_c_mean, r_c_std) = curves.band.last();
-    // r^A: each agent's mean over its seeds, then mean ± std over agents.
-    let per_agent_r_a: Vec<f64> = curves
-        .agents
-        .iter()
-        .filter_map(|(label, _)| {
-            opt_mean(
-                seeds
-                    .iter()
-                    .filter(|s| &s.agent == label)
-                    .map(|s| s.final_r_a),
-            )
-        })
-        .collect();
+    // Each agent's mean over its seeds (agents without the value are left out).
+    let per_agent = |f: fn(&SeedResult) -> Option<f64>| -> Vec<f64> {
+        curves
+            .agents
+            .iter()
+            .filter_map(|(label, _)| opt_mean(seeds.iter().filter(|s| &s.agent == label).map(f)))
+            .collect()
+    };
+    // r^A: mean ± std over agents.
+    let per_agent_r_a = per_agent(|s| s.final_r_a);
     let r_a = (!per_agent_r_a.is_empty()).then(|| super::aggregate::mean_std(&per_agent_r_a));
-    let per_agent_success: Vec<f64> = curves
-        .agents
-        .iter()
-        .filter_map(|(label, _)| {
-            opt_mean(
-                seeds
-                    .iter()
-                    .filter(|s| &s.agent == label)
-                    .map(|s| s.success_rate),
-            )
-        })
-        .collect();
+    let per_agent_success = per_agent(|s| s.success_rate);
     ConditionSummary {
         n_agents: curves.band.n_agents,
         n_seeds: seeds.len(),
