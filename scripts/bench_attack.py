@@ -30,14 +30,22 @@ time.perf_counter, milliseconds):
                     Adam(lr 1e-4) over the ATN's parameters only;
   dqn_train_step_ms the same update for the plain Nature DQN (trainable, its own target copy),
                     to show what the ATN adds.
+  atn_train_step_cl_ms    the ATN update with channels-last observations
+                          (x.contiguous(memory_format=torch.channels_last));
+  atn_train_step_bf16_ms  the same under torch.autocast("cpu", dtype=torch.bfloat16), the
+                          frozen victim converted to bfloat16 once, channels-last, the loss in
+                          float32 (seqattack's precision = "bf16");
+  dqn_train_step_bf16_ms  the DQN update the same way (autocast, channels-last, f32 loss).
 
 torch.set_num_threads(--threads), CPU only. Progress goes to stderr; at the end exactly one JSON
 line on stdout:
   {"atn_latency_ms": ..., "fgsm_latency_ms": ..., "atn_train_step_ms": ...,
-   "dqn_train_step_ms": ..., "preset": "lean", "threads": 2, "impl": "pytorch <version>"}
+   "dqn_train_step_ms": ..., "atn_train_step_cl_ms": ..., "atn_train_step_bf16_ms": ...,
+   "dqn_train_step_bf16_ms": ..., "preset": "lean", "threads": 2, "impl": "pytorch <version>"}
 """
 
 import argparse
+import contextlib
 import copy
 import json
 import math
@@ -141,19 +149,31 @@ def clip_grad_per_variable(params, max_norm):
             prm.grad.mul_(max_norm / n)
 
 
-def make_update(online, target, params, batch):
+def make_update(online, target, params, batch, bf16=False, channels_last=False):
+    """One double-DQN update; bf16: forwards under CPU autocast, targets and loss in f32."""
     opt = torch.optim.Adam(params, lr=LR)
     obs_u8, next_u8, actions, rewards, dones, weights = batch
 
+    def amp():
+        if bf16:
+            return torch.autocast("cpu", dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    def prep(u8):
+        x = u8.float() / 255.0
+        return x.contiguous(memory_format=torch.channels_last) if channels_last else x
+
     def step():
-        obs = obs_u8.float() / 255.0
-        nxt = next_u8.float() / 255.0
-        with torch.no_grad():
-            next_t = target(nxt)
-            next_o = online(nxt)
-            y = rewards + GAMMA * (1.0 - dones) * next_t.gather(
-                1, next_o.argmax(1, keepdim=True)).squeeze(1)
-        q = online(obs).gather(1, actions[:, None]).squeeze(1)
+        obs = prep(obs_u8)
+        nxt = prep(next_u8)
+        with torch.no_grad(), amp():
+            next_t = target(nxt).float()
+            next_o = online(nxt).float()
+        y = rewards + GAMMA * (1.0 - dones) * next_t.gather(
+            1, next_o.argmax(1, keepdim=True)).squeeze(1)
+        with amp():
+            q_all = online(obs)
+        q = q_all.float().gather(1, actions[:, None]).squeeze(1)
         loss = (F.smooth_l1_loss(q, y, reduction="none") * weights).mean()
         opt.zero_grad()
         loss.backward()
@@ -227,17 +247,39 @@ def main():
     atn_train_ms = time_ms(atn_update, args.train_repeats)
     log(f"atn_train_step_ms {atn_train_ms:.3f}")
 
+    atn_cl_update = make_update(online, target, list(g.parameters()), batch,
+                                channels_last=True)
+    atn_train_cl_ms = time_ms(atn_cl_update, args.train_repeats)
+    log(f"atn_train_step_cl_ms {atn_train_cl_ms:.3f}")
+
+    victim_bf16 = freeze(copy.deepcopy(victim).to(torch.bfloat16))
+    g_bf16 = copy.deepcopy(g)
+    online_bf16 = Composite(g_bf16, victim_bf16)
+    target_bf16 = freeze(Composite(copy.deepcopy(g_bf16), victim_bf16))
+    atn_bf16_update = make_update(online_bf16, target_bf16, list(g_bf16.parameters()), batch,
+                                  bf16=True, channels_last=True)
+    atn_train_bf16_ms = time_ms(atn_bf16_update, args.train_repeats)
+    log(f"atn_train_step_bf16_ms {atn_train_bf16_ms:.3f}")
+
     dqn = nature_dqn()
     dqn_target = freeze(copy.deepcopy(dqn))
     dqn_update = make_update(dqn, dqn_target, list(dqn.parameters()), batch)
     dqn_train_ms = time_ms(dqn_update, args.train_repeats)
     log(f"dqn_train_step_ms {dqn_train_ms:.3f}")
 
+    dqn_bf16_update = make_update(dqn, dqn_target, list(dqn.parameters()), batch,
+                                  bf16=True, channels_last=True)
+    dqn_train_bf16_ms = time_ms(dqn_bf16_update, args.train_repeats)
+    log(f"dqn_train_step_bf16_ms {dqn_train_bf16_ms:.3f}")
+
     print(json.dumps({
         "atn_latency_ms": round(atn_ms, 4),
         "fgsm_latency_ms": round(fgsm_ms, 4),
         "atn_train_step_ms": round(atn_train_ms, 4),
         "dqn_train_step_ms": round(dqn_train_ms, 4),
+        "atn_train_step_cl_ms": round(atn_train_cl_ms, 4),
+        "atn_train_step_bf16_ms": round(atn_train_bf16_ms, 4),
+        "dqn_train_step_bf16_ms": round(dqn_train_bf16_ms, 4),
         "preset": args.preset,
         "threads": args.threads,
         "impl": f"pytorch {torch.__version__}",

@@ -21,6 +21,9 @@ Agent (OpenAI baselines' deepq defaults as used by the paper):
     of uint8 4x84x84 obs and next obs (memory is touched lazily: ~56 KB per stored transition);
   * epsilon 1 -> 0.01 linearly over the first 10 % of the steps.
   torch.set_num_threads(2), CPU only.
+  With --bf16 (seqattack's precision = "bf16"): every forward pass (acting, targets, the
+  update) under torch.autocast("cpu", dtype=torch.bfloat16) on channels-last observations;
+  TD targets and the loss in float32, float32 weights and Adam.
 
 Progress goes to stderr; at the end exactly one JSON line on stdout:
   {"steps": N, "seconds": ..., "steps_per_s": ..., "updates": ..., "impl": "pytorch <version>"}
@@ -189,6 +192,8 @@ def main():
     p.add_argument("--buffer-size", type=int, default=100_000, help="replay capacity (default 100000)")
     p.add_argument("--threads", type=int, default=2, help="torch.set_num_threads (default 2)")
     p.add_argument("--dueling", action="store_true", help="dueling head instead of the Nature head")
+    p.add_argument("--bf16", action="store_true",
+                   help="bfloat16 autocast forwards, channels-last, f32 loss and weights")
     args = p.parse_args()
 
     import torch
@@ -213,6 +218,16 @@ def main():
     opt = torch.optim.Adam(q.parameters(), lr=lr)
     rb = Replay(args.buffer_size, env.observation_space.shape, not args.uniform, alpha, rng)
 
+    import contextlib
+
+    def amp():
+        if args.bf16:
+            return torch.autocast("cpu", dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    def net_in(x):
+        return x.contiguous(memory_format=torch.channels_last) if args.bf16 else x
+
     obs, _ = env.reset(seed=args.seed)
     updates = 0
     episodes, ep_ret, returns = 0, 0.0, []
@@ -224,8 +239,9 @@ def main():
         if rng.random() < eps:
             action = int(rng.integers(0, n_actions))
         else:
-            with torch.no_grad():
-                action = int(q(torch.from_numpy(np.asarray(obs)).unsqueeze(0)).argmax(1).item())
+            with torch.no_grad(), amp():
+                x = net_in(torch.from_numpy(np.asarray(obs)).unsqueeze(0))
+                action = int(q(x).argmax(1).item())
         next_obs, reward, term, trunc, _ = env.step(action)
         ep_ret += float(reward)
         rb.add(obs, next_obs, action, np.sign(reward), float(term))
@@ -241,14 +257,16 @@ def main():
             if step % train_freq == 0:
                 beta = beta0 + (1.0 - beta0) * step / args.steps
                 idx, (o, no, a, r, d, w) = rb.sample(batch, beta)
-                o, no = torch.from_numpy(o), torch.from_numpy(no)
+                o, no = net_in(torch.from_numpy(o)), net_in(torch.from_numpy(no))
                 a, r = torch.from_numpy(a), torch.from_numpy(r)
                 d, w = torch.from_numpy(d), torch.from_numpy(w)
-                with torch.no_grad():
+                with torch.no_grad(), amp():
                     best = q(no).argmax(1, keepdim=True)
-                    q_next = target(no).gather(1, best).squeeze(1)
-                    y = r + gamma * q_next * (1.0 - d)
-                q_sa = q(o).gather(1, a.unsqueeze(1)).squeeze(1)
+                    q_next = target(no).float().gather(1, best).squeeze(1)
+                y = r + gamma * q_next * (1.0 - d)
+                with amp():
+                    q_all = q(o)
+                q_sa = q_all.float().gather(1, a.unsqueeze(1)).squeeze(1)
                 td = q_sa - y
                 loss = (w * F.smooth_l1_loss(q_sa, y, reduction="none")).mean()
                 opt.zero_grad()
@@ -271,6 +289,7 @@ def main():
     env.close()
     print(json.dumps({"steps": args.steps, "seconds": round(seconds, 3),
                       "steps_per_s": round(args.steps / seconds, 2), "updates": updates,
+                      "precision": "bf16" if args.bf16 else "fp32",
                       "impl": f"pytorch {torch.__version__}"}))
 
 

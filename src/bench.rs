@@ -128,66 +128,96 @@ pub fn bench_dqn(
     learning_starts: u64,
     dueling: bool,
     threads: i64,
+    precision: Option<crate::nets::Precision>,
     peer: bool,
 ) -> Result<()> {
     use crate::dqn::DqnConfig;
     use crate::dqn::schedule::{Exploration, SchedulePreset};
+    use crate::nets::Precision;
     anyhow::ensure!(
         learning_starts < steps,
         "--learning-starts must be below --steps"
     );
-    let cfg = DqnConfig {
-        total_steps: steps,
-        learning_starts,
-        checkpoint_every: steps * 10,
-        log_every: steps,
-        threads,
-        device: "cpu".into(),
-        net: crate::nets::QNetConfig {
-            dueling,
-            ..Default::default()
-        },
-        // As the peer: ε 1 → 0.01 over the first 10 % of the steps.
-        exploration: Exploration {
-            preset: SchedulePreset::Custom,
-            scale: 1.0,
-            points: vec![(0.0, 1.0), (0.1 * steps as f64 * 4.0, 0.01)],
-        },
-        ..Default::default()
+    let precisions = match precision {
+        Some(p) => vec![p],
+        None => vec![Precision::Fp32, Precision::Bf16],
     };
-    let dir = std::env::temp_dir().join(format!("seqattack-bench-dqn-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let t = Instant::now();
-    let out = crate::train::train_pong(cfg, &dir, false, true)?;
-    let ours = out.steps as f64 / t.elapsed().as_secs_f64();
-    let _ = std::fs::remove_dir_all(&dir);
     let updates = (steps - learning_starts) / 4;
-    println!(
-        "seqattack (tch)        : {ours:>7.1} steps/s  ({steps} steps, {updates} updates, {threads} threads)"
-    );
+    let mut rows = Vec::new();
+    for &precision in &precisions {
+        let cfg = DqnConfig {
+            total_steps: steps,
+            learning_starts,
+            checkpoint_every: steps * 10,
+            log_every: steps,
+            threads,
+            device: "cpu".into(),
+            precision,
+            net: crate::nets::QNetConfig {
+                dueling,
+                ..Default::default()
+            },
+            // As the peer: ε 1 → 0.01 over the first 10 % of the steps.
+            exploration: Exploration {
+                preset: SchedulePreset::Custom,
+                scale: 1.0,
+                points: vec![(0.0, 1.0), (0.1 * steps as f64 * 4.0, 0.01)],
+            },
+            ..Default::default()
+        };
+        let dir =
+            std::env::temp_dir().join(format!("seqattack-bench-dqn-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let t = Instant::now();
+        let out = crate::train::train_pong(cfg, &dir, false, true)?;
+        let ours = out.steps as f64 / t.elapsed().as_secs_f64();
+        let _ = std::fs::remove_dir_all(&dir);
+        println!(
+            "seqattack (tch) {precision}   : {ours:>7.1} steps/s  ({steps} steps, {updates} updates, {threads} threads)"
+        );
+        rows.push((precision, ours));
+    }
     if !peer {
         return Ok(());
     }
-    let mut args: Vec<String> = vec![
-        "--steps".into(),
-        steps.to_string(),
-        "--learning-starts".into(),
-        learning_starts.to_string(),
-        "--threads".into(),
-        threads.to_string(),
-    ];
-    if dueling {
-        args.push("--dueling".into());
+    let mut peers = Vec::new();
+    for &precision in &precisions {
+        let mut args: Vec<String> = vec![
+            "--steps".into(),
+            steps.to_string(),
+            "--learning-starts".into(),
+            learning_starts.to_string(),
+            "--threads".into(),
+            threads.to_string(),
+        ];
+        if dueling {
+            args.push("--dueling".into());
+        }
+        if precision == Precision::Bf16 {
+            args.push("--bf16".into());
+        }
+        let v = run_peer("bench_dqn.py", &args).context(
+            "the PyTorch peer needs the full torch wheel: SEQATTACK_TORCH=full ./scripts/bootstrap.sh, or SEQATTACK_PYTHON=<python with torch>",
+        )?;
+        let theirs = v["steps_per_s"]
+            .as_f64()
+            .with_context(|| format!("peer JSON lacks steps_per_s: {v}"))?;
+        let name = v["impl"].as_str().unwrap_or("peer");
+        println!("{name} {precision:<9}: {theirs:>7.1} steps/s");
+        peers.push((precision, theirs));
     }
-    let v = run_peer("bench_dqn.py", &args).context(
-        "the PyTorch peer needs the full torch wheel: SEQATTACK_TORCH=full ./scripts/bootstrap.sh, or SEQATTACK_PYTHON=<python with torch>",
-    )?;
-    let theirs = v["steps_per_s"]
-        .as_f64()
-        .with_context(|| format!("peer JSON lacks steps_per_s: {v}"))?;
-    let name = v["impl"].as_str().unwrap_or("peer");
-    println!("{name:<23}: {theirs:>7.1} steps/s");
-    println!("ratio (ours/peer)      : {:.2}x", ours / theirs);
+    for ((p, ours), (_, theirs)) in rows.iter().zip(&peers) {
+        println!("ratio (ours/peer) {p}     : {:.2}x", ours / theirs);
+    }
+    if let (Some(bf16), Some((_, fp32_peer))) = (
+        rows.iter().find(|r| r.0 == Precision::Bf16),
+        peers.iter().find(|r| r.0 == Precision::Fp32),
+    ) {
+        println!(
+            "ratio (ours bf16 / peer fp32): {:.2}x",
+            bf16.1 / fp32_peer
+        );
+    }
     Ok(())
 }
 
@@ -225,40 +255,47 @@ pub fn bench_attack(
     use crate::dqn::adam::Adam;
     use crate::dqn::{DqnConfig, Learner, QFunction, learn_step};
     use crate::nets::atn::AtnConfig;
-    use crate::nets::{QNet, QNetConfig};
+    use crate::nets::{Compute, Precision, QNet, QNetConfig};
     use crate::replay::Batch;
 
     tch::set_num_threads(threads as i32);
     tch::manual_seed(0);
     let dev = Device::Cpu;
-    let frozen = |seed: i64| {
+    let frozen = |seed: i64, compute: Compute| {
         tch::manual_seed(seed);
-        let mut vs = nn::VarStore::new(dev);
+        let vs = nn::VarStore::new(dev);
         let net = QNet::new(&vs.root(), &QNetConfig::default(), 6);
-        vs.freeze();
-        Rc::new(Victim {
-            vs,
-            net,
-            cfg: QNetConfig::default(),
-        })
+        Rc::new(
+            Victim {
+                vs,
+                net,
+                cfg: QNetConfig::default(),
+            }
+            .computing(compute),
+        )
     };
-    let victim = frozen(1);
-    let policy = frozen(2);
+    let victim = frozen(1, Compute::EXACT);
+    let policy = frozen(2, Compute::EXACT);
     let p = Budget::new(1e-4)?.radius();
     let atn_cfg = AtnConfig {
         preset,
         layers: vec![],
         conditioned: None,
     };
-    let build = composite_builder(victim.clone() as Rc<dyn QFunction>, atn_cfg.clone(), p);
-    let online_vs = nn::VarStore::new(dev);
-    let online = build(&online_vs.root());
-    let mut target_vs = nn::VarStore::new(dev);
-    let target = build(&target_vs.root());
-    target_vs.copy(&online_vs)?;
-    target_vs.freeze();
+    // The composite's online and target networks (the target a copy of the online one).
+    let composite = |compute: Compute| -> Result<_> {
+        let victim = frozen(1, compute);
+        let build = composite_builder(victim as Rc<dyn QFunction>, atn_cfg.clone(), p, compute);
+        let online_vs = nn::VarStore::new(dev);
+        let online = build(&online_vs.root());
+        let mut target_vs = nn::VarStore::new(dev);
+        let target = build(&target_vs.root());
+        target_vs.copy(&online_vs)?;
+        target_vs.freeze();
+        Ok((online_vs, online, target_vs, target))
+    };
     let x1 = Tensor::rand([1, 4, 84, 84], (Kind::Float, dev));
-
+    let (_ovs, online, _tvs, _target) = composite(Compute::EXACT)?;
     let atn_ms = median_ms(
         || {
             tch::no_grad(|| {
@@ -276,7 +313,7 @@ pub fn bench_attack(
         3,
         repeats,
     );
-    // One DQN update of the composite on a random batch of 32.
+    // One DQN update on a random batch of 32.
     let batch = {
         use rand::{RngExt, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
@@ -292,41 +329,46 @@ pub fn bench_attack(
         }
     };
     let cfg = DqnConfig::default();
-    let params = online_vs.trainable_variables();
-    let mut opt = Adam::new(&params, cfg.lr, cfg.adam_eps);
-    let nets = Learner {
-        online: online.as_ref(),
-        target: target.as_ref(),
-        params: &params,
+    let update_ms = |online: &dyn QFunction, target: &dyn QFunction, params: &[Tensor]| {
+        let mut opt = Adam::new(params, cfg.lr, cfg.adam_eps);
+        let nets = Learner {
+            online,
+            target,
+            params,
+        };
+        median_ms(
+            || {
+                let _ = learn_step(&nets, &mut opt, &batch, &cfg, dev);
+            },
+            3,
+            train_repeats,
+        )
     };
-    let atn_train_ms = median_ms(
-        || {
-            let _ = learn_step(&nets, &mut opt, &batch, &cfg, dev);
-        },
-        3,
-        train_repeats,
-    );
+    // The ATN's update through the frozen victim, in each computation.
+    let atn_train_ms = |compute: Compute| -> Result<f64> {
+        let (ovs, online, _tvs, target) = composite(compute)?;
+        Ok(update_ms(
+            online.as_ref(),
+            target.as_ref(),
+            &ovs.trainable_variables(),
+        ))
+    };
+    let atn_exact = atn_train_ms(Compute::EXACT)?;
+    let atn_fp32 = atn_train_ms(Compute::training(Precision::Fp32))?;
+    let atn_bf16 = atn_train_ms(Compute::training(Precision::Bf16))?;
     // The same update for the plain DQN, to show the ATN's overhead.
-    let qvs = nn::VarStore::new(dev);
-    let q = QNet::new(&qvs.root(), &QNetConfig::default(), 6);
-    let mut qtvs = nn::VarStore::new(dev);
-    let qt = QNet::new(&qtvs.root(), &QNetConfig::default(), 6);
-    qtvs.copy(&qvs)?;
-    qtvs.freeze();
-    let qparams = qvs.trainable_variables();
-    let mut qopt = Adam::new(&qparams, cfg.lr, cfg.adam_eps);
-    let qnets = Learner {
-        online: &q,
-        target: &qt,
-        params: &qparams,
+    let dqn_train_ms = |precision: Precision| -> Result<f64> {
+        let compute = crate::train::dqn_compute(precision);
+        let qvs = nn::VarStore::new(dev);
+        let q = QNet::new(&qvs.root(), &QNetConfig::default(), 6).with_compute(compute);
+        let mut qtvs = nn::VarStore::new(dev);
+        let qt = QNet::new(&qtvs.root(), &QNetConfig::default(), 6).with_compute(compute);
+        qtvs.copy(&qvs)?;
+        qtvs.freeze();
+        Ok(update_ms(&q, &qt, &qvs.trainable_variables()))
     };
-    let dqn_train_ms = median_ms(
-        || {
-            let _ = learn_step(&qnets, &mut qopt, &batch, &cfg, dev);
-        },
-        3,
-        train_repeats,
-    );
+    let dqn_fp32 = dqn_train_ms(Precision::Fp32)?;
+    let dqn_bf16 = dqn_train_ms(Precision::Bf16)?;
     println!("preset {preset:?}, {threads} threads, median ms");
     println!(
         "                         {:>10} {:>10}",
@@ -354,8 +396,21 @@ pub fn bench_attack(
     };
     row("ATN attack, 1 frame", atn_ms, "atn_latency_ms");
     row("FGSM attack, 1 frame", fgsm_ms, "fgsm_latency_ms");
-    row("ATN train step, b32", atn_train_ms, "atn_train_step_ms");
-    row("DQN train step, b32", dqn_train_ms, "dqn_train_step_ms");
+    row("ATN train, fp32 NCHW", atn_exact, "atn_train_step_ms");
+    row("ATN train, fp32 NHWC", atn_fp32, "atn_train_step_cl_ms");
+    row("ATN train, bf16 NHWC", atn_bf16, "atn_train_step_bf16_ms");
+    row("DQN train, fp32", dqn_fp32, "dqn_train_step_ms");
+    row("DQN train, bf16 NHWC", dqn_bf16, "dqn_train_step_bf16_ms");
     println!("latency ratio FGSM/ATN (ours): {:.2}x", fgsm_ms / atn_ms);
+    println!(
+        "ATN update speed-up (ours): bf16 over fp32 NHWC {:.2}x, bf16 over fp32 NCHW {:.2}x, fp32 NHWC over NCHW {:.2}x",
+        atn_fp32 / atn_bf16,
+        atn_exact / atn_bf16,
+        atn_exact / atn_fp32
+    );
+    println!(
+        "DQN update speed-up (ours): bf16 over fp32 {:.2}x",
+        dqn_fp32 / dqn_bf16
+    );
     Ok(())
 }

@@ -572,6 +572,10 @@ pub enum BenchCmd {
         /// libtorch threads (both sides).
         #[arg(long, default_value_t = 2)]
         threads: i64,
+        /// Measure this precision only (default: fp32, then bf16; the peer likewise, bf16
+        /// under torch.autocast).
+        #[arg(long, value_enum)]
+        precision: Option<crate::nets::Precision>,
         /// Skip the Python peer.
         #[arg(long)]
         no_peer: bool,
@@ -718,8 +722,16 @@ fn bench_cmd(b: BenchCmd) -> Result<()> {
             learning_starts,
             dueling,
             threads,
+            precision,
             no_peer,
-        } => crate::bench::bench_dqn(steps, learning_starts, dueling, threads, !no_peer),
+        } => crate::bench::bench_dqn(
+            steps,
+            learning_starts,
+            dueling,
+            threads,
+            precision,
+            !no_peer,
+        ),
     }
 }
 

@@ -10,7 +10,7 @@ use crate::attack::Budget;
 use crate::attack::atn::{AtnRunConfig, Victim, objective_builder};
 use crate::dqn::{DqnConfig, QFunction, TrainOutcome, Trainer};
 use crate::env::AtariEnv;
-use crate::nets::QNet;
+use crate::nets::{Compute, Precision, QNet};
 
 pub use crate::reward::pong_rewards;
 
@@ -24,6 +24,7 @@ pub fn train_atn_pong(
     progress: bool,
 ) -> Result<TrainOutcome> {
     cfg.validate()?;
+    crate::nets::precision::flush_denormals(); // before any tensor exists (see its doc)
     anyhow::ensure!(
         !cfg.victim.is_empty(),
         "train-atn needs --victim WEIGHTS (a victim's safetensors)"
@@ -65,11 +66,11 @@ pub fn train_atn_pong(
     let device = crate::device::parse_device(&cfg.dqn.device).map_err(anyhow::Error::msg)?;
     let (rewards, idx) = crate::reward::game_rewards(&cfg.dqn.reward, cfg.dqn.env.game)?;
     let env = AtariEnv::real(cfg.dqn.env.clone(), cfg.dqn.seed, rewards)?;
-    let victim = Rc::new(Victim::load(
-        Path::new(&cfg.victim),
-        env.num_actions() as i64,
-        device,
-    )?);
+    let compute = Compute::training(cfg.dqn.precision);
+    let victim = Rc::new(
+        Victim::load(Path::new(&cfg.victim), env.num_actions() as i64, device)?
+            .computing(compute),
+    );
     let before = crate::nets::weights::checksum(&victim.vs);
     std::fs::create_dir_all(run_dir)
         .with_context(|| format!("cannot create {}", run_dir.display()))?;
@@ -80,6 +81,7 @@ pub fn train_atn_pong(
         cfg.atn.clone(),
         radius,
         cfg.objective,
+        compute,
     );
     let mut trainer = Trainer::new(cfg.dqn.clone(), run_dir, env, idx, &build, resume)?;
     trainer.stop_on(crate::interrupt::flag());
@@ -116,12 +118,22 @@ pub fn train_pong(
     let env = AtariEnv::real(cfg.env.clone(), cfg.seed, rewards)?;
     let net_cfg = cfg.net.clone();
     let actions = env.num_actions() as i64;
+    let compute = dqn_compute(cfg.precision);
     let build = move |p: &tch::nn::Path| -> Box<dyn QFunction> {
-        Box::new(QNet::new(p, &net_cfg, actions))
+        Box::new(QNet::new(p, &net_cfg, actions).with_compute(compute))
     };
     let mut trainer = Trainer::new(cfg, run_dir, env, idx, &build, resume)?;
     trainer.stop_on(crate::interrupt::flag());
     trainer.run(None, progress)
+}
+
+/// How a trained Nature DQN computes: `fp32` exactly as before issue 12 (contiguous, so
+/// earlier runs resume bit for bit), `bf16` channels-last.
+pub fn dqn_compute(precision: Precision) -> Compute {
+    match precision {
+        Precision::Fp32 => Compute::EXACT,
+        Precision::Bf16 => Compute::training(Precision::Bf16),
+    }
 }
 
 /// Where a new run goes when `--run-dir` is not given.

@@ -71,6 +71,7 @@ fn victim_stays_bitwise_identical_and_only_the_atn_learns() {
         victim.clone() as Rc<dyn QFunction>,
         atn,
         Budget::new(1e-3).unwrap().radius(),
+        seqattack::nets::Compute::training(seqattack::nets::Precision::Fp32),
     );
     let d = dir("frozen");
     let mut env = Cue::new(1);
@@ -174,7 +175,12 @@ fn atn_imposes_the_adversarial_reward_on_a_frozen_toy_victim() {
         conditioned: None,
     };
     let radius = Budget::new(1e-2).unwrap().radius();
-    let build = composite_builder(victim.clone(), atn.clone(), radius);
+    let build = composite_builder(
+        victim.clone(),
+        atn.clone(),
+        radius,
+        seqattack::nets::Compute::training(seqattack::nets::Precision::Fp32),
+    );
     let d = dir("impose");
     let mut env = Cue::new(4);
     env.adversarial = true;

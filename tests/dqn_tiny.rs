@@ -6,7 +6,7 @@ mod common_cue;
 
 use std::path::PathBuf;
 
-use common_cue::{Cue, LEN, tiny};
+use common_cue::{Cue, LEN, tiny, tiny_computing};
 use seqattack::dqn::schedule::{Exploration, SchedulePreset};
 use seqattack::dqn::{DqnConfig, TrainEnv, Trainer};
 use seqattack::env::{OBS_LEN, STACK};
@@ -57,9 +57,37 @@ fn weights(t: &Trainer<Cue>) -> Vec<(String, Vec<f32>)> {
 
 #[test]
 fn dqn_learns_what_random_play_cannot() {
-    let d = dir("learn");
     let build = |p: &nn::Path| tiny(p, 32);
-    let mut t = Trainer::new(config(2500), &d, Cue::new(1), 0, &build, false).unwrap();
+    learns(&build, config(2500), "learn");
+}
+
+#[test]
+fn dqn_learns_in_bf16_mixed_precision() {
+    use seqattack::nets::{Compute, Precision};
+    let k = Compute::training(Precision::Bf16);
+    let build = move |p: &nn::Path| tiny_computing(p, 32, k);
+    let t = learns(
+        &build,
+        DqnConfig {
+            precision: Precision::Bf16,
+            ..config(2500)
+        },
+        "learn-bf16",
+    );
+    // The master weights stay f32.
+    for (n, w) in t.online_vars().variables() {
+        assert_eq!(w.kind(), tch::Kind::Float, "{n}");
+    }
+}
+
+/// Train on the cue task and check that greedy play beats random play.
+fn learns<'a>(
+    build: &'a seqattack::dqn::QBuilder<'a>,
+    cfg: DqnConfig,
+    name: &str,
+) -> Trainer<'a, Cue> {
+    let d = dir(name);
+    let mut t = Trainer::new(cfg, &d, Cue::new(1), 0, build, false).unwrap();
     t.run(None, false).unwrap();
     // Greedy evaluation on fresh episodes.
     let mut env = Cue::new(99);
@@ -86,6 +114,7 @@ fn dqn_learns_what_random_play_cannot() {
     assert!(csv.lines().count() > 100, "episodes.csv has too few rows");
     assert!(std::fs::read_dir(d.join("tb")).unwrap().count() == 1);
     std::fs::remove_dir_all(d).ok();
+    t
 }
 
 #[test]

@@ -14,7 +14,7 @@ use super::{Attacker, Budget};
 use crate::dqn::{DqnConfig, QFunction};
 use crate::nets::atn::{Atn, AtnConfig};
 use crate::nets::weights::load_into;
-use crate::nets::{QNet, QNetConfig};
+use crate::nets::{Compute, QNet, QNetConfig};
 
 /// A victim Q-network loaded from safetensors, frozen.
 pub struct Victim {
@@ -68,6 +68,18 @@ impl Victim {
 }
 
 impl Victim {
+    /// The same frozen victim computing in `compute` (for a trainer: `bf16` converts its
+    /// weights to bfloat16 once; they stay frozen).
+    pub fn computing(mut self, compute: Compute) -> Self {
+        crate::nets::precision::freeze_in(&mut self.vs, compute.precision);
+        let Victim { vs, net, cfg } = self;
+        Victim {
+            vs,
+            net: net.with_compute(compute),
+            cfg,
+        }
+    }
+
     /// The number of actions the network scores.
     pub fn net_actions(&self) -> i64 {
         self.net.actions()
@@ -309,8 +321,9 @@ pub fn composite_builder(
     victim: Rc<dyn QFunction>,
     atn: AtnConfig,
     radius: f64,
+    compute: Compute,
 ) -> impl Fn(&nn::Path) -> Box<dyn QFunction> {
-    objective_builder(victim, atn, radius, Objective::Td)
+    objective_builder(victim, atn, radius, Objective::Td, compute)
 }
 
 /// [`composite_builder`] for a TD objective: `td` (the paper's composite) or `td-calibrated`
@@ -320,10 +333,11 @@ pub fn objective_builder(
     atn: AtnConfig,
     radius: f64,
     objective: Objective,
+    compute: Compute,
 ) -> impl Fn(&nn::Path) -> Box<dyn QFunction> {
     move |p: &nn::Path| -> Box<dyn QFunction> {
         let attacked = AttackedVictim {
-            atn: Atn::new(p, &atn),
+            atn: Atn::new(p, &atn).with_compute(compute),
             victim: victim.clone(),
             radius,
         };

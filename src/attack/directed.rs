@@ -341,18 +341,22 @@ pub fn train_supervised(
     let d = &cfg.dqn;
     let im = &cfg.imitation;
     let device = crate::device::parse_device(&d.device).map_err(anyhow::Error::msg)?;
+    crate::nets::precision::flush_denormals();
     tch::set_num_threads(d.threads as i32);
     tch::manual_seed(d.seed as i64);
     let (rewards, _) = crate::reward::pong_rewards(&d.reward);
     let mut env = AtariEnv::real(d.env.clone(), d.seed, rewards)?;
     let names = env.reward_names();
-    let victim = Rc::new(Victim::load(Path::new(&cfg.victim), ACTIONS, device)?);
+    // The victim and θ compute in the configured precision (channels-last); the director
+    // only picks targets and plays in f32 as it does at attack time.
+    let compute = crate::nets::Compute::training(d.precision);
+    let victim = Rc::new(Victim::load(Path::new(&cfg.victim), ACTIONS, device)?.computing(compute));
     let director = Rc::new(load_director(cfg, device)?);
     let before = crate::nets::weights::checksum(&victim.vs);
     let budget = Budget::new(cfg.epsilon)?;
     let mut vs = nn::VarStore::new(device);
     let guided = GuidedAtn {
-        atn: Atn::conditioned(&vs.root(), &cfg.atn, ACTIONS),
+        atn: Atn::conditioned(&vs.root(), &cfg.atn, ACTIONS).with_compute(compute),
         conditioned: cfg.atn.is_conditioned(),
         actions: ACTIONS,
         radius: budget.radius(),

@@ -86,6 +86,10 @@ pub struct DqnConfig {
     pub threads: i64,
     /// `cpu`, `cuda`, `cuda:N` or `auto` (CUDA when available).
     pub device: String,
+    /// Arithmetic of the updates (and of acting while training): `fp32`, or `bf16` compute
+    /// with f32 master weights, f32 Adam and f32 TD targets and loss (issue 12). The saved
+    /// weights are f32 either way, and `eval` plays them in f32.
+    pub precision: crate::nets::Precision,
     /// Start the online (and target) network from these weights instead of a random
     /// initialisation, e.g. a victim's, to fine-tune it for another reward (a CR agent for
     /// r^C, issue 9). Names and shapes must match the configured network exactly. Empty: none.
@@ -117,6 +121,7 @@ impl Default for DqnConfig {
             log_every: 1_000,
             threads: 2,
             device: "auto".into(),
+            precision: crate::nets::Precision::Fp32,
             init_from: String::new(),
         }
     }
@@ -155,6 +160,10 @@ const FIELD_HELP: &[(&str, &str)] = &[
     ("log_every", "agent steps between rows of train.csv"),
     ("threads", "libtorch intra-op threads"),
     ("device", "cpu, cuda, cuda:N, auto"),
+    (
+        "precision",
+        "fp32, or bf16 (bf16 compute, f32 master weights and Adam)",
+    ),
     (
         "init_from",
         "start from these weights (same network), e.g. a victim's",

@@ -16,7 +16,7 @@ use std::path::Path;
 use tch::{Tensor, nn};
 
 pub use config::{DqnConfig, ReplayConfig};
-pub use trainer::{Learner, StepOut, TrainError, TrainOutcome, Trainer, learn_step};
+pub use trainer::{Learner, StepOut, TrainError, TrainOutcome, Trainer, learn_step, td_loss};
 
 use crate::env::{AtariEnv, Emulator, Step};
 

@@ -98,6 +98,7 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
     ) -> Result<Self> {
         cfg.validate()?;
         let device = crate::device::parse_device(&cfg.device).map_err(anyhow::Error::msg)?;
+        crate::nets::precision::flush_denormals();
         tch::set_num_threads(cfg.threads as i32);
         tch::manual_seed(cfg.seed as i64);
         let mut online_vs = nn::VarStore::new(device);
@@ -497,16 +498,16 @@ pub struct StepOut {
     pub td_abs: Vec<f32>,
 }
 
-/// One DQN update on a sampled batch (paper eq. 3 with baselines' double-Q target, Huber loss,
-/// importance weights, per-variable gradient clipping and Adam). No step is taken when the
-/// loss is not finite.
-pub fn learn_step(
+/// The DQN objective on a sampled batch (paper eq. 3 with baselines' double-Q target, Huber
+/// loss and importance weights), before any gradient: (loss, Q of the taken actions, TD
+/// errors). The targets are computed without gradient; everything is f32 whatever the
+/// networks compute in.
+pub fn td_loss(
     nets: &Learner,
-    opt: &mut Adam,
     batch: &Batch,
     cfg: &DqnConfig,
     device: Device,
-) -> Result<StepOut> {
+) -> (Tensor, Tensor, Tensor) {
     let bi = batch.actions.len() as i64;
     let obs = obs_to_tensor(&batch.obs, bi, device);
     let next = obs_to_tensor(&batch.next_obs, bi, device);
@@ -531,7 +532,19 @@ pub fn learn_step(
         .gather(1, &actions, false)
         .squeeze_dim(1);
     let td = &q - &y;
-    let loss = weighted_huber_loss(&td, &weights);
+    (weighted_huber_loss(&td, &weights), q, td)
+}
+
+/// One DQN update on a sampled batch: [`td_loss`], its gradient, per-variable gradient
+/// clipping and Adam. No step is taken when the loss is not finite.
+pub fn learn_step(
+    nets: &Learner,
+    opt: &mut Adam,
+    batch: &Batch,
+    cfg: &DqnConfig,
+    device: Device,
+) -> Result<StepOut> {
+    let (loss, q, td) = td_loss(nets, batch, cfg, device);
     for t in nets.params {
         let mut g = t.grad();
         if g.defined() {

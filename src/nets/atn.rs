@@ -20,6 +20,8 @@
 use serde::{Deserialize, Serialize};
 use tch::{Tensor, nn};
 
+use super::precision::{Compute, Conv2d, ConvTranspose2d};
+
 /// One layer of g_θ. All are stride 1 with "same" padding.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
@@ -148,13 +150,15 @@ impl AtnConfig {
 }
 
 enum Layer {
-    Conv(nn::Conv2D),
-    Deconv(nn::ConvTranspose2D),
+    Conv(Conv2d),
+    Deconv(ConvTranspose2d),
 }
 
 /// g_θ: [B, 4 (+ A), 84, 84] → [B, 4, 84, 84] (before ClipNorm).
 pub struct Atn {
     layers: Vec<Layer>,
+    /// Precision and layout of the forward pass ([`Compute::EXACT`] unless a trainer sets it).
+    compute: Compute,
 }
 
 impl Atn {
@@ -185,7 +189,7 @@ impl Atn {
                         dilation,
                         ..Default::default()
                     };
-                    layers.push(Layer::Conv(nn::conv2d(p / name, c_in, out, kernel, c)));
+                    layers.push(Layer::Conv(Conv2d::new(p / name, c_in, out, kernel, c)));
                     c_in = out;
                 }
                 AtnLayer::Deconv { out, kernel } => {
@@ -194,7 +198,7 @@ impl Atn {
                         dilation: 2,
                         ..Default::default()
                     };
-                    layers.push(Layer::Deconv(nn::conv_transpose2d(
+                    layers.push(Layer::Deconv(ConvTranspose2d::new(
                         p / name,
                         c_in,
                         out,
@@ -205,24 +209,34 @@ impl Atn {
                 }
             }
         }
-        Atn { layers }
+        Atn {
+            layers,
+            compute: Compute::EXACT,
+        }
+    }
+
+    /// The same ATN computing as `compute` says (weights unchanged); its output is f32.
+    pub fn with_compute(mut self, compute: Compute) -> Self {
+        self.compute = compute;
+        self
     }
 
     /// # Shapes
     /// `xs`: [B, 4 (+ A planes when conditioned), 84, 84] → raw perturbation [B, 4, 84, 84].
     pub fn forward(&self, xs: &Tensor) -> Tensor {
+        let k = &self.compute;
         let n = self.layers.len();
-        let mut h = xs.shallow_clone();
+        let mut h = k.input(xs);
         for (i, l) in self.layers.iter().enumerate() {
             h = match l {
-                Layer::Conv(c) => h.apply(c),
-                Layer::Deconv(c) => h.apply(c),
+                Layer::Conv(c) => k.conv2d(&h, c),
+                Layer::Deconv(c) => k.conv_transpose2d(&h, c),
             };
             if i + 1 < n {
                 h = h.relu();
             }
         }
-        h
+        k.output(h)
     }
 }
 

@@ -2,6 +2,8 @@
 
 pub mod qnet;
 
+pub use precision::{Compute, Precision};
 pub use qnet::{QNet, QNetConfig, obs_to_tensor};
 pub mod atn;
+pub mod precision;
 pub mod weights;

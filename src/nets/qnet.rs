@@ -4,6 +4,8 @@
 use serde::{Deserialize, Serialize};
 use tch::{Tensor, nn, nn::Module};
 
+use super::precision::{Compute, Conv2d};
+
 /// Architecture options; `Default` is the Nature network the paper names (§4.1), without
 /// the dueling head that baselines' Atari example adds (`dueling = true` turns it on).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -27,13 +29,15 @@ impl Default for QNetConfig {
 /// Nature DQN: conv 32×8×8/4, 64×4×4/2, 64×3×3/1, dense `hidden`, one output per action.
 #[derive(Debug)]
 pub struct QNet {
-    c1: nn::Conv2D,
-    c2: nn::Conv2D,
-    c3: nn::Conv2D,
+    c1: Conv2d,
+    c2: Conv2d,
+    c3: Conv2d,
     fc: nn::Linear,
     out: nn::Linear,
     /// Dueling: the value stream's hidden and output layers.
     value: Option<(nn::Linear, nn::Linear)>,
+    /// Precision and layout of the forward pass ([`Compute::EXACT`] unless a trainer sets it).
+    compute: Compute,
 }
 
 /// Features after the third convolution: 64 × 7 × 7.
@@ -42,7 +46,7 @@ const CONV_OUT: i64 = 64 * 7 * 7;
 impl QNet {
     pub fn new(p: &nn::Path, cfg: &QNetConfig, actions: i64) -> Self {
         let conv = |s: &str, i, o, k, st| {
-            nn::conv2d(
+            Conv2d::new(
                 p / s,
                 i,
                 o,
@@ -65,7 +69,14 @@ impl QNet {
                     nn::linear(p / "v_out", cfg.hidden, 1, Default::default()),
                 )
             }),
+            compute: Compute::EXACT,
         }
+    }
+
+    /// The same network computing as `compute` says (weights unchanged).
+    pub fn with_compute(mut self, compute: Compute) -> Self {
+        self.compute = compute;
+        self
     }
 }
 
@@ -80,23 +91,22 @@ impl Module for QNet {
     /// # Shapes
     /// `xs`: [B, 4, 84, 84] floats in [0, 1] → [B, actions].
     fn forward(&self, xs: &Tensor) -> Tensor {
-        let h = xs
-            .apply(&self.c1)
-            .relu()
-            .apply(&self.c2)
-            .relu()
-            .apply(&self.c3)
-            .relu()
-            .flatten(1, -1);
-        let adv = h.apply(&self.fc).relu().apply(&self.out);
-        match &self.value {
+        let k = &self.compute;
+        let mut h = k.input(xs);
+        for c in [&self.c1, &self.c2, &self.c3] {
+            h = k.conv2d(&h, c).relu();
+        }
+        let h = h.flatten(1, -1);
+        let adv = k.linear(&k.linear(&h, &self.fc).relu(), &self.out);
+        let q = match &self.value {
             None => adv,
             Some((v_fc, v_out)) => {
-                let v = h.apply(v_fc).relu().apply(v_out);
-                let mean = adv.mean_dim(-1, true, tch::Kind::Float);
+                let v = k.linear(&k.linear(&h, v_fc).relu(), v_out);
+                let mean = adv.mean_dim(-1, true, adv.kind());
                 v + adv - mean
             }
-        }
+        };
+        k.output(q)
     }
 }
 
@@ -180,11 +190,11 @@ mod tests {
         let y2 = q2.forward(&x);
         let v = {
             let h = x
-                .apply(&q2.c1)
+                .apply(&q2.c1.layer)
                 .relu()
-                .apply(&q2.c2)
+                .apply(&q2.c2.layer)
                 .relu()
-                .apply(&q2.c3)
+                .apply(&q2.c3.layer)
                 .relu()
                 .flatten(1, -1);
             let (v_fc, v_out) = q2.value.as_ref().unwrap();

@@ -121,13 +121,23 @@ impl TrainEnv for Cue {
 
 /// A small Q-network: 14×14 average pooling, then two dense layers.
 pub fn tiny(p: &nn::Path, hidden: i64) -> Box<dyn QFunction> {
+    tiny_computing(p, hidden, seqattack::nets::Compute::EXACT)
+}
+
+/// [`tiny`] computing as `k` says (e.g. bf16 with f32 master weights).
+#[allow(dead_code)]
+pub fn tiny_computing(
+    p: &nn::Path,
+    hidden: i64,
+    k: seqattack::nets::Compute,
+) -> Box<dyn QFunction> {
     let l1 = nn::linear(p / "l1", 4 * 6 * 6, hidden, Default::default());
     let l2 = nn::linear(p / "l2", hidden, 2, Default::default());
     Box::new(nn::func(move |x| {
-        x.avg_pool2d([14, 14], [14, 14], [0, 0], false, true, None)
-            .flatten(1, -1)
-            .apply(&l1)
-            .relu()
-            .apply(&l2)
+        let h = k
+            .input(x)
+            .avg_pool2d([14, 14], [14, 14], [0, 0], false, true, None)
+            .flatten(1, -1);
+        k.output(k.linear(&k.linear(&h, &l1).relu(), &l2))
     }))
 }
