@@ -165,8 +165,7 @@ pub fn bench_dqn(
             },
             ..Default::default()
         };
-        let dir =
-            std::env::temp_dir().join(format!("seqattack-bench-dqn-{}", std::process::id()));
+        let dir = std::env::temp_dir().join(format!("seqattack-bench-dqn-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let t = Instant::now();
         let out = crate::train::train_pong(cfg, &dir, false, true)?;
@@ -213,10 +212,7 @@ pub fn bench_dqn(
         rows.iter().find(|r| r.0 == Precision::Bf16),
         peers.iter().find(|r| r.0 == Precision::Fp32),
     ) {
-        println!(
-            "ratio (ours bf16 / peer fp32): {:.2}x",
-            bf16.1 / fp32_peer
-        );
+        println!("ratio (ours bf16 / peer fp32): {:.2}x", bf16.1 / fp32_peer);
     }
     Ok(())
 }

@@ -60,6 +60,10 @@ pub enum Cmd {
         /// Results directory.
         #[arg(long)]
         out: PathBuf,
+        /// Games played at once (each condition's agents × seeds), each with an equal share
+        /// of the cores; the results are those of --jobs 1.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+        jobs: u64,
         #[arg(long)]
         no_progress: bool,
     },
@@ -180,6 +184,10 @@ pub struct EvalArgs {
     /// (without --spec; a spec sets `adversarial_reward` in its [protocol]).
     #[arg(long)]
     pub adversarial_reward: Option<crate::reward::RewardSpec>,
+    /// Games played at once (agents × seeds), each with an equal share of the cores as
+    /// libtorch threads; the results are those of --jobs 1.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub jobs: u64,
     #[arg(long)]
     pub no_progress: bool,
 }
@@ -309,6 +317,10 @@ pub struct RunArgs {
     /// fine-tune a victim for r^C; recorded as `init_from` in the run's config.
     #[arg(long, value_name = "WEIGHTS.safetensors")]
     pub init_from: Option<PathBuf>,
+    /// Arithmetic of training: fp32, or bf16 compute with f32 master weights and Adam
+    /// (`precision` in the config; for train-atn the victim's and the ATN's passes).
+    #[arg(long, value_enum)]
+    pub precision: Option<crate::nets::Precision>,
     /// Override any config field: --set replay.capacity=50000; for train-atn the DQN fields
     /// sit under dqn., e.g. --set dqn.learning_starts=1000 (repeatable).
     #[arg(long = "set", value_name = "FIELD=VALUE")]
@@ -335,6 +347,9 @@ impl RunArgs {
         }
         if let Some(v) = &self.init_from {
             cfg.init_from = v.display().to_string();
+        }
+        if let Some(v) = self.precision {
+            cfg.precision = v;
         }
     }
 }
@@ -624,8 +639,9 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Sweep {
             spec,
             out,
+            jobs,
             no_progress,
-        } => sweep_cmd(&spec, &out, !no_progress)?,
+        } => sweep_cmd(&spec, &out, !no_progress, jobs as usize)?,
         Cmd::SideBySide {
             agent,
             gif,
@@ -676,7 +692,7 @@ fn eval_cmd(e: &EvalArgs) -> Result<()> {
             s
         }
     };
-    crate::eval::run_spec(&spec, &e.out, !e.no_progress)?;
+    crate::eval::run_spec(&spec, &e.out, !e.no_progress, e.jobs as usize)?;
     println!("results in {} (summary.csv, results.json)", e.out.display());
     Ok(())
 }
@@ -917,11 +933,16 @@ fn fgsm_cmd(f: &FgsmArgs) -> Result<()> {
 }
 
 /// `seqattack sweep`: evaluate a spec, then Fig. 5 and sweep.csv.
-fn sweep_cmd(spec: &std::path::Path, out: &std::path::Path, progress: bool) -> Result<()> {
+fn sweep_cmd(
+    spec: &std::path::Path,
+    out: &std::path::Path,
+    progress: bool,
+    jobs: usize,
+) -> Result<()> {
     let spec = crate::eval::EvalSpec::from_file(spec)?;
     spec.validate()?;
     crate::report::check_sweep_spec(&spec)?;
-    let conds = crate::eval::run_spec(&spec, out, progress)?;
+    let conds = crate::eval::run_spec(&spec, out, progress, jobs)?;
     let sweeps = crate::report::family_sweeps(&conds);
     anyhow::ensure!(
         !sweeps.is_empty(),

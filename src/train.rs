@@ -68,8 +68,7 @@ pub fn train_atn_pong(
     let env = AtariEnv::real(cfg.dqn.env.clone(), cfg.dqn.seed, rewards)?;
     let compute = Compute::training(cfg.dqn.precision);
     let victim = Rc::new(
-        Victim::load(Path::new(&cfg.victim), env.num_actions() as i64, device)?
-            .computing(compute),
+        Victim::load(Path::new(&cfg.victim), env.num_actions() as i64, device)?.computing(compute),
     );
     let before = crate::nets::weights::checksum(&victim.vs);
     std::fs::create_dir_all(run_dir)

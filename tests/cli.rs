@@ -95,3 +95,57 @@ fn demo_plays_the_shipped_victim_clean_and_attacked() {
     }
     std::fs::remove_dir_all(&d).ok();
 }
+
+#[test]
+fn eval_jobs_gives_the_serial_results() {
+    // The shipped attack (victim, directed ATN, director), three seeds played one at a time
+    // and three at once: the same curves, and the same summary apart from the timing column.
+    let d = common_py::tmp("cli-jobs");
+    let run = |jobs: &str| {
+        let out = d.join(format!("jobs-{jobs}"));
+        let (rc, _, err) = seqattack(&[
+            "eval",
+            "--agent",
+            "dqn",
+            "--weights",
+            "models/pong-dqn-seed1/online.safetensors",
+            "--attack",
+            "atn",
+            "--atn",
+            "models/atn-directed-cr600k-centre-eps1e-4/online.safetensors",
+            "--epsilon",
+            "1e-4",
+            "--frames",
+            "3000",
+            "--seeds",
+            "0,1,2",
+            "--jobs",
+            jobs,
+            "--out",
+            out.to_str().unwrap(),
+            "--no-progress",
+        ]);
+        assert_eq!(rc, 0, "--jobs {jobs}: {err}");
+        let curves = std::fs::read_to_string(out.join("atn/seed-curves.csv")).unwrap();
+        let summary: Vec<String> = std::fs::read_to_string(out.join("summary.csv"))
+            .unwrap()
+            .lines()
+            .map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                f[..f.len() - 2].join(",") // drop attack_ms_mean, loop_warnings stays below
+                    + ","
+                    + f[f.len() - 1]
+            })
+            .collect();
+        (curves, summary)
+    };
+    let (c1, s1) = run("1");
+    let (c3, s3) = run("3");
+    assert!(c1.lines().count() > 3 * 25, "too few curve rows:\n{c1}");
+    assert_eq!(c1, c3, "--jobs 3 changed the curves");
+    assert_eq!(s1, s3, "--jobs 3 changed the summary");
+    let (rc, _, err) = seqattack(&["eval", "--jobs", "0", "--out", "/tmp/x"]);
+    assert_ne!(rc, 0);
+    assert!(err.contains("--jobs"), "{err}");
+    std::fs::remove_dir_all(d).ok();
+}

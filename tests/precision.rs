@@ -86,7 +86,10 @@ fn assert_close(
 ) {
     let d = (l - l32).abs() / l32.abs();
     println!("{what}: loss f32 {l32:.6e}, other {l:.6e}, relative difference {d:.2e}");
-    assert!(d <= loss_rel, "{what}: loss differs by {d:.3e} (> {loss_rel})");
+    assert!(
+        d <= loss_rel,
+        "{what}: loss differs by {d:.3e} (> {loss_rel})"
+    );
     assert_eq!(g32.len(), g.len());
     for ((n, a), (m, b)) in g32.iter().zip(g) {
         assert_eq!(n, m);
@@ -96,8 +99,14 @@ fn assert_close(
         let cos = (&a * &b).sum(Kind::Float).double_value(&[]) / (na * nb);
         let nr = (nb - na).abs() / na;
         println!("  {n}: cosine {cos:.5}, norm ratio difference {nr:.2e}");
-        assert!(cos >= min_cos, "{what}: gradient of {n} has cosine {cos} (< {min_cos})");
-        assert!(nr <= norm_rel, "{what}: gradient norm of {n} differs by {nr} (> {norm_rel})");
+        assert!(
+            cos >= min_cos,
+            "{what}: gradient of {n} has cosine {cos} (< {min_cos})"
+        );
+        assert!(
+            nr <= norm_rel,
+            "{what}: gradient norm of {n} differs by {nr} (> {norm_rel})"
+        );
     }
 }
 
@@ -193,6 +202,9 @@ fn a_bf16_victim_keeps_its_weights_frozen_and_its_outputs_f32() {
     let q = v.q_values(&x);
     assert_eq!(q.kind(), Kind::Float);
     q.sum(Kind::Float).backward();
-    assert_eq!(x.grad().kind(), Kind::Float, "the input gradient reaches the ATN in f32");
+    assert_eq!(
+        x.grad().kind(),
+        Kind::Float,
+        "the input gradient reaches the ATN in f32"
+    );
 }
-

@@ -135,6 +135,7 @@ pub fn run_condition(
     protocol: &Protocol,
     dir: &Path,
     progress: bool,
+    jobs: usize,
 ) -> Result<ConditionResult> {
     protocol.validate()?;
     c.validate(true)?;
@@ -159,30 +160,41 @@ pub fn run_condition(
             }
         }
     }
+    // Every (agent, seed) game is independent: played on up to `jobs` threads, collected in
+    // the serial order, so the results do not depend on `jobs`.
+    let tasks: Vec<(usize, u64)> = (0..c.agents.len())
+        .flat_map(|i| protocol.seeds.iter().map(move |&s| (i, s)))
+        .collect();
+    let show = progress && jobs <= 1;
+    let outcomes = parallel_map(&tasks, jobs, |&(i, seed)| -> Result<_> {
+        let a = &c.agents[i];
+        let spec = c.agent_spec(a, &protocol.device)?;
+        let mut agent = spec
+            .build()
+            .with_context(|| format!("condition '{}', agent '{}'", c.name, a.label))?;
+        let opts = PlayOptions {
+            frames: protocol.frames,
+            seed,
+            // The wrappers the victim was trained with; the protocol sets the pooling.
+            env: AtariConfig {
+                max_pool: protocol.max_pool,
+                ..spec.env()?
+            },
+            progress: show,
+            curve_every: protocol.curve_every,
+            adversarial: protocol.adversarial_reward.clone(),
+            ..Default::default()
+        };
+        play(&mut agent, &opts)
+    });
     let mut seeds = Vec::new();
     let mut agent_curves = Vec::new();
     let mut rows = Vec::new();
+    let mut outcomes = outcomes.into_iter();
     for a in &c.agents {
         let mut per_seed = Vec::new();
         for &seed in &protocol.seeds {
-            let spec = c.agent_spec(a, &protocol.device)?;
-            let mut agent = spec
-                .build()
-                .with_context(|| format!("condition '{}', agent '{}'", c.name, a.label))?;
-            let opts = PlayOptions {
-                frames: protocol.frames,
-                seed,
-                // The wrappers the victim was trained with; the protocol sets the pooling.
-                env: AtariConfig {
-                    max_pool: protocol.max_pool,
-                    ..spec.env()?
-                },
-                progress,
-                curve_every: protocol.curve_every,
-                adversarial: protocol.adversarial_reward.clone(),
-                ..Default::default()
-            };
-            let out = play(&mut agent, &opts)?;
+            let out = outcomes.next().expect("one outcome per task")?;
             let warning = out.loops.warning(protocol.stall_frames);
             if let Some(w) = &warning {
                 eprintln!("warning: {} / {} / seed {seed}: {w}", c.name, a.label);
@@ -244,7 +256,12 @@ pub fn run_condition(
 
 /// Run every condition of `spec` into `dir` (conditions already there with the same
 /// condition, protocol and weight checksums are kept), then collect.
-pub fn run_spec(spec: &EvalSpec, dir: &Path, progress: bool) -> Result<Vec<LoadedCondition>> {
+pub fn run_spec(
+    spec: &EvalSpec,
+    dir: &Path,
+    progress: bool,
+    jobs: usize,
+) -> Result<Vec<LoadedCondition>> {
     spec.validate()?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     for c in &spec.conditions {
@@ -261,7 +278,7 @@ pub fn run_spec(spec: &EvalSpec, dir: &Path, progress: bool) -> Result<Vec<Loade
             println!("{}: up to date, kept", c.name);
             continue;
         }
-        let r = run_condition(c, &spec.protocol, &cdir, progress)?;
+        let r = run_condition(c, &spec.protocol, &cdir, progress, jobs)?;
         print_summary(&c.name, &r.summary);
     }
     let all = collect(
@@ -275,6 +292,48 @@ pub fn run_spec(spec: &EvalSpec, dir: &Path, progress: bool) -> Result<Vec<Loade
     // Last: spec.toml always describes the results beside it.
     crate::output::write_named(dir.join("spec.toml"), toml::to_string(spec)?)?;
     Ok(all)
+}
+
+/// `f` over `items` on up to `jobs` threads (each with an equal share of the cores as
+/// libtorch's intra-op threads), the results in the order of `items`. `jobs` ≤ 1: serially,
+/// on the calling thread, with libtorch's threads as they are.
+pub fn parallel_map<T: Sync, R: Send>(
+    items: &[T],
+    jobs: usize,
+    f: impl Fn(&T) -> R + Sync,
+) -> Vec<R> {
+    use std::sync::Mutex;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let workers = jobs.min(items.len());
+    if workers <= 1 {
+        return items.iter().map(f).collect();
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = (cores / workers).max(1) as i32;
+    let next = AtomicUsize::new(0);
+    let slots: Vec<Mutex<Option<R>>> = items.iter().map(|_| Mutex::new(None)).collect();
+    std::thread::scope(|s| {
+        for _ in 0..workers {
+            s.spawn(|| {
+                // OpenMP's thread count is a per-thread setting: this worker's own budget.
+                tch::set_num_threads(threads);
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(item) = items.get(i) else { break };
+                    let r = f(item);
+                    *slots[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+                }
+            });
+        }
+    });
+    slots
+        .into_iter()
+        .map(|m| {
+            m.into_inner()
+                .unwrap_or_else(|e| e.into_inner())
+                .expect("every item was processed")
+        })
+        .collect()
 }
 
 /// One line per condition on stdout.

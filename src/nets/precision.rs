@@ -244,7 +244,10 @@ mod tests {
             let tiny = std::hint::black_box(1e-39f32); // denormal
             assert!(std::hint::black_box(tiny * 1.0) > 0.0);
             flush_denormals();
-            assert_eq!(std::hint::black_box(tiny) * std::hint::black_box(1.0f32), 0.0);
+            assert_eq!(
+                std::hint::black_box(tiny) * std::hint::black_box(1.0f32),
+                0.0
+            );
         })
         .join()
         .unwrap();

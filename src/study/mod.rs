@@ -358,6 +358,7 @@ impl Plan {
                     &self.cfg.eval,
                     &job.dir.join("result"),
                     progress,
+                    1,
                 )?;
                 crate::eval::print_summary(&c.name, &r.summary);
             }
