@@ -48,6 +48,20 @@ pub fn run_peer(script: &str, args: &[String]) -> Result<serde_json::Value> {
     serde_json::from_str(line).with_context(|| format!("peer printed bad JSON: {line}"))
 }
 
+/// The emulator core alone: act per frame, no screen read (the ceiling of any screen path).
+pub fn act_frames_per_s(frames: u64, seed: u64) -> Result<f64> {
+    let mut emu = Emulator::pong(crate::env::ale_seed(seed)?)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let t = Instant::now();
+    for _ in 0..frames {
+        emu.act(PONG_ACTIONS[rng.random_range(0..6)]);
+        if emu.game_over() {
+            emu.reset_game();
+        }
+    }
+    Ok(frames as f64 / t.elapsed().as_secs_f64())
+}
+
 /// Raw emulator: act + RGB screen per frame, random minimal actions.
 pub fn raw_frames_per_s(frames: u64, seed: u64) -> Result<f64> {
     let mut emu = Emulator::pong(crate::env::ale_seed(seed)?)?;
@@ -64,13 +78,17 @@ pub fn raw_frames_per_s(frames: u64, seed: u64) -> Result<f64> {
     Ok(frames as f64 / t.elapsed().as_secs_f64())
 }
 
-/// Full wrapper stack with r^O and r^C, random actions; emulator frames per second.
-pub fn wrapped_frames_per_s(frames: u64, seed: u64) -> Result<f64> {
+/// Full wrapper stack with r^O and r^C, random actions; emulator frames per second. `rgb`:
+/// read RGB screens (`getScreenRGB`) instead of the palette path.
+pub fn wrapped_frames_per_s(frames: u64, seed: u64, rgb: bool) -> Result<f64> {
     let mut env = AtariEnv::real(
         AtariConfig::default(),
         seed,
         vec![Box::new(OriginalReward), Box::new(centre_reward())],
     )?;
+    if rgb {
+        env = env.rgb_path();
+    }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut obs = vec![0u8; STACK * OBS_LEN];
     let t = Instant::now();
@@ -89,10 +107,14 @@ pub fn wrapped_frames_per_s(frames: u64, seed: u64) -> Result<f64> {
 pub fn bench_env(frames: u64, peer: bool) -> Result<()> {
     let seed = 0;
     // Alternate ours and the peer's so both see the same machine noise.
+    let ours_act = act_frames_per_s(frames, seed)?;
     let ours_raw = raw_frames_per_s(frames, seed)?;
-    let ours_wrapped = wrapped_frames_per_s(frames, seed)?;
+    let ours_rgb = wrapped_frames_per_s(frames, seed, true)?;
+    let ours_wrapped = wrapped_frames_per_s(frames, seed, false)?;
+    println!("seqattack emulator alone : {ours_act:>9.0} frames/s (act, no screen)");
     println!("seqattack raw emulator   : {ours_raw:>9.0} frames/s");
-    println!("seqattack full wrapper   : {ours_wrapped:>9.0} frames/s");
+    println!("seqattack wrapper, RGB   : {ours_rgb:>9.0} frames/s (getScreenRGB path)");
+    println!("seqattack full wrapper   : {ours_wrapped:>9.0} frames/s (palette path)");
     if !peer {
         return Ok(());
     }

@@ -31,6 +31,13 @@ pub trait Console {
     fn act(&mut self, action: i32) -> i32;
     /// The current screen as 210×160×3 RGB bytes.
     fn screen_rgb(&mut self, out: &mut [u8]);
+    /// The current screen as 210×160 indices into ALE's NTSC palette
+    /// ([`super::palette::NTSC_PALETTE`]), when the console has them: returns false (and
+    /// writes nothing) otherwise, and the wrappers then use [`Console::screen_rgb`].
+    fn screen_palette(&mut self, out: &mut [u8]) -> bool {
+        let _ = out;
+        false
+    }
     /// The 128 bytes of RAM.
     fn ram(&mut self, out: &mut [u8; RAM_LEN]);
     fn game_over(&mut self) -> bool;
@@ -139,6 +146,11 @@ impl Console for Emulator {
     fn screen_rgb(&mut self, out: &mut [u8]) {
         assert_eq!(out.len(), SCREEN_RGB_LEN);
         unsafe { ale_sys::getScreenRGB(self.ptr, out.as_mut_ptr()) }
+    }
+    fn screen_palette(&mut self, out: &mut [u8]) -> bool {
+        assert_eq!(out.len(), SCREEN_H * SCREEN_W);
+        unsafe { ale_sys::getScreen(self.ptr, out.as_mut_ptr()) }
+        true
     }
     fn ram(&mut self, out: &mut [u8; RAM_LEN]) {
         unsafe { ale_sys::getRAM(self.ptr, out.as_mut_ptr()) }

@@ -3,6 +3,7 @@
 
 pub mod emulator;
 pub mod game;
+pub mod palette;
 pub mod preprocess;
 pub mod wrappers;
 

@@ -9,7 +9,8 @@ use rand_chacha::ChaCha8Rng;
 use super::EnvError;
 use super::emulator::{Console, Emulator, RAM_LEN, SCREEN_RGB_LEN};
 use super::game::Game;
-use super::preprocess::{OBS_LEN, Preprocess};
+use super::palette;
+use super::preprocess::{OBS_LEN, Preprocess, resize_area};
 use crate::reward::{FrameInfo, Reward};
 
 /// Frames in the stack given to the network.
@@ -134,6 +135,9 @@ pub struct AtariEnv<C: Console = Emulator> {
     rewards: Vec<Box<dyn Reward>>,
     /// MaxAndSkip's two-frame buffer; it persists across steps like baselines' `_obs_buffer`.
     pool: [Vec<u8>; 2],
+    /// The same buffer as palette indices, on the palette screen path.
+    palette: Option<PaletteScreens>,
+    /// The max-pooled RGB screen (on the palette path: materialised when asked for).
     screen: Vec<u8>,
     ram: [u8; RAM_LEN],
     prev_ram: [u8; RAM_LEN],
@@ -190,6 +194,13 @@ impl<C: Console> AtariEnv<C> {
                 "max_pool = last-two needs frame_skip >= 2".into(),
             ));
         }
+        // The palette path computes what the RGB path computes for baselines' order (grey,
+        // then resize) with max-pooling of the last two frames; other settings read RGB.
+        let mut probe = vec![0u8; SCREEN_PIXELS];
+        let palette = (cfg.preprocess == Preprocess::GreyThenResize
+            && cfg.max_pool == MaxPool::LastTwo
+            && console.screen_palette(&mut probe))
+        .then(PaletteScreens::new);
         Ok(AtariEnv {
             console,
             actions,
@@ -197,6 +208,7 @@ impl<C: Console> AtariEnv<C> {
             rng: ChaCha8Rng::seed_from_u64(seed),
             rewards,
             pool: [vec![0u8; SCREEN_RGB_LEN], vec![0u8; SCREEN_RGB_LEN]],
+            palette,
             screen: vec![0u8; SCREEN_RGB_LEN],
             ram: [0u8; RAM_LEN],
             prev_ram: [0u8; RAM_LEN],
@@ -269,9 +281,9 @@ impl<C: Console> AtariEnv<C> {
             match self.cfg.max_pool {
                 MaxPool::LastTwo => {
                     if i + 2 == skip {
-                        self.console.screen_rgb(&mut self.pool[0]);
+                        self.read_pool(0);
                     } else if i + 1 == skip {
-                        self.console.screen_rgb(&mut self.pool[1]);
+                        self.read_pool(1);
                     }
                 }
                 MaxPool::All => {
@@ -290,6 +302,12 @@ impl<C: Console> AtariEnv<C> {
             }
         }
         match self.cfg.max_pool {
+            MaxPool::LastTwo if self.palette.is_some() => {
+                if let Some(p) = self.palette.as_mut() {
+                    p.last = Last::Pooled;
+                    p.screen_stale = true;
+                }
+            }
             MaxPool::LastTwo => {
                 for ((s, a), b) in self.screen.iter_mut().zip(&self.pool[0]).zip(&self.pool[1]) {
                     *s = (*a).max(*b);
@@ -322,19 +340,17 @@ impl<C: Console> AtariEnv<C> {
                 }
             }
         }
-        self.console.screen_rgb(&mut self.screen);
+        self.read_single();
         // FireResetEnv (outside MaxAndSkip: agent steps of FIRE then RIGHT)
         if self.cfg.fire_reset {
             for a in [1usize, 2] {
                 if self.skip_step(a, None).0 {
                     self.reset_game();
-                    self.console.screen_rgb(&mut self.screen);
+                    self.read_single();
                 }
             }
         }
-        self.cfg
-            .preprocess
-            .apply(&self.screen, &mut self.gray, &mut self.warped);
+        self.warp();
         self.stack.fill(&self.warped);
     }
 
@@ -348,9 +364,7 @@ impl<C: Console> AtariEnv<C> {
         );
         let mut rewards = vec![0f32; self.rewards.len()];
         let (done, terminated) = self.skip_step(action, Some(&mut rewards));
-        self.cfg
-            .preprocess
-            .apply(&self.screen, &mut self.gray, &mut self.warped);
+        self.warp();
         self.stack.push(&self.warped);
         Step {
             rewards,
@@ -370,8 +384,70 @@ impl<C: Console> AtariEnv<C> {
     }
 
     /// The max-pooled raw RGB screen behind the newest frame (210×160×3).
-    pub fn screen(&self) -> &[u8] {
+    pub fn screen(&mut self) -> &[u8] {
+        if let Some(p) = self.palette.as_mut()
+            && p.screen_stale
+        {
+            match p.last {
+                Last::Pooled => palette::pooled_rgb(&p.pool[0], &p.pool[1], &mut self.screen),
+                Last::Single => palette::pooled_rgb(&p.single, &p.single, &mut self.screen),
+            }
+            p.screen_stale = false;
+        }
         &self.screen
+    }
+
+    /// The same environment reading RGB screens (`getScreenRGB`) instead of palette indices:
+    /// the reference the palette path is tested against.
+    pub fn rgb_path(mut self) -> Self {
+        self.palette = None;
+        self
+    }
+
+    /// Whether screens are read as palette indices ([`palette`]) rather than RGB.
+    pub fn palette_path(&self) -> bool {
+        self.palette.is_some()
+    }
+
+    /// MaxAndSkip's read of one of the two pooled frames.
+    fn read_pool(&mut self, k: usize) {
+        match self.palette.as_mut() {
+            Some(p) => {
+                self.console.screen_palette(&mut p.pool[k]);
+            }
+            None => self.console.screen_rgb(&mut self.pool[k]),
+        }
+    }
+
+    /// The single screen read after a reset (no pooling).
+    fn read_single(&mut self) {
+        match self.palette.as_mut() {
+            Some(p) => {
+                self.console.screen_palette(&mut p.single);
+                p.last = Last::Single;
+                p.screen_stale = true;
+            }
+            None => self.console.screen_rgb(&mut self.screen),
+        }
+    }
+
+    /// WarpFrame on the current (pooled) screen into `self.warped`.
+    fn warp(&mut self) {
+        match self.palette.as_ref() {
+            Some(p) => {
+                self.gray.resize(SCREEN_PIXELS, 0);
+                let (a, b) = match p.last {
+                    Last::Pooled => (&p.pool[0], &p.pool[1]),
+                    Last::Single => (&p.single, &p.single),
+                };
+                pair_grey().pooled_grey(a, b, &mut self.gray);
+                resize_area(&self.gray, &mut self.warped);
+            }
+            None => self
+                .cfg
+                .preprocess
+                .apply(&self.screen, &mut self.gray, &mut self.warped),
+        }
     }
 
     /// The RAM after the last emulator frame.
@@ -406,6 +482,13 @@ impl AtariEnv<Emulator> {
         let pos = self.rng.get_word_pos().to_le_bytes();
         w.add("rng_word_pos", &pos, &[16])?;
         w.add("rng_stream", &[self.rng.get_stream() as i64], &[1])?;
+        // The snapshot holds RGB whichever path is used, so either path resumes from it.
+        if let Some(p) = &self.palette {
+            for k in 0..2 {
+                palette::pooled_rgb(&p.pool[k], &p.pool[k], &mut self.pool[k]);
+            }
+        }
+        let _ = self.screen();
         w.add(
             "pool",
             &[self.pool[0].as_slice(), self.pool[1].as_slice()].concat(),
@@ -458,6 +541,15 @@ impl AtariEnv<Emulator> {
         self.pool[0].copy_from_slice(&pool[..SCREEN_RGB_LEN]);
         self.pool[1].copy_from_slice(&pool[SCREEN_RGB_LEN..]);
         self.screen.copy_from_slice(&screen);
+        if let Some(p) = self.palette.as_mut() {
+            for k in 0..2 {
+                palette::indices_of(&self.pool[k], &mut p.pool[k])
+                    .map_err(|e| bad(&format!("MaxAndSkip buffer {k}: {e}")))?;
+            }
+            // The screen itself is loaded as RGB; the next step re-reads both pooled frames.
+            p.last = Last::Pooled;
+            p.screen_stale = false;
+        }
         self.ram.copy_from_slice(&ram[..RAM_LEN]);
         self.prev_ram.copy_from_slice(&ram[RAM_LEN..]);
         self.stack.fill(&stack[..OBS_LEN]);
@@ -468,6 +560,44 @@ impl AtariEnv<Emulator> {
         self.total_frames = counters[1] as u64;
         Ok(())
     }
+}
+
+/// Pixels of one screen.
+const SCREEN_PIXELS: usize = SCREEN_RGB_LEN / 3;
+
+/// Which palette screens the current frame came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Last {
+    /// The last two frames of a MaxAndSkip step.
+    Pooled,
+    /// The single screen read after a reset.
+    Single,
+}
+
+/// MaxAndSkip's buffers on the palette path.
+struct PaletteScreens {
+    pool: [Vec<u8>; 2],
+    single: Vec<u8>,
+    last: Last,
+    /// `screen` does not hold the RGB of the current frame yet.
+    screen_stale: bool,
+}
+
+impl PaletteScreens {
+    fn new() -> Self {
+        PaletteScreens {
+            pool: [vec![0u8; SCREEN_PIXELS], vec![0u8; SCREEN_PIXELS]],
+            single: vec![0u8; SCREEN_PIXELS],
+            last: Last::Single,
+            screen_stale: true,
+        }
+    }
+}
+
+/// The pair table, built once per process (64 KiB).
+fn pair_grey() -> &'static palette::PairGrey {
+    static T: std::sync::OnceLock<palette::PairGrey> = std::sync::OnceLock::new();
+    T.get_or_init(palette::PairGrey::default)
 }
 
 fn max_into(acc: &mut [u8], x: &[u8]) {
@@ -653,7 +783,7 @@ mod tests {
 
     #[test]
     fn screen_is_full_size() {
-        let e = env(Mock::default(), AtariConfig::default());
+        let mut e = env(Mock::default(), AtariConfig::default());
         assert_eq!(e.screen().len(), SCREEN_H * SCREEN_W * 3);
     }
 }

@@ -349,7 +349,7 @@ pub fn side_by_side_gif(s: &SideBySide, path: &Path) -> Result<GifSummary> {
         }
         if step % s.every.max(1) as u64 == 0 {
             img.fill(255);
-            for (k, (env, flash)) in [(&env_c, flash_c), (&env_a, flash_a)]
+            for (k, (env, flash)) in [(&mut env_c, flash_c), (&mut env_a, flash_a)]
                 .into_iter()
                 .enumerate()
             {
