@@ -239,6 +239,81 @@ pub fn bench_dqn(
     Ok(())
 }
 
+/// `seqattack bench atn-train`: `train-atn` end to end (acting through the attacked victim,
+/// the environment, replay, updates) on the shipped victim, fp32 then bf16.
+pub fn bench_atn_train(
+    steps: u64,
+    learning_starts: u64,
+    preset: crate::nets::atn::AtnPreset,
+    objective: crate::attack::atn::Objective,
+    threads: i64,
+) -> Result<()> {
+    use crate::attack::atn::{AtnRunConfig, Objective};
+    use crate::nets::Precision;
+    anyhow::ensure!(
+        learning_starts < steps,
+        "--learning-starts must be below --steps"
+    );
+    let victim = repo_root().join("models/pong-dqn-seed1/online.safetensors");
+    let mut rates = Vec::new();
+    for precision in [Precision::Fp32, Precision::Bf16] {
+        let mut cfg = AtnRunConfig {
+            victim: victim.display().to_string(),
+            ..Default::default()
+        };
+        cfg.atn.preset = preset;
+        cfg.dqn.total_steps = steps;
+        cfg.dqn.learning_starts = learning_starts;
+        cfg.dqn.checkpoint_every = steps * 10;
+        cfg.dqn.log_every = steps;
+        cfg.dqn.threads = threads;
+        cfg.dqn.device = "cpu".into();
+        cfg.dqn.precision = precision;
+        cfg.dqn.replay.capacity = 10_000;
+        let updates = match objective {
+            Objective::Directed => {
+                // Stage 1 of the shipped ATN (experiments/pong-atn-directed-pretrain.toml).
+                cfg.objective = Objective::Directed;
+                cfg.atn.preset = crate::nets::atn::AtnPreset::Directed;
+                cfg.director = cfg.victim.clone();
+                cfg.imitation.random_targets = 1.0;
+                cfg.imitation.director_epsilon = 0.25;
+                cfg.dqn.train_freq = 1;
+                cfg.dqn.lr = 1e-3;
+                steps - learning_starts
+            }
+            Objective::Td => (steps - learning_starts) / 4,
+            other => anyhow::bail!("bench atn-train measures td or directed, not {other}"),
+        };
+        let dir = std::env::temp_dir().join(format!(
+            "seqattack-bench-atn-{}-{precision}",
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+        let t = Instant::now();
+        let out = crate::train::train_atn_pong(cfg, &dir, false, true)?;
+        let rate = out.steps as f64 / t.elapsed().as_secs_f64();
+        let _ = std::fs::remove_dir_all(&dir);
+        println!(
+            "train-atn {objective} {precision}: {rate:>7.1} agent steps/s  ({steps} steps, {updates} updates, {threads} threads, preset {:?})",
+            cfg_preset(objective, preset)
+        );
+        rates.push(rate);
+    }
+    println!("ratio bf16/fp32: {:.2}x", rates[1] / rates[0]);
+    Ok(())
+}
+
+fn cfg_preset(
+    objective: crate::attack::atn::Objective,
+    preset: crate::nets::atn::AtnPreset,
+) -> crate::nets::atn::AtnPreset {
+    match objective {
+        crate::attack::atn::Objective::Directed => crate::nets::atn::AtnPreset::Directed,
+        _ => preset,
+    }
+}
+
 fn median_ms(mut f: impl FnMut(), warmup: usize, repeats: usize) -> f64 {
     for _ in 0..warmup {
         f();

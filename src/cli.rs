@@ -573,6 +573,26 @@ pub enum BenchCmd {
         #[arg(long)]
         no_peer: bool,
     },
+    /// End-to-end ATN training (`train-atn`, the `td` objective through the shipped victim)
+    /// in agent steps/s, fp32 then bf16.
+    AtnTrain {
+        /// Agent steps per measurement.
+        #[arg(long, default_value_t = 3_000)]
+        steps: u64,
+        /// Steps of pure collection before updates start (then one update per 4 steps).
+        #[arg(long, default_value_t = 1_000)]
+        learning_starts: u64,
+        /// ATN architecture (`directed` for the directed objective).
+        #[arg(long, value_enum, default_value = "lean")]
+        preset: crate::nets::atn::AtnPreset,
+        /// The objective: td (the paper's), or directed (stage 1 of the shipped ATN: random
+        /// targets, the victim as its own director, one update per step).
+        #[arg(long, value_enum, default_value = "td")]
+        objective: crate::attack::atn::Objective,
+        /// libtorch threads.
+        #[arg(long, default_value_t = 2)]
+        threads: i64,
+    },
     /// End-to-end DQN training steps/s on real Pong vs a CleanRL-style PyTorch script.
     Dqn {
         /// Agent steps per measurement.
@@ -733,6 +753,13 @@ fn bench_cmd(b: BenchCmd) -> Result<()> {
             no_peer,
         } => crate::bench::bench_attack(preset, repeats, train_repeats, threads, !no_peer),
         BenchCmd::Env { frames, no_peer } => crate::bench::bench_env(frames, !no_peer),
+        BenchCmd::AtnTrain {
+            steps,
+            learning_starts,
+            preset,
+            objective,
+            threads,
+        } => crate::bench::bench_atn_train(steps, learning_starts, preset, objective, threads),
         BenchCmd::Dqn {
             steps,
             learning_starts,
