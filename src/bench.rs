@@ -314,6 +314,52 @@ fn cfg_preset(
     }
 }
 
+/// `seqattack bench eval`: the protocol on the shipped attack (victim + directed ATN +
+/// director), `--jobs 1` then `--jobs N`, wall time of each and whether the results agree.
+pub fn bench_eval(frames: u64, seeds: Vec<u64>, jobs: usize) -> Result<()> {
+    use crate::agent::{AgentSpec, AttackSpec};
+    let root = repo_root();
+    let spec = AgentSpec::clean(root.join(crate::demo::DEMO_VICTIM)).attacked(AttackSpec::Atn {
+        weights: root.join(crate::demo::DEMO_ATN),
+        preset: crate::nets::atn::AtnPreset::Lean,
+        director: None,
+        budget: crate::attack::Budget::new(1e-4)?,
+    });
+    let spec = crate::eval::EvalSpec::single(&spec, frames, seeds.clone());
+    let mut results = Vec::new();
+    for j in [1, jobs] {
+        let dir = std::env::temp_dir().join(format!(
+            "seqattack-bench-eval-{}-jobs{j}",
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+        let t = Instant::now();
+        crate::eval::run_spec(&spec, &dir, false, j)?;
+        let wall = t.elapsed().as_secs_f64();
+        let curves = std::fs::read_to_string(dir.join("atn/seed-curves.csv"))?;
+        let _ = std::fs::remove_dir_all(&dir);
+        println!(
+            "eval --jobs {j}: {wall:>7.1} s  ({} seeds x {frames} frames, the shipped attack)",
+            seeds.len()
+        );
+        results.push((wall, curves));
+    }
+    println!(
+        "speed-up --jobs {jobs} over --jobs 1: {:.2}x; curves {}",
+        results[0].0 / results[1].0,
+        if results[0].1 == results[1].1 {
+            "identical"
+        } else {
+            "DIFFER"
+        }
+    );
+    anyhow::ensure!(
+        results[0].1 == results[1].1,
+        "--jobs {jobs} changed the results"
+    );
+    Ok(())
+}
+
 fn median_ms(mut f: impl FnMut(), warmup: usize, repeats: usize) -> f64 {
     for _ in 0..warmup {
         f();

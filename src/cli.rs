@@ -593,6 +593,18 @@ pub enum BenchCmd {
         #[arg(long, default_value_t = 2)]
         threads: i64,
     },
+    /// `eval` of the shipped attack with --jobs 1 and --jobs N: wall time and agreement.
+    Eval {
+        /// Emulator frames per seed.
+        #[arg(long, default_value_t = 40_000, value_parser = clap::value_parser!(u64).range(1..))]
+        frames: u64,
+        /// Seeds.
+        #[arg(long, value_delimiter = ',', default_value = "0,1,2,3,4")]
+        seeds: Vec<u64>,
+        /// Games at once in the parallel run.
+        #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(2..))]
+        jobs: u64,
+    },
     /// End-to-end DQN training steps/s on real Pong vs a CleanRL-style PyTorch script.
     Dqn {
         /// Agent steps per measurement.
@@ -753,6 +765,11 @@ fn bench_cmd(b: BenchCmd) -> Result<()> {
             no_peer,
         } => crate::bench::bench_attack(preset, repeats, train_repeats, threads, !no_peer),
         BenchCmd::Env { frames, no_peer } => crate::bench::bench_env(frames, !no_peer),
+        BenchCmd::Eval {
+            frames,
+            seeds,
+            jobs,
+        } => crate::bench::bench_eval(frames, seeds, jobs as usize),
         BenchCmd::AtnTrain {
             steps,
             learning_starts,
