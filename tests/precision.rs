@@ -135,19 +135,22 @@ fn dqn_loss_and_gradients_agree_in_bf16() {
     assert_close("DQN f32 channels-last", &exact, &cl, 1e-4, 0.999_99, 1e-4);
 }
 
+/// A random Nature DQN from `seed`, frozen, computing as `compute`.
+fn frozen_victim(seed: i64, compute: Compute) -> Victim {
+    tch::manual_seed(seed);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let net = QNet::new(&vs.root(), &QNetConfig::default(), 6);
+    Victim {
+        vs,
+        net,
+        cfg: QNetConfig::default(),
+    }
+    .computing(compute)
+}
+
 /// The ATN composite (lean ATN from seed 21, victim from seed 20 computing as `compute`).
 fn atn_composite(compute: Compute) -> (nn::VarStore, Box<dyn QFunction>, Box<dyn QFunction>) {
-    tch::manual_seed(20);
-    let vvs = nn::VarStore::new(Device::Cpu);
-    let net = QNet::new(&vvs.root(), &QNetConfig::default(), 6);
-    let victim = Rc::new(
-        Victim {
-            vs: vvs,
-            net,
-            cfg: QNetConfig::default(),
-        }
-        .computing(compute),
-    );
+    let victim = Rc::new(frozen_victim(20, compute));
     let atn = AtnConfig {
         preset: AtnPreset::Lean,
         layers: vec![],
@@ -185,15 +188,7 @@ fn atn_loss_and_gradients_agree_through_a_bf16_victim() {
 #[test]
 fn a_bf16_victim_keeps_its_weights_frozen_and_its_outputs_f32() {
     let _rng = torch_rng();
-    tch::manual_seed(30);
-    let vvs = nn::VarStore::new(Device::Cpu);
-    let net = QNet::new(&vvs.root(), &QNetConfig::default(), 6);
-    let v = Victim {
-        vs: vvs,
-        net,
-        cfg: QNetConfig::default(),
-    }
-    .computing(Compute::training(Precision::Bf16));
+    let v = frozen_victim(30, Compute::training(Precision::Bf16));
     for (n, t) in v.vs.variables() {
         assert_eq!(t.kind(), Kind::BFloat16, "{n}");
         assert!(!t.requires_grad(), "{n}");
