@@ -126,8 +126,8 @@ pub fn train_pong(
     trainer.run(None, progress)
 }
 
-/// How a trained Nature DQN computes: `fp32` exactly as before issue 12 (contiguous, so
-/// earlier runs resume bit for bit), `bf16` channels-last.
+/// How a trained Nature DQN computes: `fp32` as before issue 12 (contiguous: the kernels
+/// earlier runs were trained with), `bf16` channels-last.
 pub fn dqn_compute(precision: Precision) -> Compute {
     match precision {
         Precision::Fp32 => Compute::EXACT,
