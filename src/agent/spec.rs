@@ -140,6 +140,27 @@ impl AgentSpec {
         }
     }
 
+    /// Every file this agent reads: its weights, the attack's files and, for a
+    /// director-guided ATN steered by its own director, the director its `atn.toml` names
+    /// (what an evaluation records checksums of).
+    pub fn input_files(&self) -> Result<Vec<PathBuf>> {
+        let mut files = vec![self.weights.clone()];
+        files.extend(self.attack.files().into_iter().map(Path::to_path_buf));
+        if let AttackSpec::Atn {
+            weights,
+            director: None,
+            ..
+        } = &self.attack
+            && let Some(side) = crate::attack::atn::sidecar(weights)
+        {
+            let cfg = crate::attack::atn::AtnRunConfig::from_file(&side)?;
+            if !cfg.director.is_empty() {
+                files.push(crate::attack::directed::director_path(&cfg));
+            }
+        }
+        Ok(files)
+    }
+
     /// Load the victim and its attacker.
     pub fn build(&self) -> Result<GreedyAgent> {
         let device = crate::device::parse_device(&self.device).map_err(anyhow::Error::msg)?;

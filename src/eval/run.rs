@@ -141,23 +141,8 @@ pub fn run_condition(
     c.validate(true)?;
     let mut sha = std::collections::BTreeMap::new();
     for a in &c.agents {
-        for f in [Some(&a.weights), a.atn.as_ref(), a.policy.as_ref()]
-            .into_iter()
-            .flatten()
-        {
-            sha.insert(f.clone(), sha256_file(Path::new(f))?);
-        }
-        // A director-guided ATN's director (recorded in the ATN's atn.toml).
-        if let Some(side) = a
-            .atn
-            .as_ref()
-            .and_then(|w| crate::attack::atn::sidecar(Path::new(w)))
-        {
-            let cfg = crate::attack::atn::AtnRunConfig::from_file(&side)?;
-            if !cfg.director.is_empty() {
-                let path = crate::attack::directed::director_path(&cfg);
-                sha.insert(cfg.director.clone(), sha256_file(&path)?);
-            }
+        for f in c.agent_spec(a, &protocol.device)?.input_files()? {
+            sha.insert(f.display().to_string(), sha256_file(&f)?);
         }
     }
     // Every (agent, seed) game is independent: played on up to `jobs` threads, collected in
