@@ -204,11 +204,10 @@ pub fn channels_last(xs: &Tensor) -> Tensor {
 /// operation, so libtorch's worker threads, created later from this one, inherit it.
 ///
 /// Why: as DQN training proceeds, Adam's second moments and some gradients decay into the
-/// denormal range, where every operation on them takes a slow microcode path; measured here
-/// (`seqattack train`, 6 000 steps, learning from 2 000), the mean update between steps 5 000
-/// and 6 000 took 47-50 ms with denormals and 31-34 ms flushed. Values that small change
-/// nothing a DQN learns; training runs are therefore not bit-identical to runs of releases
-/// before this change (evaluation does not flush, and plays the trained weights exactly).
+/// denormal range, where every operation on them takes a slow microcode path. Values that
+/// small change nothing a DQN learns; training runs are therefore not bit-identical to runs of
+/// releases before this change (evaluation does not flush, and plays the trained weights
+/// exactly).
 pub fn flush_denormals() {
     #[cfg(target_arch = "x86_64")]
     {
