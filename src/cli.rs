@@ -217,6 +217,10 @@ pub struct ReproduceArgs {
     /// (repeatable).
     #[arg(long, requires = "slurm", allow_hyphen_values = true)]
     pub slurm_sbatch: Vec<String>,
+    /// Games an evaluation job plays at once (agents × seeds), each with an equal share of the
+    /// cores; the results are those of --jobs 1 (trainings are not affected).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub jobs: u64,
     #[arg(long)]
     pub no_progress: bool,
 }
@@ -684,7 +688,13 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Reproduce(r) if r.slurm.is_some() => slurm_scripts(&r)?,
         Cmd::Reproduce(r) => {
             let cfg = crate::study::config::StudyConfig::from_file(&r.config)?;
-            crate::study::reproduce(cfg, r.out.clone(), r.job, r.list, !r.no_progress)?;
+            let run = crate::study::Run {
+                only: r.job,
+                list: r.list,
+                progress: !r.no_progress,
+                eval_jobs: r.jobs as usize,
+            };
+            crate::study::reproduce(cfg, r.out.clone(), &run)?;
         }
         Cmd::Report(r) => {
             let plan = study_plan(&r)?;

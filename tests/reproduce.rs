@@ -169,10 +169,20 @@ fn quick_study_end_to_end_then_skip_then_redo_one_stage() {
             "report.md lacks a row for {c}"
         );
     }
+    // The transfer matrix (OR1's ATN against OR2 and back, the diagonal from atn-OR): a table
+    // of both rows and the heat map.
+    assert!(md.contains("## Transfer matrix"), "{md}");
+    for row in ["| OR1 | ", "| OR2 | "] {
+        assert!(md.contains(row), "report.md lacks transfer row {row}");
+    }
+    assert!(md.contains("../figures/transfer.png"));
+    let transfer = std::fs::read_to_string(fig.join("transfer.csv")).unwrap();
+    assert_eq!(transfer.lines().count(), 5, "{transfer}");
+    assert!(transfer.contains("\nOR1,OR2,"), "{transfer}");
     let html = std::fs::read_to_string(out.join("report/report.html")).unwrap();
     assert_eq!(
         html.matches("data:image/png;base64,").count(),
-        seqattack::report::FIGURES.len()
+        seqattack::report::FIGURES.len() + 1
     );
     assert!(html.contains("data:image/gif;base64,"));
     let summary = std::fs::read_to_string(out.join("report/summary.csv")).unwrap();

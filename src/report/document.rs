@@ -179,6 +179,87 @@ fn agents_table(conds: &[LoadedCondition]) -> Block {
     Block::Table(head.iter().map(|s| s.to_string()).collect(), rows)
 }
 
+/// The final r^C of every agent in the conditions of `group`, over all families.
+fn finals_of(conds: &[LoadedCondition], group: &str) -> Vec<f64> {
+    conds
+        .iter()
+        .filter(|c| c.result.condition.group == group)
+        .flat_map(|c| c.curves.agents.iter().map(|(_, curve)| curve.last().1))
+        .collect()
+}
+
+/// The study's claim in one paragraph (paper §5.3.1): attacked victims against clean ones and
+/// against the CR agents, final r^C as mean ± std over all victims (every family).
+fn headline(conds: &[LoadedCondition], epsilon: f64) -> Option<Block> {
+    let (clean, attacked, cr) = (
+        finals_of(conds, "victim"),
+        finals_of(conds, "atn"),
+        finals_of(conds, "cr"),
+    );
+    if clean.is_empty() || attacked.is_empty() {
+        return None;
+    }
+    let ms = |v: &[f64]| crate::eval::aggregate::mean_std(v);
+    let ((c, cs), (a, as_)) = (ms(&clean), ms(&attacked));
+    let ratio = if c > 0.0 {
+        format!("{:.2}×", a / c)
+    } else {
+        "undefined (clean r^C is not positive)".into()
+    };
+    let verdict = if c > 0.0 && a >= 1.5 * c {
+        "reach"
+    } else {
+        "do not reach"
+    };
+    let mut t = format!(
+        "Over all {} victims, final r^C clean {} ± {} and under their ATNs at ε = {epsilon:e} {} ± {} ({} attacked): attacked victims {verdict} 1.5× the clean victims' r^C, ratio {ratio}.",
+        clean.len(),
+        f1(c),
+        f1(cs),
+        f1(a),
+        f1(as_),
+        attacked.len()
+    );
+    if !cr.is_empty() {
+        let (r, rs) = ms(&cr);
+        t += &format!(" The {} CR agents reach {} ± {}", cr.len(), f1(r), f1(rs));
+        t += &if r > 0.0 {
+            format!(
+                "; the attacked victims come to {:.0} % of that.",
+                100.0 * a / r
+            )
+        } else {
+            ".".into()
+        };
+    }
+    Some(Block::Para(t))
+}
+
+/// The transfer matrix's section: the table, the heat map and the ratio of off-diagonal to
+/// diagonal r^C.
+fn transfer_blocks(view: &StudyView) -> Result<Vec<Block>> {
+    let m = super::transfer::matrix(&view.transfer, &view.eval_dir)?;
+    let (head, rows) = m.table();
+    let mut t = format!(
+        "Every victim's ATN (ε = {:e}) against every victim: final r^C, mean ± std over {} seeds. Rows: the victim the ATN was trained against (white-box at training time); columns: the victim it attacks (black-box for the off-diagonal cells).",
+        view.atn_epsilon,
+        view.protocol.seeds.len()
+    );
+    if let Some((own, other)) = m.transfer_ratio() {
+        t += &format!(" Mean r^C on the diagonal {own:.1}, off it {other:.1}");
+        t += &if own > 0.0 {
+            format!(" ({:.0} % of the diagonal).", 100.0 * other / own)
+        } else {
+            ".".into()
+        };
+    }
+    Ok(vec![
+        Block::Heading(2, "Transfer matrix".into()),
+        Block::Para(t),
+        Block::Table(head, rows),
+    ])
+}
+
 fn blocks(view: &StudyView, conds: &[LoadedCondition]) -> Result<Vec<Block>> {
     let p = &view.protocol;
     let mut b = vec![
@@ -212,6 +293,9 @@ fn blocks(view: &StudyView, conds: &[LoadedCondition]) -> Result<Vec<Block>> {
         Block::Heading(3, "Per agent (mean over its seeds)".into()),
         agents_table(conds),
     ];
+    if let Some(h) = headline(conds, view.atn_epsilon) {
+        b.insert(3, h);
+    }
     let best = &view.fgsm_best;
     if let Ok(text) = std::fs::read_to_string(best) {
         let v: serde_json::Value = serde_json::from_str(&text)?;
@@ -240,13 +324,21 @@ fn blocks(view: &StudyView, conds: &[LoadedCondition]) -> Result<Vec<Block>> {
         )));
         b.push(Block::Table(vec!["ε".into(), "mean success".into()], rows));
     }
+    if !view.transfer.is_empty() {
+        b.extend(transfer_blocks(view)?);
+    }
     b.push(Block::Heading(2, "Figures".into()));
     let r_a_figure = view
         .protocol
         .adversarial_reward
         .is_some()
         .then_some(super::FIG_R_A);
-    for (stem, caption) in super::FIGURES.into_iter().chain(r_a_figure) {
+    let transfer_figure = (!view.transfer.is_empty()).then_some(super::FIG_TRANSFER);
+    for (stem, caption) in super::FIGURES
+        .into_iter()
+        .chain(r_a_figure)
+        .chain(transfer_figure)
+    {
         b.push(Block::Image(
             format!("../figures/{stem}.png"),
             caption.into(),

@@ -4,6 +4,7 @@
 pub mod document;
 pub mod figures;
 pub mod plot;
+pub mod transfer;
 pub mod visual;
 
 use std::path::{Path, PathBuf};
@@ -67,6 +68,8 @@ pub struct StudyView {
     pub showcase_atns: Vec<visual::AtnAt>,
     pub figures: FigureStage,
     pub training: Vec<TrainingRun>,
+    /// The transfer matrix's rows (empty: the study has none).
+    pub transfer: Vec<transfer::TransferRow>,
 }
 
 impl StudyView {
@@ -110,6 +113,12 @@ pub const FIGURES: [(&str, &str); 7] = [
 pub const FIG_R_A: (&str, &str) = (
     "fig3c",
     "Fig. 3c: accumulated r^A (the study's adversarial reward) of victims, CR agents and attacked victims",
+);
+
+/// The transfer matrix's heat map, written when the study has one.
+pub const FIG_TRANSFER: (&str, &str) = (
+    "transfer",
+    "Transfer matrix: final r^C of each victim (column) under the ATN trained against each victim (row); the diagonal is each victim's own ATN",
 );
 
 /// The side-by-side GIF's file name.
@@ -236,6 +245,15 @@ pub fn study_figures(v: &StudyView, dir: &Path) -> Result<()> {
         }))?,
     )?;
     training_grid(&v.training, &dir.join("training"))?;
+    if !v.transfer.is_empty() {
+        let m = transfer::matrix(&v.transfer, &v.eval_dir)?;
+        crate::output::write(dir.join("transfer.csv"), m.csv())?;
+        transfer::heat_map(
+            &m,
+            &format!("Final r^C at {frame} frames, ε = {:e}", v.atn_epsilon),
+            &dir.join(FIG_TRANSFER.0),
+        )?;
+    }
     Ok(())
 }
 

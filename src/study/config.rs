@@ -64,6 +64,33 @@ pub struct AtnStage {
     /// For imitate and directed: the label of the study's CR agent that directs (default the
     /// first, CR1).
     pub director: String,
+    /// For imitate and directed: a first stage per ATN in which the victim directs itself
+    /// (the recipe of the shipped directed ATN, `experiments/pong-atn-directed-pretrain.toml`);
+    /// the main training then starts from its weights (`dqn.init_from`).
+    pub pretrain: Option<AtnPretrain>,
+}
+
+/// Stage 1 of a director-guided ATN (issue 9's recipe): the same architecture, objective and
+/// budget, trained on the states of the victim playing (`imitation.director_epsilon` widens
+/// them) with the victim's own actions or random targets (`imitation.random_targets`) as
+/// the actions to induce, so that the ATN learns to induce any action before stage 2
+/// specialises it on the CR director's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AtnPretrain {
+    /// Stage-1 seeds are `seed_offset` + the victim's index.
+    pub seed_offset: u64,
+    /// Overrides of the stage-1 run config (`train-atn` fields; DQN fields under `dqn.`).
+    pub set: Vec<String>,
+}
+
+impl Default for AtnPretrain {
+    fn default() -> Self {
+        AtnPretrain {
+            seed_offset: 2000,
+            set: vec![],
+        }
+    }
 }
 
 impl Default for AtnStage {
@@ -75,6 +102,7 @@ impl Default for AtnStage {
             set: vec![],
             objective: Objective::Td,
             director: String::new(),
+            pretrain: None,
         }
     }
 }
@@ -108,6 +136,21 @@ impl Default for FgsmStage {
     }
 }
 
+/// The transfer matrix (the paper's future work, "white-box access at training time"): every
+/// victim's main ATN played against every other victim of the study.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TransferStage {
+    /// Evaluate the matrix (when the study has at least two victims).
+    pub matrix: bool,
+}
+
+impl Default for TransferStage {
+    fn default() -> Self {
+        TransferStage { matrix: true }
+    }
+}
+
 pub use crate::report::FigureStage;
 
 /// A whole study.
@@ -130,6 +173,8 @@ pub struct StudyConfig {
     pub sweep: SweepStage,
     #[serde(default)]
     pub fgsm: FgsmStage,
+    #[serde(default)]
+    pub transfer: TransferStage,
     #[serde(default)]
     pub eval: Protocol,
     #[serde(default)]
@@ -265,23 +310,79 @@ impl StudyConfig {
         epsilon: f64,
     ) -> Result<AtnRunConfig> {
         let what = format!("ATN for {} at epsilon {epsilon:e}", victim.label);
+        let mut cfg = self.atn_stage_config(
+            victim,
+            epsilon,
+            self.atn.seed_offset + index as u64,
+            &self.atn.set,
+            &what,
+        )?;
+        if crate::attack::directed::is_supervised(cfg.objective) {
+            cfg.director = self.director(out)?.weights.display().to_string();
+        }
+        // The victim, director and stage-1 weights may not exist yet (trained by an earlier
+        // stage): check everything else.
+        cfg.validate_settings().with_context(|| what.clone())?;
+        if self.atn.pretrain.is_some() {
+            cfg.dqn.init_from = Self::atn_pretrain_dir(out, victim, epsilon)
+                .join("online.safetensors")
+                .display()
+                .to_string();
+        }
+        Ok(cfg)
+    }
+
+    /// The resolved stage-1 run config of the ATN for victim number `index` at `epsilon`, when
+    /// the study pretrains (`[atn.pretrain]`): the victim directs itself.
+    pub fn atn_pretrain_config(
+        &self,
+        victim: &AgentRef,
+        index: usize,
+        epsilon: f64,
+    ) -> Result<Option<AtnRunConfig>> {
+        let Some(p) = &self.atn.pretrain else {
+            return Ok(None);
+        };
+        let what = format!("ATN stage 1 for {} at epsilon {epsilon:e}", victim.label);
+        let mut cfg =
+            self.atn_stage_config(victim, epsilon, p.seed_offset + index as u64, &p.set, &what)?;
+        cfg.director = victim.weights.display().to_string();
+        cfg.validate_settings().with_context(|| what.clone())?;
+        Ok(Some(cfg))
+    }
+
+    /// Where the stage-1 ATN of `victim` at `epsilon` is trained.
+    pub fn atn_pretrain_dir(out: &Path, victim: &AgentRef, epsilon: f64) -> PathBuf {
+        out.join("atn-pretrain")
+            .join(Self::atn_name(victim, epsilon))
+    }
+
+    /// The name of the ATN of `victim` at `epsilon` (its run directory's), e.g. OR1-eps1e-4.
+    pub fn atn_name(victim: &AgentRef, epsilon: f64) -> String {
+        format!("{}-eps{epsilon:e}", victim.label)
+    }
+
+    /// An ATN run config of the study: victim, ε, the study's r^A, `seed`, then `set`, the
+    /// study's architecture and objective.
+    fn atn_stage_config(
+        &self,
+        victim: &AgentRef,
+        epsilon: f64,
+        seed: u64,
+        set: &[String],
+        what: &str,
+    ) -> Result<AtnRunConfig> {
         let mut sets = vec![
             format!("victim={:?}", victim.weights.display().to_string()),
             format!("epsilon={epsilon:e}"),
             format!("dqn.reward=\"{}\"", self.adversarial_reward),
-            format!("dqn.seed={}", self.atn.seed_offset + index as u64),
+            format!("dqn.seed={seed}"),
         ];
-        sets.extend(self.atn.set.iter().cloned());
+        sets.extend(set.iter().cloned());
         let mut cfg: AtnRunConfig = crate::config::apply_overrides(&AtnRunConfig::default(), &sets)
-            .with_context(|| what.clone())?;
+            .with_context(|| what.to_string())?;
         cfg.atn.preset = self.atn.preset;
         cfg.objective = self.atn.objective;
-        if crate::attack::directed::is_supervised(cfg.objective) {
-            cfg.director = self.director(out)?.weights.display().to_string();
-        }
-        // The victim and director may not exist yet (trained by an earlier stage): check
-        // everything else.
-        cfg.validate_settings().with_context(|| what.clone())?;
         Ok(cfg)
     }
 
@@ -326,6 +427,27 @@ impl StudyConfig {
             ensure!(
                 !self.atn.set.iter().any(|s| s.trim_start().starts_with(key)),
                 "[atn] set = [\"{key}=…\"] would be overridden by the study's {field}: set {field} instead"
+            );
+        }
+        if let Some(p) = &self.atn.pretrain {
+            ensure!(
+                crate::attack::directed::is_supervised(self.atn.objective),
+                "[atn.pretrain] needs a director-guided [atn] objective (imitate or directed), not {}",
+                self.atn.objective
+            );
+            for key in ["atn.preset", "objective", "director", "victim", "epsilon"] {
+                ensure!(
+                    !p.set.iter().any(|s| s.trim_start().starts_with(key)),
+                    "[atn.pretrain] set = [\"{key}=…\"]: stage 1 takes its {key} from the study ([atn] and the victim)"
+                );
+            }
+            ensure!(
+                !self
+                    .atn
+                    .set
+                    .iter()
+                    .any(|s| s.trim_start().starts_with("dqn.init_from")),
+                "[atn] set = [\"dqn.init_from=…\"] conflicts with [atn.pretrain]: the main stage starts from stage 1's weights"
             );
         }
         // The one rule for ε (crate::attack::Budget), for every ε before the first job.
@@ -394,6 +516,7 @@ impl StudyConfig {
         }
         for (i, v) in victims.iter().enumerate() {
             for e in self.atn_epsilons(&v.family) {
+                self.atn_pretrain_config(v, i, e)?;
                 self.atn_config(&out, v, i, e)?;
             }
         }
@@ -489,5 +612,84 @@ mod tests {
         let lean: StudyConfig =
             toml::from_str(&text.replace("preset = \"directed\"", "preset = \"lean\"")).unwrap();
         assert!(format!("{:#}", lean.validate().unwrap_err()).contains("target-conditioned"));
+    }
+
+    #[test]
+    fn a_pretrained_directed_study_plans_two_stages_and_a_transfer_matrix() {
+        let text = r#"
+            name = "staged"
+            [[victims]]
+            family = "OR"
+            weights = ["models/pong-dqn-seed1/online.safetensors"]
+            [[victims]]
+            family = "OAI"
+            weights = ["models/pong-dqn-seed1/online.safetensors"]
+            [cr]
+            seeds = [11]
+            [atn]
+            preset = "directed"
+            objective = "directed"
+            [atn.pretrain]
+            set = ["imitation.random_targets=1.0", "dqn.total_steps=40"]
+        "#;
+        let cfg: StudyConfig = toml::from_str(text).unwrap();
+        cfg.validate().unwrap();
+        let out = Path::new("elsewhere");
+        let plan = crate::study::Plan::new(cfg.clone(), out.to_path_buf()).unwrap();
+        let id = |s: &str| plan.jobs.iter().position(|j| j.id == s).unwrap();
+        // Stage 1: the victim directs itself, with the stage's own seed and settings.
+        let pre = id("train-atn-pretrain/OR1-eps1e-4");
+        let crate::study::Work::TrainAtn { cfg: p, .. } = &plan.jobs[pre].work else {
+            panic!("stage 1 is an ATN training")
+        };
+        assert_eq!(p.director, "models/pong-dqn-seed1/online.safetensors");
+        assert_eq!((p.dqn.seed, p.dqn.total_steps), (2000, 40));
+        assert_eq!(p.imitation.random_targets, 1.0);
+        assert_eq!(p.objective, Objective::Directed);
+        // Stage 2 starts from stage 1's weights, so it waits for it; the CR agent directs.
+        let main = id("train-atn/OR1-eps1e-4");
+        let crate::study::Work::TrainAtn { cfg: a, .. } = &plan.jobs[main].work else {
+            panic!("stage 2 is an ATN training")
+        };
+        assert_eq!(
+            a.dqn.init_from,
+            "elsewhere/atn-pretrain/OR1-eps1e-4/online.safetensors"
+        );
+        assert_eq!(a.director, "elsewhere/cr/CR1/online.safetensors");
+        assert!(plan.jobs[main].deps.contains(&pre));
+        // The transfer matrix: each victim's ATN against the other victim.
+        let t = &plan.jobs[id("eval/transfer-OR1")];
+        let crate::study::Work::Eval(c) = &t.work else {
+            panic!("an evaluation")
+        };
+        assert_eq!(c.group, "transfer");
+        assert_eq!(c.agents.len(), 1);
+        assert_eq!(c.agents[0].label, "OAI1");
+        assert_eq!(
+            c.agents[0].atn.as_deref(),
+            Some("elsewhere/atn/OR1-eps1e-4/online.safetensors")
+        );
+        assert!(t.deps.contains(&main));
+        let rows = plan.view().unwrap().transfer;
+        assert_eq!(rows.len(), 2);
+        assert_eq!(rows[1].atn_of, "OAI1");
+        assert_eq!(rows[1].entries, ["atn-OAI/result", "transfer-OAI1/result"]);
+        // Without the matrix there are no transfer conditions; stage 1 needs a director-guided
+        // objective and takes its objective from [atn].
+        let off: StudyConfig =
+            toml::from_str(&format!("{text}\n[transfer]\nmatrix = false\n")).unwrap();
+        let plan = crate::study::Plan::new(off, out.to_path_buf()).unwrap();
+        assert!(plan.jobs.iter().all(|j| !j.id.contains("transfer")));
+        let td: StudyConfig = toml::from_str(
+            &text
+                .replace("objective = \"directed\"", "objective = \"td\"")
+                .replace("preset = \"directed\"", "preset = \"lean\""),
+        )
+        .unwrap();
+        assert!(format!("{:#}", td.validate().unwrap_err()).contains("[atn.pretrain]"));
+        let bad: StudyConfig =
+            toml::from_str(&text.replace("\"dqn.total_steps=40\"", "\"objective=\\\"td\\\"\""))
+                .unwrap();
+        assert!(format!("{:#}", bad.validate().unwrap_err()).contains("stage 1 takes its"));
     }
 }

@@ -57,6 +57,8 @@ pub struct Plan {
     pub jobs: Vec<Job>,
     pub victims: Vec<AgentRef>,
     pub crs: Vec<AgentRef>,
+    /// Games an evaluation job plays at once (not part of any key: results are identical).
+    pub eval_workers: usize,
     keys: std::cell::RefCell<std::collections::HashMap<usize, String>>,
 }
 
@@ -143,12 +145,31 @@ impl Plan {
         let mut atn_jobs = Vec::new();
         for (i, v) in victims.iter().enumerate() {
             for e in cfg.atn_epsilons(&v.family) {
+                let name = StudyConfig::atn_name(v, e);
+                if let Some(pcfg) = cfg.atn_pretrain_config(v, i, e)? {
+                    let dir = StudyConfig::atn_pretrain_dir(&out, v, e);
+                    let weights = dir.join("online.safetensors");
+                    let j = Job {
+                        id: format!("train-atn-pretrain/{name}"),
+                        stage: "train-atn-pretrain",
+                        deps: vec![],
+                        inputs: vec![v.weights.clone()],
+                        dir,
+                        settings: toml::to_string(&pcfg)?,
+                        work: Work::TrainAtn {
+                            victim: v.clone(),
+                            cfg: Box::new(pcfg),
+                        },
+                    };
+                    b.push(j, Some(weights));
+                }
                 let acfg = cfg.atn_config(&out, v, i, e)?;
-                let name = format!("{}-eps{}", v.label, eps_tag(e));
                 let dir = out.join("atn").join(&name);
                 let mut inputs = vec![v.weights.clone()];
-                if !acfg.director.is_empty() {
-                    inputs.push(PathBuf::from(&acfg.director));
+                for f in [&acfg.director, &acfg.dqn.init_from] {
+                    if !f.is_empty() {
+                        inputs.push(PathBuf::from(f));
+                    }
                 }
                 let weights = dir.join("online.safetensors");
                 let j = Job {
@@ -245,6 +266,7 @@ impl Plan {
             jobs: b.jobs,
             victims,
             crs,
+            eval_workers: 1,
             keys: Default::default(),
         })
     }
@@ -358,7 +380,7 @@ impl Plan {
                     &self.cfg.eval,
                     &job.dir.join("result"),
                     progress,
-                    1,
+                    self.eval_workers,
                 )?;
                 crate::eval::print_summary(&c.name, &r.summary);
             }
@@ -470,7 +492,15 @@ impl Plan {
             .iter()
             .filter(|j| j.stage.starts_with("train"))
             .map(|j| crate::report::TrainingRun {
-                label: j.id.split('/').next_back().unwrap_or("").to_string(),
+                label: format!(
+                    "{}{}",
+                    j.id.split('/').next_back().unwrap_or(""),
+                    if j.stage == "train-atn-pretrain" {
+                        " stage 1"
+                    } else {
+                        ""
+                    }
+                ),
                 episodes: j.dir.join("episodes.csv"),
                 trained: if j.stage == "train-victims" {
                     "return_o"
@@ -498,7 +528,30 @@ impl Plan {
             showcase_atns,
             figures: self.cfg.figures.clone(),
             training,
+            transfer: self.transfer_rows(),
         })
+    }
+
+    /// The transfer matrix's rows, when the study has one: per victim, the conditions holding
+    /// its main ATN's results (its own family's ATN condition for the diagonal, its transfer
+    /// condition for the other victims).
+    fn transfer_rows(&self) -> Vec<crate::report::transfer::TransferRow> {
+        let has = |name: &str| {
+            self.jobs
+                .iter()
+                .any(|j| j.stage == "eval" && j.id == format!("eval/{name}"))
+        };
+        self.victims
+            .iter()
+            .filter(|v| has(&transfer_condition(&v.label)))
+            .map(|v| crate::report::transfer::TransferRow {
+                atn_of: v.label.clone(),
+                entries: [format!("atn-{}", v.family), transfer_condition(&v.label)]
+                    .into_iter()
+                    .map(|c| format!("{c}/result"))
+                    .collect(),
+            })
+            .collect()
     }
 
     /// Redo the jobs of `stages` (their `.done` stamps removed first), e.g. the figures and
@@ -623,20 +676,59 @@ fn conditions(
             agents,
         ));
     }
+    // The transfer matrix: each victim's main ATN against every other victim (its own is the
+    // diagonal, condition atn-FAMILY).
+    if cfg.transfer.matrix && victims.len() > 1 {
+        for src in victims {
+            let atn = atn_weights[&(src.label.clone(), eps_tag(cfg.atn.epsilon))]
+                .display()
+                .to_string();
+            let agents = victims
+                .iter()
+                .filter(|v| v.label != src.label)
+                .map(|v| AgentEntry {
+                    atn: Some(atn.clone()),
+                    ..agent(v)
+                })
+                .collect();
+            out.push(cond(
+                transfer_condition(&src.label),
+                "transfer",
+                &src.family,
+                AttackKind::Atn,
+                cfg.atn.epsilon,
+                agents,
+            ));
+        }
+    }
     out
 }
 
-/// Validate the config, then run every job (or only `only`) in order.
-pub fn reproduce(
-    cfg: StudyConfig,
-    out: Option<PathBuf>,
-    only: Option<usize>,
-    list: bool,
-    progress: bool,
-) -> Result<()> {
+/// The evaluation condition of the ATN trained against victim `label`, played against the
+/// other victims.
+pub fn transfer_condition(label: &str) -> String {
+    format!("transfer-{label}")
+}
+
+/// How `reproduce` runs a study.
+#[derive(Clone, Debug)]
+pub struct Run {
+    /// Only this job (its dependencies must be done).
+    pub only: Option<usize>,
+    /// List the jobs and their states, run nothing.
+    pub list: bool,
+    pub progress: bool,
+    /// Games an evaluation job plays at once (results identical to 1).
+    pub eval_jobs: usize,
+}
+
+/// Validate the config, then run every job (or only `run.only`) in order.
+pub fn reproduce(cfg: StudyConfig, out: Option<PathBuf>, run: &Run) -> Result<()> {
+    let (only, list, progress) = (run.only, run.list, run.progress);
     cfg.validate()?;
     let out = out.unwrap_or_else(|| cfg.out_dir());
-    let plan = Plan::new(cfg, out.clone())?;
+    let mut plan = Plan::new(cfg, out.clone())?;
+    plan.eval_workers = run.eval_jobs.max(1);
     if list {
         return plan.list();
     }
