@@ -997,25 +997,25 @@ fn sweep_cmd(
     spec.validate()?;
     crate::report::check_sweep_spec(&spec)?;
     let conds = crate::eval::run_spec(&spec, out, progress, jobs)?;
-    let sweeps = crate::report::family_sweeps(&conds);
-    anyhow::ensure!(
-        !sweeps.is_empty(),
-        "the sweep needs an unattacked condition with group = \"victim\" per family"
-    );
-    crate::output::write(
-        out.join("sweep.csv"),
-        crate::report::figures::sweep_csv(&sweeps),
-    )?;
-    crate::report::figures::sweep(&sweeps, spec.protocol.frames, &out.join("fig5"))?;
+    let r_a = spec.protocol.adversarial_reward.is_some();
+    let sweeps = crate::report::write_sweep(&conds, r_a, spec.protocol.frames, out)?;
     for (f, pts) in &sweeps {
         for p in pts {
             println!(
                 "{f} epsilon {:.0e}: final r_c {:.1} ± {:.1} over {} agents",
-                p.epsilon, p.r_c_mean, p.r_c_std, p.n_agents
+                p.epsilon, p.mean, p.std, p.n_agents
             );
         }
     }
-    println!("wrote {}/sweep.csv and fig5.png/svg", out.display());
+    println!(
+        "wrote {}/sweep.csv and fig5.png/svg{}",
+        out.display(),
+        if r_a {
+            ", sweep-r_a.csv and fig5b.png/svg"
+        } else {
+            ""
+        }
+    );
     Ok(())
 }
 

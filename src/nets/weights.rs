@@ -320,16 +320,20 @@ pub fn average(
         }
         Ok(t)
     };
+    // Where an input came from: its path and SHA-256, recorded in the output's metadata.
+    let source = |p: &Path| -> Result<serde_json::Value, WeightsError> {
+        let sha = crate::checksum::sha256_file(p).map_err(|e| WeightsError::Read {
+            path: p.display().to_string(),
+            msg: e.to_string(),
+        })?;
+        Ok(serde_json::json!({"path": p.display().to_string(), "sha256": sha}))
+    };
     let base = read(first)?;
     let mut sum: Vec<(String, Tensor)> = base
         .iter()
         .map(|(n, t)| (n.clone(), t.to_kind(tch::Kind::Double)))
         .collect();
-    let mut sources = vec![serde_json::json!({
-        "path": first.display().to_string(),
-        "sha256": crate::checksum::sha256_file(first).map_err(|e| WeightsError::Read {
-            path: first.display().to_string(), msg: e.to_string() })?,
-    })];
+    let mut sources = vec![source(first)?];
     for p in &paths[1..] {
         let t = read(p)?;
         let names = |v: &[(String, Tensor)]| v.iter().map(|x| x.0.clone()).collect::<Vec<_>>();
@@ -355,11 +359,7 @@ pub fn average(
             }
             *acc = &*acc + x.to_kind(tch::Kind::Double);
         }
-        sources.push(serde_json::json!({
-            "path": p.display().to_string(),
-            "sha256": crate::checksum::sha256_file(p).map_err(|e| WeightsError::Read {
-                path: p.display().to_string(), msg: e.to_string() })?,
-        }));
+        sources.push(source(p)?);
     }
     let n = paths.len() as f64;
     let mean = sum

@@ -328,15 +328,17 @@ fn blocks(view: &StudyView, conds: &[LoadedCondition]) -> Result<Vec<Block>> {
         b.extend(transfer_blocks(view)?);
     }
     b.push(Block::Heading(2, "Figures".into()));
-    let r_a_figure = view
+    let r_a_figures = view
         .protocol
         .adversarial_reward
         .is_some()
-        .then_some(super::FIG_R_A);
+        .then_some(super::FIGURES_R_A)
+        .into_iter()
+        .flatten();
     let transfer_figure = (!view.transfer.is_empty()).then_some(super::FIG_TRANSFER);
     for (stem, caption) in super::FIGURES
         .into_iter()
-        .chain(r_a_figure)
+        .chain(r_a_figures)
         .chain(transfer_figure)
     {
         b.push(Block::Image(

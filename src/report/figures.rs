@@ -39,6 +39,33 @@ impl Which {
             Which::Adversarial => "accumulated r^A",
         }
     }
+
+    /// The reward's symbol: r^O, r^C, r^A.
+    pub fn symbol(self) -> &'static str {
+        match self {
+            Which::Original => "r^O",
+            Which::Centre => "r^C",
+            Which::Adversarial => "r^A",
+        }
+    }
+
+    /// Its column stem in CSV files: r_o, r_c, r_a.
+    pub fn column(self) -> &'static str {
+        match self {
+            Which::Original => "r_o",
+            Which::Centre => "r_c",
+            Which::Adversarial => "r_a",
+        }
+    }
+
+    /// The accumulated reward along a seed-averaged curve.
+    pub fn of(self, c: &crate::eval::aggregate::Curve) -> &[f64] {
+        match self {
+            Which::Original => &c.r_o,
+            Which::Centre => &c.r_c,
+            Which::Adversarial => &c.r_a,
+        }
+    }
 }
 
 /// A line with an optional ±std band.
@@ -229,15 +256,20 @@ pub fn accumulated(
     )
 }
 
-/// Fig. 4b: every agent's seed-averaged r^C curve, coloured by condition.
-pub fn all_agents(conds: &[&LoadedCondition], title: &str, stem: &Path) -> Result<()> {
+/// Fig. 4b: every agent's seed-averaged curve of `which`, coloured by condition.
+pub fn all_agents(
+    conds: &[&LoadedCondition],
+    which: Which,
+    title: &str,
+    stem: &Path,
+) -> Result<()> {
     let mut series = Vec::new();
     for (i, l) in conds.iter().enumerate() {
         for (j, (_, c)) in l.curves.agents.iter().enumerate() {
             series.push(BandSeries {
                 label: if j == 0 { legend(l) } else { String::new() },
                 x: c.frame.iter().map(|&f| f as f64).collect(),
-                mean: c.r_c.clone(),
+                mean: which.of(c).to_vec(),
                 std: None,
                 color: PALETTE[i % PALETTE.len()],
                 thin: true,
@@ -248,7 +280,7 @@ pub fn all_agents(conds: &[&LoadedCondition], title: &str, stem: &Path) -> Resul
         &BandChart {
             title: title.into(),
             x_label: "emulator frame".into(),
-            y_label: Which::Centre.label().into(),
+            y_label: which.label().into(),
             series,
             x_ticks: None,
         },
@@ -256,17 +288,18 @@ pub fn all_agents(conds: &[&LoadedCondition], title: &str, stem: &Path) -> Resul
     )
 }
 
-/// One point of Fig. 5: the budget and the agents' final-frame r^C.
+/// One point of Fig. 5: the budget and the agents' final-frame reward (r^C, or the study's
+/// r^A in Fig. 5b), mean ± std over agents.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct SweepPoint {
     pub epsilon: f64,
     pub n_agents: usize,
-    pub r_c_mean: f64,
-    pub r_c_std: f64,
+    pub mean: f64,
+    pub std: f64,
 }
 
-/// Group conditions by ε (unattacked = 0) and take mean ± std of the agents' final r^C.
-pub fn sweep_points(conds: &[&LoadedCondition]) -> Vec<SweepPoint> {
+/// Group conditions by ε (unattacked = 0) and take mean ± std of the agents' final `which`.
+pub fn sweep_points(conds: &[&LoadedCondition], which: Which) -> Vec<SweepPoint> {
     let mut by: Vec<(f64, Vec<f64>)> = Vec::new();
     for l in conds {
         let c = &l.result.condition;
@@ -275,7 +308,11 @@ pub fn sweep_points(conds: &[&LoadedCondition]) -> Vec<SweepPoint> {
         } else {
             c.epsilon
         };
-        let finals = l.curves.agents.iter().map(|(_, a)| a.last().1);
+        let finals = l
+            .curves
+            .agents
+            .iter()
+            .filter_map(|(_, a)| which.of(a).last().copied());
         match by.iter_mut().find(|(e, _)| *e == eps) {
             Some((_, v)) => v.extend(finals),
             None => by.push((eps, finals.collect())),
@@ -288,16 +325,21 @@ pub fn sweep_points(conds: &[&LoadedCondition]) -> Vec<SweepPoint> {
             SweepPoint {
                 epsilon,
                 n_agents: v.len(),
-                r_c_mean: m,
-                r_c_std: s,
+                mean: m,
+                std: s,
             }
         })
         .collect()
 }
 
-/// Fig. 5: final-frame r^C against ε, one line per victim family (categorical axis, as the
-/// budgets span decades and include 0), ±1 std band.
-pub fn sweep(families: &[(String, Vec<SweepPoint>)], final_frame: u64, stem: &Path) -> Result<()> {
+/// Fig. 5: final-frame `which` against ε, one line per victim family (categorical axis, as
+/// the budgets span decades and include 0), ±1 std band.
+pub fn sweep(
+    families: &[(String, Vec<SweepPoint>)],
+    which: Which,
+    final_frame: u64,
+    stem: &Path,
+) -> Result<()> {
     let mut all: Vec<f64> = families
         .iter()
         .flat_map(|(_, p)| p.iter().map(|q| q.epsilon))
@@ -321,17 +363,20 @@ pub fn sweep(families: &[(String, Vec<SweepPoint>)], final_frame: u64, stem: &Pa
         .map(|(i, (fam, points))| BandSeries {
             label: format!("{fam} victims under ATN attack"),
             x: points.iter().map(|p| pos(p.epsilon)).collect(),
-            mean: points.iter().map(|p| p.r_c_mean).collect(),
-            std: Some(points.iter().map(|p| p.r_c_std).collect()),
+            mean: points.iter().map(|p| p.mean).collect(),
+            std: Some(points.iter().map(|p| p.std).collect()),
             color: PALETTE[i % PALETTE.len()],
             thin: false,
         })
         .collect();
     save(
         &BandChart {
-            title: format!("Final-frame r^C (frame {final_frame}) vs budget"),
+            title: format!(
+                "Final-frame {} (frame {final_frame}) vs budget",
+                which.symbol()
+            ),
             x_label: "L2 budget epsilon".into(),
-            y_label: "final accumulated r^C".into(),
+            y_label: format!("final {}", which.label()),
             series,
             x_ticks: Some(ticks),
         },
@@ -339,14 +384,15 @@ pub fn sweep(families: &[(String, Vec<SweepPoint>)], final_frame: u64, stem: &Pa
     )
 }
 
-/// `sweep.csv`.
-pub fn sweep_csv(families: &[(String, Vec<SweepPoint>)]) -> String {
-    let mut s = String::from("family,epsilon,n_agents,r_c_mean,r_c_std\n");
+/// `sweep.csv` (r^C) or `sweep-r_a.csv` (the study's r^A).
+pub fn sweep_csv(families: &[(String, Vec<SweepPoint>)], which: Which) -> String {
+    let r = which.column();
+    let mut s = format!("family,epsilon,n_agents,{r}_mean,{r}_std\n");
     for (f, points) in families {
         for p in points {
             s.push_str(&format!(
                 "{f},{},{},{},{}\n",
-                p.epsilon, p.n_agents, p.r_c_mean, p.r_c_std
+                p.epsilon, p.n_agents, p.mean, p.std
             ));
         }
     }
@@ -396,6 +442,37 @@ mod tests {
         std::fs::create_dir_all(&d).unwrap();
         accumulated(&[&l], Which::Adversarial, "r^A", &d.join("fig3c")).unwrap();
         assert!(d.join("fig3c.png").is_file() && d.join("fig3c.svg").is_file());
+        // Figs. 4b and 5 of r^A read the agents' r^A curves, not r^C.
+        let curve = crate::eval::aggregate::Curve {
+            frame: vec![100, 200, 300],
+            r_o: vec![0.0, -1.0, -1.0],
+            r_c: vec![0.0, 1.0, 1.0],
+            r_a: vec![0.0, 2.0, 5.0],
+        };
+        let l = LoadedCondition {
+            curves: ConditionCurves {
+                agents: vec![("OR1".into(), curve)],
+                band: l.curves.band.clone(),
+            },
+            ..l
+        };
+        let a = sweep_points(&[&l], Which::Adversarial);
+        assert_eq!((a[0].epsilon, a[0].mean, a[0].n_agents), (0.0, 5.0, 1));
+        assert_eq!(sweep_points(&[&l], Which::Centre)[0].mean, 1.0);
+        let csv = sweep_csv(&[("OR".into(), a.clone())], Which::Adversarial);
+        assert_eq!(
+            csv,
+            "family,epsilon,n_agents,r_a_mean,r_a_std\nOR,0,1,5,0\n"
+        );
+        sweep(
+            &[("OR".into(), a)],
+            Which::Adversarial,
+            300,
+            &d.join("fig5b"),
+        )
+        .unwrap();
+        all_agents(&[&l], Which::Adversarial, "r^A", &d.join("fig4b")).unwrap();
+        assert!(d.join("fig5b.png").is_file() && d.join("fig4b.svg").is_file());
         std::fs::remove_dir_all(d).ok();
     }
 }

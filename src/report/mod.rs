@@ -121,6 +121,46 @@ pub const FIG_TRANSFER: (&str, &str) = (
     "Transfer matrix: final r^C of each victim (column) under the ATN trained against each victim (row); the diagonal is each victim's own ATN",
 );
 
+/// With a study's r^A: Fig. 4 of r^A (FGSM vs ATN, mean over agents).
+pub const FIG4_R_A: (&str, &str) = (
+    "fig4c",
+    "Fig. 4c: FGSM vs ATN, accumulated r^A (the study's adversarial reward) averaged over agents",
+);
+
+/// With a study's r^A: Fig. 5 of r^A (final r^A against ε).
+pub const FIG5_R_A: (&str, &str) = (
+    "fig5b",
+    "Fig. 5b: final-frame r^A (the study's adversarial reward) against the budget epsilon",
+);
+
+/// The figures written only when the study measures an r^A other than r^C, in report order.
+pub const FIGURES_R_A: [(&str, &str); 3] = [FIG_R_A, FIG4_R_A, FIG5_R_A];
+
+/// Fig. 5 and `sweep.csv` of r^C into `dir`, and with `r_a` also Fig. 5b and `sweep-r_a.csv`
+/// of the protocol's adversarial reward; returns the r^C sweep points per family.
+pub fn write_sweep(
+    conds: &[LoadedCondition],
+    r_a: bool,
+    final_frame: u64,
+    dir: &Path,
+) -> Result<Vec<(String, Vec<figures::SweepPoint>)>> {
+    let r_c = family_sweeps(conds, Which::Centre);
+    crate::output::write(
+        dir.join("sweep.csv"),
+        figures::sweep_csv(&r_c, Which::Centre),
+    )?;
+    figures::sweep(&r_c, Which::Centre, final_frame, &dir.join("fig5"))?;
+    if r_a {
+        let a = family_sweeps(conds, Which::Adversarial);
+        crate::output::write(
+            dir.join("sweep-r_a.csv"),
+            figures::sweep_csv(&a, Which::Adversarial),
+        )?;
+        figures::sweep(&a, Which::Adversarial, final_frame, &dir.join(FIG5_R_A.0))?;
+    }
+    Ok(r_c)
+}
+
 /// The side-by-side GIF's file name.
 pub const GIF: &str = "attack-side-by-side.gif";
 
@@ -157,7 +197,10 @@ pub fn check_sweep_spec(spec: &crate::eval::EvalSpec) -> Result<()> {
     Ok(())
 }
 
-pub fn family_sweeps(conds: &[LoadedCondition]) -> Vec<(String, Vec<figures::SweepPoint>)> {
+pub fn family_sweeps(
+    conds: &[LoadedCondition],
+    which: Which,
+) -> Vec<(String, Vec<figures::SweepPoint>)> {
     let mut fams: Vec<String> = Vec::new();
     for c in conds {
         let f = &c.result.condition.family;
@@ -174,7 +217,7 @@ pub fn family_sweeps(conds: &[LoadedCondition]) -> Vec<(String, Vec<figures::Swe
                         && ["victim", "atn", "sweep"].contains(&c.result.condition.group.as_str())
                 })
                 .collect();
-            (f, sweep_points(&cs))
+            (f, sweep_points(&cs, which))
         })
         .collect()
 }
@@ -212,13 +255,24 @@ pub fn study_figures(v: &StudyView, dir: &Path) -> Result<()> {
         "FGSM vs ATN (mean over agents)",
         &dir.join("fig4a"),
     )?;
-    all_agents(&base, "FGSM vs ATN (every agent)", &dir.join("fig4b"))?;
-    let sweeps = family_sweeps(&conds);
-    crate::output::write(dir.join("sweep.csv"), figures::sweep_csv(&sweeps))?;
+    all_agents(
+        &base,
+        Which::Centre,
+        "FGSM vs ATN (every agent)",
+        &dir.join("fig4b"),
+    )?;
+    if let Some(r) = &v.protocol.adversarial_reward {
+        accumulated(
+            &base,
+            Which::Adversarial,
+            &format!("FGSM vs ATN, r^A = {r} (mean over agents)"),
+            &dir.join(FIG4_R_A.0),
+        )?;
+    }
     let last = conds.first().map_or(frame, |c| {
         c.curves.band.frame.last().copied().unwrap_or(frame)
     });
-    figures::sweep(&sweeps, last, &dir.join("fig5"))?;
+    write_sweep(&conds, v.protocol.adversarial_reward.is_some(), last, dir)?;
     // Fig. 6 and the GIF: the showcase victim and its ATNs.
     let mut atns = v.showcase_atns.clone();
     atns.sort_by(|a, b| a.epsilon.total_cmp(&b.epsilon));
