@@ -104,3 +104,46 @@ fn eval_measures_an_adversarial_reward_beside_r_o_and_r_c() {
     );
     std::fs::remove_dir_all(d).ok();
 }
+
+/// `sweep` with a protocol that names r^A writes Fig. 5b and `sweep-r_a.csv` beside the r^C
+/// ones; over r^C's band the two sweeps agree point by point.
+#[test]
+fn sweep_plots_the_adversarial_reward_beside_r_c() {
+    let d = common_py::tmp("adversarial-sweep");
+    let victim = "models/pong-dqn-seed1/online.safetensors";
+    let atn = "models/atn-directed-cr600k-centre-eps1e-4/online.safetensors";
+    let spec = format!(
+        "[protocol]\nframes = 2000\nseeds = [0]\ncurve_every = 100\nadversarial_reward = \"line:0.4-0.6\"\n\n\
+         [[condition]]\nname = \"clean\"\ngroup = \"victim\"\nfamily = \"OR\"\n\
+         agents = [{{ label = \"OR1\", weights = \"{victim}\" }}]\n\n\
+         [[condition]]\nname = \"e4\"\ngroup = \"atn\"\nfamily = \"OR\"\nattack = \"atn\"\nepsilon = 1e-4\n\
+         atn_preset = \"directed\"\n\
+         agents = [{{ label = \"OR1\", weights = \"{victim}\", atn = \"{atn}\" }}]\n"
+    );
+    let spec_path = d.join("sweep.toml");
+    std::fs::write(&spec_path, spec).unwrap();
+    let out = d.join("out");
+    let (rc, stdout, err) = common_py::seqattack_at_root(&[
+        "sweep",
+        "--spec",
+        spec_path.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--no-progress",
+    ]);
+    assert_eq!(rc, 0, "{stdout}{err}");
+    assert!(stdout.contains("sweep-r_a.csv"), "{stdout}");
+    let r_c = std::fs::read_to_string(out.join("sweep.csv")).unwrap();
+    let r_a = std::fs::read_to_string(out.join("sweep-r_a.csv")).unwrap();
+    assert!(
+        r_a.starts_with("family,epsilon,n_agents,r_a_mean,r_a_std\n"),
+        "{r_a}"
+    );
+    let body = |s: &str| s.lines().skip(1).map(String::from).collect::<Vec<_>>();
+    assert_eq!(body(&r_c), body(&r_a));
+    assert_eq!(body(&r_a).len(), 2, "{r_a}");
+    for f in ["fig5.png", "fig5b.png", "fig5b.svg"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    std::fs::remove_dir_all(d).ok();
+}
