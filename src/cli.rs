@@ -915,9 +915,12 @@ fn probe_cmd(a: &ProbeArgs) -> Result<()> {
     for &e in &a.epsilons {
         crate::attack::Budget::new(e)?;
     }
-    let victim =
-        crate::attack::atn::Victim::load(&a.victim, crate::agent::PONG_ACTIONS, tch::Device::Cpu)?;
-    let states = probe::clean_states(&a.victim, a.states as usize, a.every, a.seed)?;
+    let victim = crate::attack::atn::Victim::load(
+        &a.victim,
+        crate::env::PONG_NUM_ACTIONS,
+        tch::Device::Cpu,
+    )?;
+    let states = crate::play::clean_states(&a.victim, a.states as usize, a.every, a.seed)?;
     let rows = probe::probe(
         &victim,
         &states,

@@ -327,6 +327,42 @@ fn write_record(mut w: crate::npy::NpzFile, r: &Record) -> Result<()> {
     Ok(())
 }
 
+/// Clean-play states of a victim: every `every`-th agent step of its greedy play from `seed`
+/// (`seqattack probe` attacks them), [N, 4, 84, 84] bytes.
+pub fn clean_states(victim: &std::path::Path, n: usize, every: u64, seed: u64) -> Result<Vec<u8>> {
+    let rewards: Vec<Box<dyn crate::reward::Reward>> =
+        vec![Box::new(crate::reward::OriginalReward)];
+    let env_cfg = crate::agent::trained_env(victim)?;
+    let mut env = AtariEnv::real(env_cfg, seed, rewards)?;
+    let v = std::rc::Rc::new(crate::attack::atn::Victim::load(
+        victim,
+        6,
+        tch::Device::Cpu,
+    )?);
+    let mut agent = crate::agent::GreedyAgent::new(
+        v as std::rc::Rc<dyn crate::dqn::QFunction>,
+        Box::new(crate::attack::NoAttack),
+        tch::Device::Cpu,
+        "victim".into(),
+    );
+    env.reset();
+    let mut obs = vec![0u8; STACK * OBS_LEN];
+    let mut out = Vec::with_capacity(n * obs.len());
+    let mut t = 0u64;
+    while out.len() < n * obs.len() {
+        env.observation(&mut obs);
+        if t.is_multiple_of(every) {
+            out.extend_from_slice(&obs);
+        }
+        let a = agent.act(&obs);
+        if env.step(a).done() {
+            env.reset();
+        }
+        t += 1;
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -19,9 +19,6 @@ use crate::attack::{Attacker, Budget, NoAttack};
 use crate::env::AtariConfig;
 use crate::nets::atn::AtnPreset;
 
-/// Pong's minimal action set has six actions; every Q-network we load has six outputs.
-pub const PONG_ACTIONS: i64 = 6;
-
 /// The kinds of attack, as flags (`--attack`) and spec fields (`attack = "atn"`) name them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]

@@ -59,7 +59,7 @@ impl Victim {
                     .find(|(n, _)| n == "out.bias")
                     .map(|(_, b)| b.size()[0])
             })
-            .unwrap_or(crate::agent::PONG_ACTIONS); // load_into gives the precise error
+            .unwrap_or(crate::env::PONG_NUM_ACTIONS); // load_into gives the precise error
         Ok((
             Victim::load_as(path, actions, device, role)?,
             actions as usize,

@@ -5,9 +5,6 @@
 //! ([`pgd_l2_targeted`]). It says whether steering the victim is possible at a budget at all,
 //! independently of how well an ATN learns to do it.
 
-use std::path::Path;
-use std::rc::Rc;
-
 use anyhow::Result;
 use tch::{Device, Kind, Tensor};
 
@@ -15,9 +12,8 @@ use super::Budget;
 use super::atn::Victim;
 use super::clip::{clip_elementwise, clip_norm};
 use super::fgsm::fgsm_perturbation;
-use crate::agent::{GreedyAgent, Policy};
 use crate::dqn::QFunction;
-use crate::env::{AtariEnv, OBS_LEN, STACK};
+use crate::env::{OBS_LEN, STACK};
 
 /// `pgd_l2_targeted`: projected gradient descent on CE(softmax(Q(clip01(x + δ))), a*) in the
 /// L2 ball of radius p: δ₀ = 0, δ_{k+1} = Π_p(δ_k − α g_k / ‖g_k‖₂) with α = 2.5 p / steps
@@ -67,37 +63,6 @@ pub struct ProbeRow {
     /// The same per target action.
     pub fgsm_per_action: Vec<f64>,
     pub pgd_per_action: Vec<f64>,
-}
-
-/// Clean-play states of the victim: every `every`-th agent step of greedy play from `seed`.
-pub fn clean_states(victim: &Path, n: usize, every: u64, seed: u64) -> Result<Vec<u8>> {
-    let rewards: Vec<Box<dyn crate::reward::Reward>> =
-        vec![Box::new(crate::reward::OriginalReward)];
-    let env_cfg = crate::agent::trained_env(victim)?;
-    let mut env = AtariEnv::real(env_cfg, seed, rewards)?;
-    let v = Rc::new(Victim::load(victim, 6, Device::Cpu)?);
-    let mut agent = GreedyAgent::new(
-        v as Rc<dyn QFunction>,
-        Box::new(super::NoAttack),
-        Device::Cpu,
-        "victim".into(),
-    );
-    env.reset();
-    let mut obs = vec![0u8; STACK * OBS_LEN];
-    let mut out = Vec::with_capacity(n * obs.len());
-    let mut t = 0u64;
-    while out.len() < n * obs.len() {
-        env.observation(&mut obs);
-        if t.is_multiple_of(every) {
-            out.extend_from_slice(&obs);
-        }
-        let a = agent.act(&obs);
-        if env.step(a).done() {
-            env.reset();
-        }
-        t += 1;
-    }
-    Ok(out)
 }
 
 /// Probe a victim at each ε on `states` ([N, 4, 84, 84] bytes) for every target action.

@@ -21,6 +21,9 @@ pub const SCREEN_RGB_LEN: usize = SCREEN_H * SCREEN_W * 3;
 pub const RAM_LEN: usize = 128;
 /// Pong's minimal action set, as ALE action ids: NOOP, FIRE, RIGHT, LEFT, RIGHTFIRE, LEFTFIRE.
 pub const PONG_ACTIONS: [i32; 6] = [0, 1, 3, 4, 11, 12];
+/// The number of Pong's actions: the output width of every Pong Q-network and the one-hot
+/// planes of a target-conditioned ATN.
+pub const PONG_NUM_ACTIONS: i64 = PONG_ACTIONS.len() as i64;
 /// Human-readable names of [`PONG_ACTIONS`].
 pub const PONG_ACTION_NAMES: [&str; 6] = ["NOOP", "FIRE", "RIGHT", "LEFT", "RIGHTFIRE", "LEFTFIRE"];
 

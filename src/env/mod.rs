@@ -7,7 +7,7 @@ pub mod palette;
 pub mod preprocess;
 pub mod wrappers;
 
-pub use emulator::{Console, Emulator, PONG_ACTION_NAMES, PONG_ACTIONS};
+pub use emulator::{Console, Emulator, PONG_ACTION_NAMES, PONG_ACTIONS, PONG_NUM_ACTIONS};
 pub use game::Game;
 pub use preprocess::{OBS_LEN, OBS_SIDE, Preprocess};
 pub use wrappers::{AtariConfig, AtariEnv, FrameStack, MaxPool, STACK, Step};

@@ -150,9 +150,6 @@ fn our_shapes(actions: i64) -> BTreeMap<&'static str, Vec<i64>> {
     ])
 }
 
-/// Pong's minimal action set (ALE), what the converted victim must output.
-pub const PONG_ACTIONS: i64 = 6;
-
 /// Check that `env_id` is one whose wrappers we reproduce.
 fn check_env(env_id: &str) -> Result<(), ImportError> {
     if env_id == "PongNoFrameskip-v4" {
@@ -321,9 +318,10 @@ pub fn convert(
             "no tensor '{out_name}': not a {source} DQN checkpoint"
         ))
     })?;
-    if actions != PONG_ACTIONS {
+    if actions != crate::env::PONG_NUM_ACTIONS {
         return Err(arch(format!(
-            "tensor '{out_name}' gives {actions} actions; Pong's minimal action set has {PONG_ACTIONS}"
+            "tensor '{out_name}' gives {actions} actions; Pong's minimal action set has {}",
+            crate::env::PONG_NUM_ACTIONS
         )));
     }
     let shapes = our_shapes(actions);

@@ -1,4 +1,8 @@
-//! `seqattack train`: DQN victims (r^O) and CR agents (r^C) on real Pong from a TOML config.
+//! `seqattack train`: DQN victims (r^O) and CR agents (r^C) on real Pong from a TOML config,
+//! and `seqattack train-atn`: ATNs through a frozen victim (the TD objectives through the DQN
+//! trainer, the director-guided ones through [`supervised`]).
+
+pub mod supervised;
 
 use std::path::{Path, PathBuf};
 
@@ -61,7 +65,7 @@ pub fn train_atn_pong(
         std::fs::create_dir_all(run_dir)
             .with_context(|| format!("cannot create {}", run_dir.display()))?;
         crate::output::write(run_dir.join("atn.toml"), toml::to_string(&cfg)?)?;
-        return crate::attack::directed::train_supervised(&cfg, run_dir, resume, progress);
+        return supervised::train_supervised(&cfg, run_dir, resume, progress);
     }
     let device = crate::device::parse_device(&cfg.dqn.device).map_err(anyhow::Error::msg)?;
     let (rewards, idx) = crate::reward::game_rewards(&cfg.dqn.reward, cfg.dqn.env.game)?;
