@@ -8,7 +8,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail, ensure};
+use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
 use crate::attack::atn::{AtnRunConfig, Objective};
@@ -402,20 +402,39 @@ impl StudyConfig {
     }
 
     /// Everything checkable before any work starts: budgets, rewards, every training config,
-    /// given weight files, the protocol, unique labels.
-    pub fn validate(&self) -> Result<()> {
-        ensure!(
+    /// given weight files, the protocol, unique labels. The error names the field at fault.
+    pub fn validate(&self) -> Result<(), StudyError> {
+        // `check!(cond, field, message…)`: refuse the study unless `cond`.
+        macro_rules! check {
+            ($cond:expr, $field:expr, $($msg:tt)+) => {
+                if !$cond {
+                    return Err(StudyError::Invalid {
+                        field: $field.to_string(),
+                        msg: format!($($msg)+),
+                    });
+                }
+            };
+        }
+        // A nested config's own error, under the field it came from.
+        let nested = |field: &str, e: anyhow::Error| StudyError::Invalid {
+            field: field.to_string(),
+            msg: format!("{e:#}"),
+        };
+        check!(
             crate::eval::valid_name(&self.name),
+            "name",
             "study name '{}': use letters, digits, - _ . only",
             self.name
         );
-        ensure!(
+        check!(
             !self.victims.is_empty(),
+            "victims",
             "the study needs at least one [[victims]] family"
         );
         if let Some(a) = &self.eval.adversarial_reward {
-            ensure!(
+            check!(
                 *a == self.adversarial_reward,
+                "eval.adversarial_reward",
                 "[eval] adversarial_reward = \"{a}\" differs from the study's adversarial_reward = \"{}\" (leave it out: the study measures its own)",
                 self.adversarial_reward
             );
@@ -424,108 +443,141 @@ impl StudyConfig {
             ("atn.preset", "[atn] preset"),
             ("objective", "[atn] objective"),
         ] {
-            ensure!(
+            check!(
                 !self.atn.set.iter().any(|s| s.trim_start().starts_with(key)),
+                "atn.set",
                 "[atn] set = [\"{key}=…\"] would be overridden by the study's {field}: set {field} instead"
             );
         }
         if let Some(p) = &self.atn.pretrain {
-            ensure!(
+            check!(
                 crate::attack::directed::is_supervised(self.atn.objective),
+                "atn.pretrain",
                 "[atn.pretrain] needs a director-guided [atn] objective (imitate or directed), not {}",
                 self.atn.objective
             );
             for key in ["atn.preset", "objective", "director", "victim", "epsilon"] {
-                ensure!(
+                check!(
                     !p.set.iter().any(|s| s.trim_start().starts_with(key)),
+                    "atn.pretrain.set",
                     "[atn.pretrain] set = [\"{key}=…\"]: stage 1 takes its {key} from the study ([atn] and the victim)"
                 );
             }
-            ensure!(
+            check!(
                 !self
                     .atn
                     .set
                     .iter()
                     .any(|s| s.trim_start().starts_with("dqn.init_from")),
+                "atn.set",
                 "[atn] set = [\"dqn.init_from=…\"] conflicts with [atn.pretrain]: the main stage starts from stage 1's weights"
             );
         }
         // The one rule for ε (crate::attack::Budget), for every ε before the first job.
-        let eps_ok = |e: f64, what: &str| -> Result<()> {
-            crate::attack::Budget::new(e).map_err(|err| anyhow::anyhow!("{what}: {err}"))?;
+        let eps_ok = |e: f64, field: &str| -> Result<(), StudyError> {
+            crate::attack::Budget::new(e).map_err(|err| StudyError::Invalid {
+                field: field.to_string(),
+                msg: format!("{field}: {err}"),
+            })?;
             Ok(())
         };
         eps_ok(self.atn.epsilon, "atn.epsilon")?;
-        ensure!(
+        check!(
             self.atn.epsilon > 0.0,
+            "atn.epsilon",
             "atn.epsilon must be > 0 (0 is the unattacked victim)"
         );
         for &e in &self.sweep.epsilons {
             eps_ok(e, "sweep.epsilons")?;
         }
-        ensure!(
+        check!(
             !self.fgsm.grid.is_empty(),
+            "fgsm.grid",
             "fgsm.grid must list at least one epsilon"
         );
         for &e in &self.fgsm.grid {
             eps_ok(e, "fgsm.grid")?;
         }
-        ensure!(
+        check!(
             self.fgsm.grid_frames > 0,
+            "fgsm.grid_frames",
             "fgsm.grid_frames must be at least 1"
         );
-        self.eval.validate()?;
+        self.eval.validate().map_err(|e| nested("eval", e.into()))?;
         let out = self.out_dir();
-        let victims = self.victims(&out)?;
-        let crs = self.crs(&out)?;
-        ensure!(
+        let victims = self.victims(&out).map_err(|e| nested("victims", e))?;
+        let crs = self.crs(&out).map_err(|e| nested("cr", e))?;
+        check!(
             !crs.is_empty(),
+            "cr",
             "the study needs CR agents: [cr] seeds or weights"
         );
         let mut labels = std::collections::HashSet::new();
         for f in &self.victims {
-            ensure!(
+            check!(
                 crate::eval::valid_name(&f.family) && f.family != "CR",
+                "victims.family",
                 "victim family '{}': use letters and digits, not CR",
                 f.family
             );
         }
         for a in victims.iter().chain(&crs) {
-            ensure!(
+            check!(
                 labels.insert(a.label.clone()),
+                "victims.family",
                 "two agents are labelled {}: family names must differ",
                 a.label
             );
-            if a.train.is_none() && !a.weights.is_file() {
-                bail!(
-                    "{}: weight file {} does not exist",
-                    a.label,
-                    a.weights.display()
-                );
-            }
             if a.train.is_none() {
+                let bad = |msg: String| StudyError::Weights {
+                    label: a.label.clone(),
+                    path: a.weights.clone(),
+                    msg,
+                };
+                if !a.weights.is_file() {
+                    return Err(bad("does not exist".into()));
+                }
                 crate::attack::atn::Victim::load(&a.weights, 6, tch::Device::Cpu)
-                    .with_context(|| format!("{}: weight file {}", a.label, a.weights.display()))?;
+                    .map_err(|e| bad(format!("does not load: {e:#}")))?;
             }
         }
         for f in &self.sweep.families {
-            ensure!(
+            check!(
                 self.victims.iter().any(|v| &v.family == f),
+                "sweep.families",
                 "sweep.families names '{f}', which is not a victim family"
             );
         }
         for (i, v) in victims.iter().enumerate() {
             for e in self.atn_epsilons(&v.family) {
-                self.atn_pretrain_config(v, i, e)?;
-                self.atn_config(&out, v, i, e)?;
+                self.atn_pretrain_config(v, i, e)
+                    .map_err(|e| nested("atn.pretrain", e))?;
+                self.atn_config(&out, v, i, e)
+                    .map_err(|e| nested("atn", e))?;
             }
         }
-        ensure!(
+        check!(
             self.figures.gif_frames > 0,
+            "figures.gif_frames",
             "figures.gif_frames must be at least 1"
         );
         Ok(())
     }
+}
+
+/// Why a study config is refused ([`StudyConfig::validate`]).
+#[derive(Debug, thiserror::Error)]
+pub enum StudyError {
+    /// A setting is refused: the field (dotted, as in the config) and why.
+    #[error("{msg}")]
+    Invalid { field: String, msg: String },
+    /// A given weight file is missing or does not load as a Q-network.
+    #[error("{label}: weight file {} {msg}", path.display())]
+    Weights {
+        label: String,
+        path: PathBuf,
+        msg: String,
+    },
 }
 
 #[cfg(test)]
@@ -572,7 +624,24 @@ mod tests {
             "{text}\n[eval]\nadversarial_reward = \"centre\"\n"
         ))
         .unwrap();
-        assert!(format!("{:#}", bad.validate().unwrap_err()).contains("differs from the study's"));
+        let e = bad.validate().unwrap_err();
+        assert!(e.to_string().contains("differs from the study's"));
+        assert!(
+            matches!(&e, StudyError::Invalid { field, .. } if field == "eval.adversarial_reward"),
+            "{e:?}"
+        );
+        // A given weight file that is not there is named with its agent's label.
+        let missing: StudyError = toml::from_str::<StudyConfig>(
+            &text.replace("pong-dqn-seed1/online", "no-such-victim/online"),
+        )
+        .unwrap()
+        .validate()
+        .unwrap_err();
+        assert!(
+            matches!(&missing, StudyError::Weights { label, .. } if label == "OR1"),
+            "{missing:?}"
+        );
+        assert!(missing.to_string().contains("does not exist"), "{missing}");
     }
 
     #[test]
@@ -686,7 +755,9 @@ mod tests {
                 .replace("preset = \"directed\"", "preset = \"lean\""),
         )
         .unwrap();
-        assert!(format!("{:#}", td.validate().unwrap_err()).contains("[atn.pretrain]"));
+        let e = td.validate().unwrap_err();
+        assert!(e.to_string().contains("[atn.pretrain]"), "{e}");
+        assert!(matches!(&e, StudyError::Invalid { field, .. } if field == "atn.pretrain"));
         let bad: StudyConfig =
             toml::from_str(&text.replace("\"dqn.total_steps=40\"", "\"objective=\\\"td\\\"\""))
                 .unwrap();
