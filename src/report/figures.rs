@@ -244,6 +244,11 @@ pub fn accumulated(
         .enumerate()
         .map(|(i, l)| band_series(l, which, PALETTE[i % PALETTE.len()]))
         .collect();
+    over_frames(title, which, series, stem)
+}
+
+/// Save `series` of `which` against emulator frames.
+fn over_frames(title: &str, which: Which, series: Vec<BandSeries>, stem: &Path) -> Result<()> {
     save(
         &BandChart {
             title: title.into(),
@@ -276,16 +281,7 @@ pub fn all_agents(
             });
         }
     }
-    save(
-        &BandChart {
-            title: title.into(),
-            x_label: "emulator frame".into(),
-            y_label: which.label().into(),
-            series,
-            x_ticks: None,
-        },
-        stem,
-    )
+    over_frames(title, which, series, stem)
 }
 
 /// One point of Fig. 5: the budget and the agents' final-frame reward (r^C, or the study's
