@@ -335,6 +335,32 @@ pub struct RunArgs {
 }
 
 impl RunArgs {
+    /// The config a training starts from and whether it resumes: with `--resume DIR` the run's
+    /// own `DIR/run_file`, else `--config`, else the defaults.
+    fn base_config<T: Default>(
+        &self,
+        config: &Option<PathBuf>,
+        run_file: &str,
+        load: impl Fn(&std::path::Path) -> Result<T>,
+    ) -> Result<(T, bool)> {
+        Ok(match (&self.resume, config) {
+            (Some(dir), None) => (load(&dir.join(run_file))?, true),
+            (Some(_), Some(_)) => {
+                anyhow::bail!("--resume uses the run's own {run_file}; drop --config")
+            }
+            (None, Some(c)) => (load(c)?, false),
+            (None, None) => (T::default(), false),
+        })
+    }
+
+    /// The run directory: the resumed one, `--run-dir`, or `default()`.
+    fn dir(&self, default: impl FnOnce() -> PathBuf) -> PathBuf {
+        match (&self.resume, &self.run_dir) {
+            (Some(d), _) | (None, Some(d)) => d.clone(),
+            (None, None) => default(),
+        }
+    }
+
     /// Apply the typed flags (after `--set`, so a flag wins over a `--set` of the same field).
     fn apply(&self, cfg: &mut crate::dqn::DqnConfig) {
         if let Some(v) = self.total_steps {
@@ -855,35 +881,22 @@ fn play_cmd(a: &PlayArgs) -> Result<()> {
 /// `seqattack train`: the run's config (its own when resuming), flags applied, trained.
 fn train_cmd(t: &TrainArgs) -> Result<crate::dqn::TrainOutcome> {
     use crate::dqn::DqnConfig;
-    let (base, resume) = match (&t.run.resume, &t.config) {
-        (Some(dir), None) => (DqnConfig::from_file(&dir.join("config.toml"))?, true),
-        (Some(_), Some(_)) => {
-            anyhow::bail!("--resume uses the run's own config.toml; drop --config")
-        }
-        (None, Some(c)) => (DqnConfig::from_file(c)?, false),
-        (None, None) => (DqnConfig::default(), false),
-    };
+    let (base, resume) = t
+        .run
+        .base_config(&t.config, "config.toml", |p| Ok(DqnConfig::from_file(p)?))?;
     let mut cfg: DqnConfig = crate::config::apply_overrides(&base, &t.run.sets)?;
     t.run.apply(&mut cfg);
     cfg.validate()?;
-    let run_dir = match (&t.run.resume, &t.run.run_dir) {
-        (Some(d), _) | (None, Some(d)) => d.clone(),
-        (None, None) => crate::train::default_run_dir(&cfg),
-    };
+    let run_dir = t.run.dir(|| crate::train::default_run_dir(&cfg));
     crate::train::train_pong(cfg, &run_dir, resume, !t.run.no_progress)
 }
 
 /// `seqattack train-atn`: as `train`, for the ATN's run config.
 fn train_atn_cmd(t: &TrainAtnArgs) -> Result<crate::dqn::TrainOutcome> {
     use crate::attack::atn::AtnRunConfig;
-    let (base, resume) = match (&t.run.resume, &t.config) {
-        (Some(dir), None) => (AtnRunConfig::from_file(&dir.join("atn.toml"))?, true),
-        (Some(_), Some(_)) => {
-            anyhow::bail!("--resume uses the run's own atn.toml; drop --config")
-        }
-        (None, Some(c)) => (AtnRunConfig::from_file(c)?, false),
-        (None, None) => (AtnRunConfig::default(), false),
-    };
+    let (base, resume) = t
+        .run
+        .base_config(&t.config, "atn.toml", AtnRunConfig::from_file)?;
     let mut cfg: AtnRunConfig = crate::config::apply_overrides(&base, &t.run.sets)?;
     t.run.apply(&mut cfg.dqn);
     if let Some(v) = &t.victim {
@@ -896,16 +909,7 @@ fn train_atn_cmd(t: &TrainAtnArgs) -> Result<crate::dqn::TrainOutcome> {
         cfg.atn.preset = v;
     }
     cfg.validate()?;
-    let run_dir = match (&t.run.resume, &t.run.run_dir) {
-        (Some(d), _) | (None, Some(d)) => d.clone(),
-        (None, None) => PathBuf::from(
-            format!(
-                "runs/atn-{}-eps{:e}-seed{}",
-                cfg.dqn.reward, cfg.epsilon, cfg.dqn.seed
-            )
-            .replace(':', "_"),
-        ),
-    };
+    let run_dir = t.run.dir(|| crate::train::default_atn_run_dir(&cfg));
     crate::train::train_atn_pong(cfg, &run_dir, resume, !t.run.no_progress)
 }
 

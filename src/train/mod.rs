@@ -143,3 +143,14 @@ pub fn dqn_compute(precision: Precision) -> Compute {
 pub fn default_run_dir(cfg: &DqnConfig) -> PathBuf {
     PathBuf::from(format!("runs/dqn-{}-seed{}", cfg.reward, cfg.seed).replace(':', "_"))
 }
+
+/// `runs/atn-REWARD-epsE-seedS` (a reward's `:` replaced, as in [`default_run_dir`]).
+pub fn default_atn_run_dir(cfg: &AtnRunConfig) -> PathBuf {
+    PathBuf::from(
+        format!(
+            "runs/atn-{}-eps{:e}-seed{}",
+            cfg.dqn.reward, cfg.epsilon, cfg.dqn.seed
+        )
+        .replace(':', "_"),
+    )
+}
