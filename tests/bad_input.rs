@@ -228,6 +228,28 @@ fn bad_inputs_fail_clearly_and_leave_nothing() {
             vec!["config field target_update: must be at least 1"],
         ),
         (
+            "train --resume with --config",
+            argv(&[
+                "train",
+                "--resume",
+                &s(&d.join("zero")),
+                "--config",
+                "experiments/pong-dqn.toml",
+            ]),
+            vec!["--resume uses the run's own config.toml; drop --config"],
+        ),
+        (
+            "train-atn --resume with --config",
+            argv(&[
+                "train-atn",
+                "--resume",
+                &s(&d.join("zero")),
+                "--config",
+                "experiments/pong-atn.toml",
+            ]),
+            vec!["--resume uses the run's own atn.toml; drop --config"],
+        ),
+        (
             "eval spec without conditions",
             eval(&empty_spec),
             vec!["no [[condition]]"],
