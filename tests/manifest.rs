@@ -12,7 +12,7 @@ fn the_manifest_matches_the_shipped_files_and_logs() {
     let root = common_py::repo();
     let m = Manifest::load(&root.join("models/manifest.toml")).unwrap();
     let kinds = |k: &str| m.model.iter().filter(|e| e.kind == k).count();
-    assert!(kinds("victim") >= 1 && kinds("cr") >= 2 && kinds("atn") >= 3);
+    assert!(kinds("victim") >= 3 && kinds("cr") >= 2 && kinds("atn") >= 3);
     for e in &m.model {
         let w = root.join(&e.path);
         assert_eq!(
