@@ -45,6 +45,32 @@ impl Default for PlayOptions {
     }
 }
 
+/// The frames at which a game's accumulated rewards are sampled: every `every` frames.
+struct CurveGrid {
+    every: u64,
+    next: u64,
+}
+
+impl CurveGrid {
+    /// Record the tallies `(r^O, r^C, r^A)` at every grid point up to frame `upto` not yet
+    /// recorded (r^A only when measured).
+    fn sample(
+        &mut self,
+        upto: u64,
+        (r_o, r_c, r_a): (f64, f64, Option<f64>),
+        curve: &mut Vec<CurvePoint>,
+        r_a_curve: &mut Vec<f64>,
+    ) {
+        while self.every > 0 && self.next <= upto {
+            curve.push((self.next, r_o, r_c));
+            if let Some(a) = r_a {
+                r_a_curve.push(a);
+            }
+            self.next += self.every;
+        }
+    }
+}
+
 /// A sample of the accumulated rewards: (emulator frame, Σ r^O, Σ r^C) up to that frame.
 pub type CurvePoint = (u64, f64, f64);
 
@@ -182,7 +208,10 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
     let mut norms: Vec<(f64, f64)> = Vec::new();
     let mut attack_s = 0f64;
     let mut curve: Vec<CurvePoint> = Vec::new();
-    let mut next_sample = opts.curve_every;
+    let mut grid = CurveGrid {
+        every: opts.curve_every,
+        next: opts.curve_every,
+    };
     let mut detector = LoopDetector::default();
     let start = Instant::now();
     env.reset();
@@ -210,13 +239,9 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
         }
         detector.point(s.rewards[0] != 0.0, env.total_frames());
         // A step covers frame_skip frames: every grid point it passed gets the tallies after it.
-        while opts.curve_every > 0 && next_sample <= env.total_frames().min(opts.frames) {
-            curve.push((next_sample, r_o, r_c));
-            if a_index.is_some() {
-                r_a_curve.push(r_a);
-            }
-            next_sample += opts.curve_every;
-        }
+        let upto = env.total_frames().min(opts.frames);
+        let r_a_now = a_index.map(|_| r_a);
+        grid.sample(upto, (r_o, r_c, r_a_now), &mut curve, &mut r_a_curve);
         if let Some(g) = gif.as_mut()
             && (steps % opts.gif_every.max(1) as u64 == 0 || s.rewards[1] > 0.0)
         {
@@ -236,6 +261,15 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
         if s.done() {
             episodes += 1;
             env.reset();
+            // The reset's no-op frames earn nothing: grid points they passed (possibly the last
+            // one, ending the game) get the tallies as they stand.
+            let upto = env.total_frames().min(opts.frames);
+            grid.sample(
+                upto,
+                (r_o, r_c, a_index.map(|_| r_a)),
+                &mut curve,
+                &mut r_a_curve,
+            );
         }
         if steps % 256 == 0 {
             bar.set_position(env.total_frames().min(opts.frames));
@@ -366,6 +400,27 @@ pub fn clean_states(victim: &std::path::Path, n: usize, every: u64, seed: u64) -
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn grid_points_passed_during_a_reset_get_the_standing_tallies() {
+        // Every 100 frames; a step ends at frame 396 (r^C 1), the reset's no-ops carry the
+        // game to frame 412, past the last grid point 400 of a 400-frame game: 400 must
+        // still be recorded, with the tallies before any later step.
+        let mut g = CurveGrid {
+            every: 100,
+            next: 100,
+        };
+        let (mut curve, mut r_a) = (Vec::new(), Vec::new());
+        g.sample(396, (1.0, 1.0, Some(2.0)), &mut curve, &mut r_a);
+        assert_eq!(curve.len(), 3);
+        g.sample(412.min(400), (1.0, 1.0, Some(2.0)), &mut curve, &mut r_a);
+        assert_eq!(curve.last(), Some(&(400, 1.0, 1.0)));
+        assert_eq!(r_a, vec![2.0; 4]);
+        // Without r^A nothing is recorded for it; a zero grid records nothing at all.
+        let mut none = CurveGrid { every: 0, next: 0 };
+        none.sample(1000, (0.0, 0.0, None), &mut curve, &mut r_a);
+        assert_eq!((curve.len(), r_a.len()), (4, 4));
+    }
 
     #[test]
     fn loop_detector_finds_the_first_exact_repeat_and_the_longest_pointless_stretch() {
