@@ -413,7 +413,13 @@ mod tests {
         let (mut curve, mut r_a) = (Vec::new(), Vec::new());
         g.sample(396, (1.0, 1.0, Some(2.0)), &mut curve, &mut r_a);
         assert_eq!(curve.len(), 3);
-        g.sample(412.min(400), (1.0, 1.0, Some(2.0)), &mut curve, &mut r_a);
+        let (reset_end, game_end) = (412u64, 400u64);
+        g.sample(
+            reset_end.min(game_end),
+            (1.0, 1.0, Some(2.0)),
+            &mut curve,
+            &mut r_a,
+        );
         assert_eq!(curve.last(), Some(&(400, 1.0, 1.0)));
         assert_eq!(r_a, vec![2.0; 4]);
         // Without r^A nothing is recorded for it; a zero grid records nothing at all.

@@ -483,7 +483,7 @@ impl StudyConfig {
         };
         eps_ok(self.atn.epsilon, "atn.epsilon")?;
         check!(
-            self.atn.epsilon > 0.0,
+            self.atn.epsilon.partial_cmp(&0.0) == Some(std::cmp::Ordering::Greater),
             "atn.epsilon",
             "atn.epsilon must be > 0 (0 is the unattacked victim)"
         );
