@@ -726,6 +726,14 @@ mod tests {
         );
         assert_eq!(a.director, "elsewhere/cr/CR1/online.safetensors");
         assert!(plan.jobs[main].deps.contains(&pre));
+        // Every stage 1 comes before every stage 2: each stage is one block (one Slurm array).
+        let stages: Vec<&str> = plan.jobs.iter().map(|j| j.stage).collect();
+        let last_pre = stages
+            .iter()
+            .rposition(|s| *s == "train-atn-pretrain")
+            .unwrap();
+        let first_main = stages.iter().position(|s| *s == "train-atn").unwrap();
+        assert!(last_pre < first_main, "{stages:?}");
         // The transfer matrix: each victim's ATN against the other victim.
         let t = &plan.jobs[id("eval/transfer-OR1")];
         let crate::study::Work::Eval(c) = &t.work else {

@@ -143,6 +143,7 @@ impl Plan {
         let mut atn_weights: std::collections::HashMap<(String, String), PathBuf> =
             Default::default();
         let mut atn_jobs = Vec::new();
+        // Stage 1 of every ATN first, so each stage is one block of jobs (one Slurm array).
         for (i, v) in victims.iter().enumerate() {
             for e in cfg.atn_epsilons(&v.family) {
                 let name = StudyConfig::atn_name(v, e);
@@ -163,6 +164,11 @@ impl Plan {
                     };
                     b.push(j, Some(weights));
                 }
+            }
+        }
+        for (i, v) in victims.iter().enumerate() {
+            for e in cfg.atn_epsilons(&v.family) {
+                let name = StudyConfig::atn_name(v, e);
                 let acfg = cfg.atn_config(&out, v, i, e)?;
                 let dir = out.join("atn").join(&name);
                 let mut inputs = vec![v.weights.clone()];
