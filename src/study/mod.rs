@@ -488,7 +488,7 @@ impl Plan {
                 weights: self
                     .out
                     .join("atn")
-                    .join(format!("{}-eps{}", v.label, eps_tag(e)))
+                    .join(StudyConfig::atn_name(v, e))
                     .join("online.safetensors"),
                 preset: self.cfg.atn.preset,
             })
