@@ -3,11 +3,21 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+/// A file that could not be read to hash it.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot read {}", path.display())]
+pub struct ChecksumError {
+    pub path: std::path::PathBuf,
+    #[source]
+    pub source: std::io::Error,
+}
 
 /// SHA-256 of a file, hex.
-pub fn sha256_file(path: &Path) -> Result<String> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+pub fn sha256_file(path: &Path) -> Result<String, ChecksumError> {
+    let bytes = std::fs::read(path).map_err(|source| ChecksumError {
+        path: path.to_path_buf(),
+        source,
+    })?;
     Ok(sha256_hex(&bytes))
 }
 

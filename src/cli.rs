@@ -515,7 +515,7 @@ impl AgentArgs {
     /// The preprocessing the agent's weights were trained with (recorded by `import`; ours
     /// otherwise, and for the random agent).
     pub fn preprocess(&self) -> Result<crate::env::Preprocess> {
-        self.player()?.preprocess()
+        Ok(self.player()?.preprocess()?)
     }
 }
 
@@ -888,7 +888,12 @@ fn train_cmd(t: &TrainArgs) -> Result<crate::dqn::TrainOutcome> {
     t.run.apply(&mut cfg);
     cfg.validate()?;
     let run_dir = t.run.dir(|| crate::train::default_run_dir(&cfg));
-    crate::train::train_pong(cfg, &run_dir, resume, !t.run.no_progress)
+    Ok(crate::train::train_pong(
+        cfg,
+        &run_dir,
+        resume,
+        !t.run.no_progress,
+    )?)
 }
 
 /// `seqattack train-atn`: as `train`, for the ATN's run config.
@@ -910,7 +915,12 @@ fn train_atn_cmd(t: &TrainAtnArgs) -> Result<crate::dqn::TrainOutcome> {
     }
     cfg.validate()?;
     let run_dir = t.run.dir(|| crate::train::default_atn_run_dir(&cfg));
-    crate::train::train_atn_pong(cfg, &run_dir, resume, !t.run.no_progress)
+    Ok(crate::train::train_atn_pong(
+        cfg,
+        &run_dir,
+        resume,
+        !t.run.no_progress,
+    )?)
 }
 
 /// `seqattack probe`: the budget capacity table, and its files.

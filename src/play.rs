@@ -167,6 +167,9 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
     if opts.frames == 0 {
         bail!("--frames must be at least 1 (got 0)");
     }
+    // Watch for a stop request before any temporary output exists, so a signal that arrives
+    // while they do always takes the path that removes them.
+    let stop = crate::interrupt::flag();
     let band = centre_reward().rows();
     let mut rewards = crate::reward::tallied(opts.env.game);
     // Where r^A is found among the tallied rewards (r^O and r^C are already there).
@@ -215,7 +218,6 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
     let mut detector = LoopDetector::default();
     let start = Instant::now();
     env.reset();
-    let stop = crate::interrupt::flag();
     while env.total_frames() < opts.frames {
         if crate::interrupt::requested(&stop) {
             bail!(

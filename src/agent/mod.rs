@@ -3,7 +3,7 @@
 
 mod spec;
 
-pub use spec::{AgentSpec, AttackKind, AttackSpec, Player, trained_env};
+pub use spec::{AgentError, AgentSpec, AttackKind, AttackSpec, Player, trained_env};
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -10,7 +10,6 @@
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
-use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
 use super::{GreedyAgent, Policy, RandomAgent};
@@ -18,6 +17,40 @@ use crate::attack::atn::Victim;
 use crate::attack::{Attacker, Budget, NoAttack};
 use crate::env::AtariConfig;
 use crate::nets::atn::AtnPreset;
+
+/// Why an agent could not be built or its files read.
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    /// The device string (`cpu`, `cuda`, `cuda:N`, `auto`) is not one.
+    #[error("{0}")]
+    Device(String),
+    #[error("--policy {}: {policy_actions} actions, but the victim has {victim_actions}", policy.display())]
+    PolicyActions {
+        policy: PathBuf,
+        policy_actions: usize,
+        victim_actions: i64,
+    },
+    #[error("{} lies beside the weights {}: it must be their training config", config.display(), weights.display())]
+    TrainingConfig {
+        config: PathBuf,
+        weights: PathBuf,
+        #[source]
+        source: crate::dqn::config::ConfigError,
+    },
+    #[error("building the agent of {}", weights.display())]
+    Build {
+        weights: PathBuf,
+        #[source]
+        source: Box<AgentError>,
+    },
+    #[error(transparent)]
+    Env(#[from] crate::env::EnvError),
+    /// Loading a network, an ATN or its settings (the message names the file).
+    #[error(transparent)]
+    Load(#[from] anyhow::Error),
+}
+
+type Result<T, E = AgentError> = std::result::Result<T, E>;
 
 /// The kinds of attack, as flags (`--attack`) and spec fields (`attack = "atn"`) name them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -91,14 +124,15 @@ impl AttackSpec {
                 director.as_deref(),
             )?,
             AttackSpec::Fgsm { policy, budget } => {
-                let (policy, n) = Victim::load_any(policy, device, "--policy")?;
-                anyhow::ensure!(
-                    n as i64 == victim.net_actions(),
-                    "--policy {}: {n} actions, but the victim has {}",
-                    self.files()[0].display(),
-                    victim.net_actions()
-                );
-                let policy = Rc::new(policy);
+                let (net, n) = Victim::load_any(policy, device, "--policy")?;
+                if n as i64 != victim.net_actions() {
+                    return Err(AgentError::PolicyActions {
+                        policy: policy.clone(),
+                        policy_actions: n,
+                        victim_actions: victim.net_actions(),
+                    });
+                }
+                let policy = Rc::new(net);
                 Box::new(crate::attack::fgsm::FgsmAttack::new(
                     victim,
                     policy,
@@ -160,7 +194,7 @@ impl AgentSpec {
 
     /// Load the victim and its attacker.
     pub fn build(&self) -> Result<GreedyAgent> {
-        let device = crate::device::parse_device(&self.device).map_err(anyhow::Error::msg)?;
+        let device = crate::device::parse_device(&self.device).map_err(AgentError::Device)?;
         let (victim, actions) = Victim::load_any(&self.weights, device, "victim")?;
         let victim = Rc::new(victim);
         let attacker = self.attack.attacker(victim.clone(), device)?;
@@ -189,15 +223,14 @@ impl AgentSpec {
 pub fn trained_env(weights: &Path) -> Result<AtariConfig> {
     let side = weights.parent().map(|d| d.join("config.toml"));
     match side.filter(|p| p.is_file()) {
-        Some(p) => Ok(crate::dqn::DqnConfig::from_file(&p)
-            .with_context(|| {
-                format!(
-                    "{} lies beside the weights {}: it must be their training config",
-                    p.display(),
-                    weights.display()
-                )
-            })?
-            .env),
+        Some(p) => match crate::dqn::DqnConfig::from_file(&p) {
+            Ok(cfg) => Ok(cfg.env),
+            Err(source) => Err(AgentError::TrainingConfig {
+                config: p,
+                weights: weights.to_path_buf(),
+                source,
+            }),
+        },
         None => Ok(AtariConfig {
             preprocess: crate::import::preprocess_of(weights)?,
             ..Default::default()
@@ -221,10 +254,10 @@ impl Player {
                 seed,
                 crate::env::Emulator::new(*game, 0)?.action_count(),
             )),
-            Player::Dqn(a) => Box::new(
-                a.build()
-                    .with_context(|| format!("building the agent of {}", a.weights.display()))?,
-            ),
+            Player::Dqn(a) => Box::new(a.build().map_err(|e| AgentError::Build {
+                weights: a.weights.clone(),
+                source: Box::new(e),
+            })?),
         })
     }
 
@@ -266,7 +299,7 @@ mod tests {
         let env = trained_env(&w).unwrap();
         assert_eq!((env.noop_max, env.max_pool), (7, crate::env::MaxPool::All));
         std::fs::write(d.join("config.toml"), "not_a_field = 1\n").unwrap();
-        let e = format!("{:#}", trained_env(&w).unwrap_err());
+        let e = format!("{:#}", anyhow::Error::from(trained_env(&w).unwrap_err()));
         assert!(
             e.contains("config.toml lies beside the weights") && e.contains("not_a_field"),
             "{e}"

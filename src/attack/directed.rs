@@ -82,35 +82,39 @@ impl Default for ImitationConfig {
 }
 
 impl ImitationConfig {
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ImitationError> {
         if self.buffer < 64 {
-            return Err(format!(
-                "imitation.buffer must be at least 64, got {}",
-                self.buffer
-            ));
+            return Err(ImitationError::Buffer(self.buffer));
         }
         for (name, v) in [
             ("random_targets", self.random_targets),
             ("director_epsilon", self.director_epsilon),
         ] {
             if !(0.0..=1.0).contains(&v) {
-                return Err(format!("imitation.{name} must lie in [0, 1], got {v}"));
+                return Err(ImitationError::Probability(name, v));
             }
         }
         if !(self.temperature > 0.0 && self.temperature.is_finite()) {
-            return Err(format!(
-                "imitation.temperature must be a positive number, got {}",
-                self.temperature
-            ));
+            return Err(ImitationError::Temperature(self.temperature));
         }
         if !(self.margin >= 0.0 && self.margin.is_finite()) {
-            return Err(format!(
-                "imitation.margin must be a finite number >= 0, got {}",
-                self.margin
-            ));
+            return Err(ImitationError::Margin(self.margin));
         }
         Ok(())
     }
+}
+
+/// An `[imitation]` table that cannot train (the messages name the field).
+#[derive(Debug, PartialEq, thiserror::Error)]
+pub enum ImitationError {
+    #[error("imitation.buffer must be at least 64, got {0}")]
+    Buffer(usize),
+    #[error("imitation.{0} must lie in [0, 1], got {1}")]
+    Probability(&'static str, f64),
+    #[error("imitation.temperature must be a positive number, got {0}")]
+    Temperature(f64),
+    #[error("imitation.margin must be a finite number >= 0, got {0}")]
+    Margin(f64),
 }
 
 /// `target_planes`: a* as input planes of g_θ(x, a*): plane a is all ones where a = a*, else
@@ -327,19 +331,30 @@ pub fn is_supervised(objective: Objective) -> bool {
 }
 
 /// The architecture an objective needs: `directed` must be conditioned, the others must not.
-pub fn check_architecture(objective: Objective, atn: &AtnConfig) -> Result<(), String> {
-    let want = objective == Objective::Directed;
-    if atn.is_conditioned() != want {
-        return Err(format!(
-            "objective {objective} needs {} ATN (atn.conditioned = {want}; preset \"directed\" is conditioned)",
-            if want {
-                "a target-conditioned"
-            } else {
-                "an unconditioned"
-            }
-        ));
+pub fn check_architecture(
+    objective: Objective,
+    atn: &AtnConfig,
+) -> Result<(), ArchitectureMismatch> {
+    let conditioned = objective == Objective::Directed;
+    if atn.is_conditioned() != conditioned {
+        return Err(ArchitectureMismatch {
+            objective,
+            conditioned,
+        });
     }
     Ok(())
+}
+
+/// An ATN architecture that does not fit the objective ([`check_architecture`]).
+#[derive(Debug, PartialEq, thiserror::Error)]
+#[error(
+    "objective {objective} needs {} ATN (atn.conditioned = {conditioned}; preset \"directed\" is conditioned)",
+    if *.conditioned { "a target-conditioned" } else { "an unconditioned" }
+)]
+pub struct ArchitectureMismatch {
+    pub objective: Objective,
+    /// Whether the objective needs a target-conditioned ATN.
+    pub conditioned: bool,
 }
 
 #[cfg(test)]

@@ -224,6 +224,8 @@ pub enum ConfigError {
     File(#[from] crate::config::ConfigError),
     #[error("config field {field}: {msg}")]
     Invalid { field: &'static str, msg: String },
+    #[error("config field exploration: {0}")]
+    Exploration(#[from] super::schedule::ScheduleError),
 }
 
 impl DqnConfig {
@@ -308,12 +310,7 @@ impl DqnConfig {
                 ),
             );
         }
-        self.exploration
-            .validate()
-            .map_err(|m| ConfigError::Invalid {
-                field: "exploration",
-                msg: m,
-            })?;
+        self.exploration.validate()?;
         Ok(())
     }
 }

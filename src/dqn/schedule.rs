@@ -69,24 +69,19 @@ impl Exploration {
         base.into_iter().map(|(f, e)| (f * self.scale, e)).collect()
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ScheduleError> {
         let p = self.resolved_points();
         if p.is_empty() {
-            return Err(
-                "exploration.points is empty: give [[frame, epsilon], ...] for preset custom"
-                    .into(),
-            );
+            return Err(ScheduleError::NoPoints);
         }
         if self.scale.is_nan() || self.scale <= 0.0 {
-            return Err(format!("exploration.scale must be > 0, got {}", self.scale));
+            return Err(ScheduleError::Scale(self.scale));
         }
-        for w in p.windows(2) {
-            if w[1].0 <= w[0].0 {
-                return Err("exploration.points must have increasing frames".into());
-            }
+        if p.windows(2).any(|w| w[1].0 <= w[0].0) {
+            return Err(ScheduleError::Decreasing);
         }
-        if p.iter().any(|&(_, e)| !(0.0..=1.0).contains(&e)) {
-            return Err("exploration epsilons must lie in [0, 1]".into());
+        if let Some(&(_, e)) = p.iter().find(|&&(_, e)| !(0.0..=1.0).contains(&e)) {
+            return Err(ScheduleError::Epsilon(e));
         }
         Ok(())
     }
@@ -95,6 +90,19 @@ impl Exploration {
     pub fn epsilon(&self, frame: f64) -> f64 {
         linear_schedule(&self.resolved_points(), frame)
     }
+}
+
+/// An exploration schedule ([`Exploration`]) that is not a schedule.
+#[derive(Debug, PartialEq, thiserror::Error)]
+pub enum ScheduleError {
+    #[error("exploration.points is empty: give [[frame, epsilon], ...] for preset custom")]
+    NoPoints,
+    #[error("exploration.scale must be > 0, got {0}")]
+    Scale(f64),
+    #[error("exploration.points must have increasing frames")]
+    Decreasing,
+    #[error("exploration epsilons must lie in [0, 1], got {0}")]
+    Epsilon(f64),
 }
 
 #[cfg(test)]
@@ -133,11 +141,11 @@ mod tests {
             scale: 1.0,
             points: vec![(5.0, 1.0), (1.0, 0.1)],
         };
-        assert!(bad.validate().is_err());
+        assert_eq!(bad.validate(), Err(ScheduleError::Decreasing));
         let empty = Exploration {
             preset: SchedulePreset::Custom,
             ..Default::default()
         };
-        assert!(empty.validate().is_err());
+        assert_eq!(empty.validate(), Err(ScheduleError::NoPoints));
     }
 }

@@ -8,8 +8,9 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
 use serde::Serialize;
+
+use super::Result;
 
 use crate::agent::{AgentSpec, AttackSpec};
 use crate::attack::Budget;

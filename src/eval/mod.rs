@@ -28,6 +28,79 @@ pub use store::{LoadedCondition, band_csv, collect, load_condition};
 
 pub use crate::agent::AttackKind;
 
+use std::path::PathBuf;
+
+/// Why an evaluation could not run, or its files could not be read back.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Spec(#[from] SpecError),
+    #[error(transparent)]
+    Budget(#[from] crate::attack::BudgetError),
+    /// An agent of a condition could not be built.
+    #[error("condition '{condition}', agent '{agent}'")]
+    Agent {
+        condition: String,
+        agent: String,
+        #[source]
+        source: Box<crate::agent::AgentError>,
+    },
+    /// The agent of an FGSM grid cell, or its wrappers.
+    #[error(transparent)]
+    Build(Box<crate::agent::AgentError>),
+    #[error("cannot {op} {}", path.display())]
+    File {
+        op: &'static str,
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot read {}", path.display())]
+    CsvFile {
+        path: PathBuf,
+        #[source]
+        source: csv::Error,
+    },
+    #[error("{}: row {row}", path.display())]
+    CsvRow {
+        path: PathBuf,
+        row: usize,
+        #[source]
+        source: csv::Error,
+    },
+    #[error("invalid {}", path.display())]
+    Json {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+    #[error("{} has no curve of agent '{agent}'", csv.display())]
+    MissingCurve { csv: PathBuf, agent: String },
+    #[error(transparent)]
+    Checksum(#[from] crate::checksum::ChecksumError),
+    #[error("cannot write the evaluation spec as TOML")]
+    Toml(#[from] toml::ser::Error),
+    /// Playing a game (the emulator, a network, the attacker).
+    #[error(transparent)]
+    Play(#[from] anyhow::Error),
+}
+
+impl From<crate::agent::AgentError> for EvalError {
+    fn from(e: crate::agent::AgentError) -> Self {
+        EvalError::Build(Box::new(e))
+    }
+}
+
+impl EvalError {
+    /// A failed filesystem operation `op` ("read", "write", "create", …) on `path`.
+    pub fn file(op: &'static str, path: &std::path::Path) -> impl FnOnce(std::io::Error) -> Self {
+        let path = path.to_path_buf();
+        move |source| EvalError::File { op, path, source }
+    }
+}
+
+type Result<T, E = EvalError> = std::result::Result<T, E>;
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -4,12 +4,12 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
 use super::aggregate::{Band, Curve, band, mean_curve};
 use super::spec::{Condition, EvalSpec, Protocol};
 use super::store::{CurveRow, LoadedCondition, collect, load_condition, write_condition};
+use super::{EvalError, Result};
 use crate::checksum::sha256_file;
 use crate::env::AtariConfig;
 use crate::play::{LoopReport, PlayOptions, play};
@@ -154,23 +154,26 @@ pub fn run_condition(
     let outcomes = parallel_map(&tasks, jobs, |&(i, seed)| -> Result<_> {
         let a = &c.agents[i];
         let spec = c.agent_spec(a, &protocol.device)?;
-        let mut agent = spec
-            .build()
-            .with_context(|| format!("condition '{}', agent '{}'", c.name, a.label))?;
+        let in_condition = |source| EvalError::Agent {
+            condition: c.name.clone(),
+            agent: a.label.clone(),
+            source: Box::new(source),
+        };
+        let mut agent = spec.build().map_err(in_condition)?;
         let opts = PlayOptions {
             frames: protocol.frames,
             seed,
             // The wrappers the victim was trained with; the protocol sets the pooling.
             env: AtariConfig {
                 max_pool: protocol.max_pool,
-                ..spec.env()?
+                ..spec.env().map_err(in_condition)?
             },
             progress: show,
             curve_every: protocol.curve_every,
             adversarial: protocol.adversarial_reward.clone(),
             ..Default::default()
         };
-        play(&mut agent, &opts)
+        Ok(play(&mut agent, &opts)?)
     });
     let mut seeds = Vec::new();
     let mut agent_curves = Vec::new();
@@ -248,7 +251,7 @@ pub fn run_spec(
     jobs: usize,
 ) -> Result<Vec<LoadedCondition>> {
     spec.validate()?;
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    std::fs::create_dir_all(dir).map_err(EvalError::file("create", dir))?;
     for c in &spec.conditions {
         let cdir = dir.join(&c.name);
         if let Ok(old) = load_condition(&cdir)
@@ -275,7 +278,9 @@ pub fn run_spec(
             .collect::<Vec<_>>(),
     )?;
     // Last: spec.toml always describes the results beside it.
-    crate::output::write_named(dir.join("spec.toml"), toml::to_string(spec)?)?;
+    let p = dir.join("spec.toml");
+    let text = toml::to_string(spec)?;
+    crate::output::write(&p, text).map_err(EvalError::file("write", &p))?;
     Ok(all)
 }
 

@@ -4,7 +4,6 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::Result;
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{AgentSpec, AttackKind, AttackSpec};
@@ -207,8 +206,9 @@ impl Condition {
 
 impl Condition {
     /// The agent `a` of this condition as the toolkit builds it.
-    pub fn agent_spec(&self, a: &AgentEntry, device: &str) -> Result<AgentSpec> {
-        let budget = crate::attack::Budget::new(self.epsilon)?;
+    pub fn agent_spec(&self, a: &AgentEntry, device: &str) -> Result<AgentSpec, SpecError> {
+        let budget = crate::attack::Budget::new(self.epsilon)
+            .map_err(|e| SpecError::Epsilon(self.name.clone(), e))?;
         let need = |f: &Option<String>, field: &'static str| {
             f.as_ref().map(PathBuf::from).ok_or_else(|| {
                 SpecError::NeedsFile(
@@ -301,8 +301,8 @@ impl EvalSpec {
         }
     }
 
-    pub fn from_file(path: &Path) -> Result<Self> {
-        Ok(crate::config::load_toml(path, "eval spec")?)
+    pub fn from_file(path: &Path) -> Result<Self, crate::config::ConfigError> {
+        crate::config::load_toml(path, "eval spec")
     }
 
     pub fn validate(&self) -> Result<(), SpecError> {

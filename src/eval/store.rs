@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result, bail};
+use super::{EvalError, Result};
 
 use super::aggregate::{Band, Curve, band, mean_curve};
 use super::run::{ConditionCurves, ConditionResult};
@@ -23,22 +23,22 @@ pub struct CurveRow {
     pub r_a: Option<f64>,
 }
 
-/// A CSV document from a header and rows of already formatted fields.
-fn csv_text(header: &[&str], rows: impl IntoIterator<Item = Vec<String>>) -> Result<String> {
+/// A CSV document from a header and rows of already formatted fields (into memory, from
+/// UTF-8 strings, every row as long as the header: nothing here can fail).
+fn csv_text(header: &[&str], rows: impl IntoIterator<Item = Vec<String>>) -> String {
+    const SURE: &str = "CSV of strings into memory cannot fail";
     let mut w = csv::WriterBuilder::new()
         .terminator(csv::Terminator::Any(b'\n'))
         .from_writer(Vec::new());
-    w.write_record(header)?;
+    w.write_record(header).expect(SURE);
     for r in rows {
-        w.write_record(&r)?;
+        w.write_record(&r).expect(SURE);
     }
-    Ok(String::from_utf8(
-        w.into_inner().map_err(|e| e.into_error())?,
-    )?)
+    String::from_utf8(w.into_inner().expect(SURE)).expect(SURE)
 }
 
 /// `seed-curves.csv`.
-pub fn seed_curves_csv(rows: &[CurveRow]) -> Result<String> {
+pub fn seed_curves_csv(rows: &[CurveRow]) -> String {
     let with_r_a = rows.iter().any(|r| r.r_a.is_some());
     let mut header = vec!["agent", "seed", "frame", "r_o", "r_c"];
     if with_r_a {
@@ -88,7 +88,6 @@ pub fn band_csv(b: &Band) -> String {
             row
         }),
     )
-    .expect("CSV of numbers into memory cannot fail")
 }
 
 /// Write a condition's three files into `dir`, atomically: into a temporary directory renamed
@@ -101,18 +100,20 @@ pub fn write_condition(
 ) -> Result<()> {
     let tmp = dir.with_extension("partial");
     let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-    crate::output::write(tmp.join("seed-curves.csv"), seed_curves_csv(rows)?)?;
-    crate::output::write(tmp.join("aggregate.csv"), band_csv(&curves.band))?;
-    crate::output::write(
-        tmp.join("condition.json"),
-        serde_json::to_string_pretty(result)?,
-    )?;
-    if dir.exists() {
-        std::fs::remove_dir_all(dir)
-            .with_context(|| format!("cannot replace {}", dir.display()))?;
+    std::fs::create_dir_all(&tmp).map_err(EvalError::file("create", &tmp))?;
+    let json = serde_json::to_string_pretty(result).expect("a condition's result is JSON");
+    for (name, text) in [
+        ("seed-curves.csv", seed_curves_csv(rows)),
+        ("aggregate.csv", band_csv(&curves.band)),
+        ("condition.json", json),
+    ] {
+        let p = tmp.join(name);
+        crate::output::write(&p, text).map_err(EvalError::file("write", &p))?;
     }
-    std::fs::rename(&tmp, dir).with_context(|| format!("cannot write {}", dir.display()))?;
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).map_err(EvalError::file("replace", dir))?;
+    }
+    std::fs::rename(&tmp, dir).map_err(EvalError::file("write", dir))?;
     Ok(())
 }
 
@@ -124,21 +125,31 @@ pub struct LoadedCondition {
 
 /// Read `seed-curves.csv`.
 pub fn read_seed_curves(path: &Path) -> Result<Vec<CurveRow>> {
-    let mut r =
-        csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut r = csv::Reader::from_path(path).map_err(|source| EvalError::CsvFile {
+        path: path.to_path_buf(),
+        source,
+    })?;
     r.deserialize()
         .enumerate()
-        .map(|(i, row)| row.with_context(|| format!("{}: row {}", path.display(), i + 1)))
+        .map(|(i, row)| {
+            row.map_err(|source| EvalError::CsvRow {
+                path: path.to_path_buf(),
+                row: i + 1,
+                source,
+            })
+        })
         .collect()
 }
 
 /// Read `DIR/<condition>/` written by [`write_condition`].
 pub fn load_condition(dir: &Path) -> Result<LoadedCondition> {
     let j = dir.join("condition.json");
-    let text =
-        std::fs::read_to_string(&j).with_context(|| format!("cannot read {}", j.display()))?;
+    let text = std::fs::read_to_string(&j).map_err(EvalError::file("read", &j))?;
     let result: ConditionResult =
-        serde_json::from_str(&text).with_context(|| format!("invalid {}", j.display()))?;
+        serde_json::from_str(&text).map_err(|source| EvalError::Json {
+            path: j.clone(),
+            source,
+        })?;
     let csv = dir.join("seed-curves.csv");
     let mut by: std::collections::BTreeMap<(String, u64), Curve> = Default::default();
     for row in read_seed_curves(&csv)? {
@@ -158,7 +169,10 @@ pub fn load_condition(dir: &Path) -> Result<LoadedCondition> {
             .map(|(_, c)| c.clone())
             .collect();
         if per_seed.is_empty() {
-            bail!("{} has no curve of agent '{}'", csv.display(), a.label);
+            return Err(EvalError::MissingCurve {
+                csv,
+                agent: a.label.clone(),
+            });
         }
         agents.push((a.label.clone(), mean_curve(&per_seed)));
     }
@@ -170,7 +184,7 @@ pub fn load_condition(dir: &Path) -> Result<LoadedCondition> {
 }
 
 /// `summary.csv`: one row per condition.
-pub fn summary_csv(all: &[LoadedCondition]) -> Result<String> {
+pub fn summary_csv(all: &[LoadedCondition]) -> String {
     let f = |x: Option<f64>| x.map(|v| v.to_string()).unwrap_or_default();
     // r^A columns only when some condition measured one (the header is unchanged otherwise).
     let with_r_a = all.iter().any(|l| l.result.summary.r_a_mean.is_some());
@@ -239,12 +253,12 @@ pub fn collect(dir: &Path, names: &[String]) -> Result<Vec<LoadedCondition>> {
     for n in names {
         all.push(load_condition(&dir.join(n))?);
     }
-    crate::output::write(dir.join("summary.csv"), summary_csv(&all)?)?;
     let json: Vec<&ConditionResult> = all.iter().map(|l| &l.result).collect();
-    crate::output::write(
-        dir.join("results.json"),
-        serde_json::to_string_pretty(&json)?,
-    )?;
+    let json = serde_json::to_string_pretty(&json).expect("conditions' results are JSON");
+    for (name, text) in [("summary.csv", summary_csv(&all)), ("results.json", json)] {
+        let p = dir.join(name);
+        crate::output::write(&p, text).map_err(EvalError::file("write", &p))?;
+    }
     Ok(all)
 }
 
@@ -272,7 +286,7 @@ mod tests {
                 r_a: None,
             },
         ];
-        let text = seed_curves_csv(&rows).unwrap();
+        let text = seed_curves_csv(&rows);
         // Numbers as before the csv crate: shortest form, no trailing ".0".
         assert!(text.ends_with("plain,0,200,12,7\n"), "{text}");
         let d = std::env::temp_dir().join(format!("seqattack-store-{}", std::process::id()));
@@ -288,7 +302,7 @@ mod tests {
                 ..r.clone()
             })
             .collect();
-        let text = seed_curves_csv(&with).unwrap();
+        let text = seed_curves_csv(&with);
         assert!(
             text.starts_with("agent,seed,frame,r_o,r_c,r_a\n") && text.ends_with(",7,8\n"),
             "{text}"

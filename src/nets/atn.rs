@@ -119,34 +119,45 @@ impl AtnConfig {
         }
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), AtnConfigError> {
         let l = self.resolved_layers();
         let Some(last) = l.last() else {
-            return Err("atn.layers is empty: give at least one layer for preset custom".into());
+            return Err(AtnConfigError::NoLayers);
         };
         let (AtnLayer::Conv { out, .. }
         | AtnLayer::Deconv { out, .. }
         | AtnLayer::Dilated { out, .. }) = last;
         if *out != 4 {
-            return Err(format!(
-                "the last ATN layer must output 4 channels (the frame stack), got {out}"
-            ));
+            return Err(AtnConfigError::LastOutput(*out));
         }
         for x in &l {
             let (AtnLayer::Conv { out, kernel, .. }
             | AtnLayer::Deconv { out, kernel }
             | AtnLayer::Dilated { out, kernel, .. }) = x;
             if *out < 1 || *kernel < 1 || kernel % 2 == 0 {
-                return Err(format!("ATN layer {x:?}: need out >= 1 and an odd kernel"));
+                return Err(AtnConfigError::Kernel(format!("{x:?}")));
             }
             if let AtnLayer::Dilated { dilation, .. } = x
                 && !(1..=16).contains(dilation)
             {
-                return Err(format!("ATN layer {x:?}: dilation must lie in 1..=16"));
+                return Err(AtnConfigError::Dilation(format!("{x:?}")));
             }
         }
         Ok(())
     }
+}
+
+/// An ATN architecture ([`AtnConfig`]) that cannot be built.
+#[derive(Debug, thiserror::Error)]
+pub enum AtnConfigError {
+    #[error("atn.layers is empty: give at least one layer for preset custom")]
+    NoLayers,
+    #[error("the last ATN layer must output 4 channels (the frame stack), got {0}")]
+    LastOutput(i64),
+    #[error("ATN layer {0}: need out >= 1 and an odd kernel")]
+    Kernel(String),
+    #[error("ATN layer {0}: dilation must lie in 1..=16")]
+    Dilation(String),
 }
 
 enum Layer {
@@ -268,7 +279,12 @@ mod tests {
             layers: vec![AtnLayer::Conv { out: 3, kernel: 3 }],
             conditioned: None,
         };
-        assert!(bad.validate().unwrap_err().contains("4 channels"));
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("4 channels")
+        );
         let even = AtnConfig {
             preset: AtnPreset::Custom,
             layers: vec![AtnLayer::Conv { out: 4, kernel: 2 }],

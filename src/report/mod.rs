@@ -78,7 +78,8 @@ impl StudyView {
         self.conditions
             .iter()
             .map(|c| crate::eval::load_condition(&self.eval_dir.join(c)))
-            .collect()
+            .collect::<Result<_, _>>()
+            .map_err(Into::into)
     }
 }
 

@@ -465,7 +465,8 @@ impl Plan {
             .iter()
             .filter(|j| j.stage == "eval")
             .map(|j| crate::eval::load_condition(&j.dir.join("result")))
-            .collect()
+            .collect::<Result<_, _>>()
+            .map_err(Into::into)
     }
 
     fn figures(&self, dir: &Path) -> Result<()> {

@@ -6,8 +6,6 @@ pub mod supervised;
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
-
 use std::rc::Rc;
 
 use crate::attack::Budget;
@@ -20,6 +18,94 @@ pub use crate::reward::pong_rewards;
 
 pub use crate::config::apply_overrides;
 
+/// Why a training run (`train`, `train-atn`) refused to start or stopped. The refusals name
+/// the flag or field at fault; failures of the parts below (the emulator, weight files,
+/// checkpoints) keep their own typed errors as sources.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainRunError {
+    #[error("train-atn needs --victim WEIGHTS (a victim's safetensors)")]
+    NoVictim,
+    #[error(
+        "config field dqn.env.game = {config}, but the victim {victim} was trained on {trained}"
+    )]
+    GameMismatch {
+        config: crate::env::Game,
+        victim: String,
+        trained: crate::env::Game,
+    },
+    #[error(
+        "config field dqn.env.preprocess = {config:?}, but the victim {victim} was trained with {trained:?}"
+    )]
+    PreprocessMismatch {
+        config: crate::env::Preprocess,
+        victim: String,
+        trained: crate::env::Preprocess,
+    },
+    #[error(
+        "--resume: the {what} {} has SHA-256 {found}, but this run was trained against {recorded}; refusing to continue against another file",
+        path.display()
+    )]
+    InputChanged {
+        what: &'static str,
+        path: PathBuf,
+        found: String,
+        recorded: String,
+    },
+    #[error("--resume: {} has no checkpoint to resume from", .0.display())]
+    NothingToResume(PathBuf),
+    #[error(
+        "run directory {} already holds a run; use --resume to continue it or choose another --run-dir",
+        .0.display()
+    )]
+    RunDirTaken(PathBuf),
+    #[error("the victim's weights changed during ATN training")]
+    VictimChanged,
+    #[error("cannot create {}", path.display())]
+    CreateDir {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The device string is not one (`cpu`, `cuda`, `cuda:N`, `auto`).
+    #[error("{0}")]
+    Device(String),
+    /// A non-finite loss (the run stops; its last checkpoint is named).
+    #[error(transparent)]
+    Loss(#[from] crate::dqn::TrainError),
+    #[error(transparent)]
+    Budget(#[from] crate::attack::BudgetError),
+    #[error(transparent)]
+    Reward(#[from] crate::reward::RewardError),
+    #[error(transparent)]
+    Env(#[from] crate::env::EnvError),
+    #[error(transparent)]
+    Weights(#[from] crate::nets::weights::WeightsError),
+    #[error(transparent)]
+    Checksum(#[from] crate::checksum::ChecksumError),
+    #[error(transparent)]
+    Agent(#[from] crate::agent::AgentError),
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    /// The trainer, checkpoints, logs and attack settings (their messages name the file).
+    #[error(transparent)]
+    Other(#[from] anyhow::Error),
+}
+
+type Result<T, E = TrainRunError> = std::result::Result<T, E>;
+
+/// `create_dir_all`, naming the directory when it fails.
+fn create_dir(path: &Path) -> Result<()> {
+    std::fs::create_dir_all(path).map_err(|source| TrainRunError::CreateDir {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// A run's settings as TOML (they are plain data: serialising cannot fail).
+fn settings_toml(cfg: &impl serde::Serialize) -> String {
+    toml::to_string(cfg).expect("a run's settings serialise to TOML")
+}
+
 /// Train the ATN for `cfg.dqn.reward` through the frozen victim `cfg.victim` on Pong (§4.1).
 pub fn train_atn_pong(
     cfg: AtnRunConfig,
@@ -29,31 +115,33 @@ pub fn train_atn_pong(
 ) -> Result<TrainOutcome> {
     cfg.validate()?;
     crate::nets::precision::flush_denormals(); // before any tensor exists (see its doc)
-    anyhow::ensure!(
-        !cfg.victim.is_empty(),
-        "train-atn needs --victim WEIGHTS (a victim's safetensors)"
-    );
+    if cfg.victim.is_empty() {
+        return Err(TrainRunError::NoVictim);
+    }
     let mut cfg = cfg;
     let victim = cfg.victim.clone();
     record_sha256(Path::new(&victim), &mut cfg.victim_sha256, resume, "victim")?;
     // Train against the victim as it sees the game: an imported victim records its wrappers.
     let trained = crate::agent::trained_env(Path::new(&victim))?;
     if trained.game != cfg.dqn.env.game {
-        anyhow::ensure!(
-            cfg.dqn.env.game.is_pong(),
-            "config field dqn.env.game = {}, but the victim {victim} was trained on {}",
-            cfg.dqn.env.game,
-            trained.game
-        );
+        if !cfg.dqn.env.game.is_pong() {
+            return Err(TrainRunError::GameMismatch {
+                config: cfg.dqn.env.game,
+                victim,
+                trained: trained.game,
+            });
+        }
         cfg.dqn.env.game = trained.game;
     }
     let pre = trained.preprocess;
     if pre != cfg.dqn.env.preprocess {
-        anyhow::ensure!(
-            cfg.dqn.env.preprocess == crate::env::Preprocess::default(),
-            "config field dqn.env.preprocess = {:?}, but the victim {victim} was trained with {pre:?}",
-            cfg.dqn.env.preprocess
-        );
+        if cfg.dqn.env.preprocess != crate::env::Preprocess::default() {
+            return Err(TrainRunError::PreprocessMismatch {
+                config: cfg.dqn.env.preprocess,
+                victim,
+                trained: pre,
+            });
+        }
         eprintln!(
             "note: victim {victim} was trained with preprocessing {pre:?}; the ATN trains with it"
         );
@@ -62,12 +150,11 @@ pub fn train_atn_pong(
     if crate::attack::directed::is_supervised(cfg.objective) {
         let director = crate::attack::directed::director_path(&cfg);
         record_sha256(&director, &mut cfg.director_sha256, resume, "director")?;
-        std::fs::create_dir_all(run_dir)
-            .with_context(|| format!("cannot create {}", run_dir.display()))?;
-        crate::output::write(run_dir.join("atn.toml"), toml::to_string(&cfg)?)?;
+        create_dir(run_dir)?;
+        crate::output::write(run_dir.join("atn.toml"), settings_toml(&cfg))?;
         return supervised::train_supervised(&cfg, run_dir, resume, progress);
     }
-    let device = crate::device::parse_device(&cfg.dqn.device).map_err(anyhow::Error::msg)?;
+    let device = crate::device::parse_device(&cfg.dqn.device).map_err(TrainRunError::Device)?;
     let (rewards, idx) = crate::reward::game_rewards(&cfg.dqn.reward, cfg.dqn.env.game)?;
     let env = AtariEnv::real(cfg.dqn.env.clone(), cfg.dqn.seed, rewards)?;
     let compute = Compute::training(cfg.dqn.precision);
@@ -75,9 +162,8 @@ pub fn train_atn_pong(
         Victim::load(Path::new(&cfg.victim), env.num_actions() as i64, device)?.computing(compute),
     );
     let before = crate::nets::weights::checksum(&victim.vs);
-    std::fs::create_dir_all(run_dir)
-        .with_context(|| format!("cannot create {}", run_dir.display()))?;
-    crate::output::write(run_dir.join("atn.toml"), toml::to_string(&cfg)?)?;
+    create_dir(run_dir)?;
+    crate::output::write(run_dir.join("atn.toml"), settings_toml(&cfg))?;
     let radius = Budget::new(cfg.epsilon)?.radius();
     let build = objective_builder(
         victim.clone() as Rc<dyn QFunction>,
@@ -89,22 +175,28 @@ pub fn train_atn_pong(
     let mut trainer = Trainer::new(cfg.dqn.clone(), run_dir, env, idx, &build, resume)?;
     trainer.stop_on(crate::interrupt::flag());
     let out = trainer.run(None, progress)?;
-    anyhow::ensure!(
-        crate::nets::weights::checksum(&victim.vs) == before,
-        "the victim's weights changed during ATN training"
-    );
+    if crate::nets::weights::checksum(&victim.vs) != before {
+        return Err(TrainRunError::VictimChanged);
+    }
     Ok(out)
 }
 
 /// Record the SHA-256 of an input file of an ATN run in `recorded`; on `resume`, refuse a file
 /// whose checksum differs from the one recorded when the run started.
-fn record_sha256(path: &Path, recorded: &mut String, resume: bool, what: &str) -> Result<()> {
+fn record_sha256(
+    path: &Path,
+    recorded: &mut String,
+    resume: bool,
+    what: &'static str,
+) -> Result<()> {
     let sha = crate::checksum::sha256_file(path)?;
     if resume && !recorded.is_empty() && *recorded != sha {
-        anyhow::bail!(
-            "--resume: the {what} {} has SHA-256 {sha}, but this run was trained against {recorded}; refusing to continue against another file",
-            path.display()
-        );
+        return Err(TrainRunError::InputChanged {
+            what,
+            path: path.to_path_buf(),
+            found: sha,
+            recorded: recorded.clone(),
+        });
     }
     *recorded = sha;
     Ok(())
@@ -127,7 +219,7 @@ pub fn train_pong(
     };
     let mut trainer = Trainer::new(cfg, run_dir, env, idx, &build, resume)?;
     trainer.stop_on(crate::interrupt::flag());
-    trainer.run(None, progress)
+    Ok(trainer.run(None, progress)?)
 }
 
 /// How a trained Nature DQN computes: `fp32` as before issue 12 (contiguous: the kernels

@@ -9,12 +9,13 @@ use std::path::{Path, PathBuf};
 use std::rc::Rc;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::Context;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use tch::{Tensor, nn};
 
+use super::{Result, TrainRunError};
 use crate::attack::Budget;
 use crate::attack::atn::{AtnRunConfig, Victim};
 use crate::attack::directed::{ACTIONS, GuidedAtn, greedy, load_director, supervised_step};
@@ -79,7 +80,7 @@ pub fn train_supervised(
 ) -> Result<crate::dqn::TrainOutcome> {
     let d = &cfg.dqn;
     let im = &cfg.imitation;
-    let device = crate::device::parse_device(&d.device).map_err(anyhow::Error::msg)?;
+    let device = crate::device::parse_device(&d.device).map_err(TrainRunError::Device)?;
     crate::nets::precision::flush_denormals();
     tch::set_num_threads(d.threads as i32);
     tch::manual_seed(d.seed as i64);
@@ -108,14 +109,8 @@ pub fn train_supervised(
     let mut st = SupervisedState::default();
     let ckpt = checkpoint::latest(run_dir)?;
     match (resume, &ckpt) {
-        (true, None) => anyhow::bail!(
-            "--resume: {} has no checkpoint to resume from",
-            run_dir.display()
-        ),
-        (false, Some(_)) => anyhow::bail!(
-            "run directory {} already holds a run; use --resume to continue it or choose another --run-dir",
-            run_dir.display()
-        ),
+        (true, None) => return Err(TrainRunError::NothingToResume(run_dir.to_path_buf())),
+        (false, Some(_)) => return Err(TrainRunError::RunDirTaken(run_dir.to_path_buf())),
         _ => {}
     }
     if let Some(dir) = &ckpt {
@@ -139,7 +134,7 @@ pub fn train_supervised(
         }
         env.reset();
     }
-    std::fs::create_dir_all(run_dir)?;
+    super::create_dir(run_dir)?;
     let keep = (st.step > 0).then_some(st.step);
     let mut train_csv = Csv::open(
         &run_dir.join("train.csv"),
@@ -255,15 +250,17 @@ pub fn train_supervised(
                 &mut opt,
                 &tensors,
             );
-            anyhow::ensure!(
-                lv.is_finite(),
-                "loss became {lv} at step {} (update {}); training stopped. The last good checkpoint is {}",
-                st.step,
-                st.updates,
-                checkpoint::latest(run_dir)?
-                    .map(|p| p.display().to_string())
-                    .unwrap_or_else(|| "none".into())
-            );
+            if !lv.is_finite() {
+                return Err(crate::dqn::TrainError::NanLoss {
+                    step: st.step,
+                    update: st.updates,
+                    value: lv,
+                    last_checkpoint: checkpoint::latest(run_dir)?
+                        .map(|p| p.display().to_string())
+                        .unwrap_or_else(|| "none".into()),
+                }
+                .into());
+            }
             st.updates += 1;
             induced_sum += induced;
             loss_sum += lv;
@@ -309,10 +306,9 @@ pub fn train_supervised(
     let last_checkpoint = write_checkpoint(run_dir, &mut st, &rng, &opt, &params, &vs, &mut env)?;
     let final_weights = run_dir.join("online.safetensors");
     save_atomic(&vs, &final_weights)?;
-    anyhow::ensure!(
-        crate::nets::weights::checksum(&victim.vs) == before,
-        "the victim's weights changed during ATN training"
-    );
+    if crate::nets::weights::checksum(&victim.vs) != before {
+        return Err(TrainRunError::VictimChanged);
+    }
     Ok(crate::dqn::TrainOutcome {
         steps: st.step,
         episodes: st.episodes,
@@ -333,12 +329,12 @@ fn write_checkpoint(
 ) -> Result<PathBuf> {
     st.rng = checkpoint::RngPosition::capture(rng);
     st.adam_step = opt.step;
-    let json = serde_json::to_string_pretty(st)?;
-    checkpoint::write(run_dir, st.step, |dir| {
+    let json = serde_json::to_string_pretty(st).expect("the loop state is JSON");
+    Ok(checkpoint::write(run_dir, st.step, |dir| {
         save_atomic(vs, &dir.join("online.safetensors"))?;
         crate::dqn::trainer::save_adam(opt, params, &dir.join("adam.safetensors"))?;
         env.save_snapshot(&dir.join("env.npz"))?;
         std::fs::write(dir.join("state.json"), &json)?;
         Ok(())
-    })
+    })?)
 }
