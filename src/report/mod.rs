@@ -172,7 +172,6 @@ fn pick<'a>(conds: &'a [LoadedCondition], groups: &[&str]) -> Vec<&'a LoadedCond
         .collect()
 }
 
-/// Per victim family, the sweep points: unattacked (ε = 0), the main ATN and the sweep ATNs.
 /// Check before anything runs that `spec` can give a sweep: every family with attacked
 /// conditions (groups "atn"/"sweep") has a condition with group = "victim" (its baseline).
 pub fn check_sweep_spec(spec: &crate::eval::EvalSpec) -> Result<()> {
@@ -198,16 +197,29 @@ pub fn check_sweep_spec(spec: &crate::eval::EvalSpec) -> Result<()> {
     Ok(())
 }
 
+/// Per victim family, the sweep points: unattacked (ε = 0), the main ATN and the sweep ATNs.
+///
+/// Where some family was swept (has conditions of group "sweep"), only the swept families
+/// are given: a family with just its clean victims and its main ATN would draw a straight line
+/// from ε = 0 to the main ε through budgets it was never measured at.
 pub fn family_sweeps(
     conds: &[LoadedCondition],
     which: Which,
 ) -> Vec<(String, Vec<figures::SweepPoint>)> {
+    let swept = |f: &str| {
+        conds
+            .iter()
+            .any(|c| c.result.condition.family == f && c.result.condition.group == "sweep")
+    };
     let mut fams: Vec<String> = Vec::new();
     for c in conds {
         let f = &c.result.condition.family;
         if c.result.condition.group == "victim" && !fams.contains(f) {
             fams.push(f.clone());
         }
+    }
+    if fams.iter().any(|f| swept(f)) {
+        fams.retain(|f| swept(f));
     }
     fams.into_iter()
         .map(|f| {
@@ -364,4 +376,70 @@ fn training_grid(runs: &[TrainingRun], stem: &Path) -> Result<()> {
         return plot::save(&c, stem, (900, 560));
     }
     plot::save(&chart, stem, (900, 560))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::{ConditionCurves, ConditionResult, ConditionSummary, Protocol};
+
+    fn condition(family: &str, group: &str, epsilon: f64, final_r_c: f64) -> LoadedCondition {
+        let curve = crate::eval::aggregate::Curve {
+            frame: vec![100],
+            r_o: vec![0.0],
+            r_c: vec![final_r_c],
+            r_a: vec![],
+        };
+        LoadedCondition {
+            result: ConditionResult {
+                condition: crate::eval::Condition {
+                    name: format!("{group}-{family}-{epsilon}"),
+                    group: group.into(),
+                    family: family.into(),
+                    attack: if group == "victim" {
+                        crate::eval::AttackKind::None
+                    } else {
+                        crate::eval::AttackKind::Atn
+                    },
+                    epsilon,
+                    atn_preset: crate::nets::atn::AtnPreset::Lean,
+                    agents: vec![],
+                },
+                protocol: Protocol::default(),
+                sha256: Default::default(),
+                seeds: vec![],
+                summary: ConditionSummary::default(),
+                seqattack_version: String::new(),
+            },
+            curves: ConditionCurves {
+                band: crate::eval::aggregate::band(std::slice::from_ref(&curve)),
+                agents: vec![("agent".into(), curve)],
+            },
+        }
+    }
+
+    #[test]
+    fn the_sweep_figure_draws_only_swept_families_when_some_were_swept() {
+        let conds = vec![
+            condition("BL", "victim", 0.0, 120.0),
+            condition("BL", "atn", 1e-4, 193.0),
+            condition("BL", "sweep", 1e-5, 58.0),
+            condition("OAI", "victim", 0.0, 116.0),
+            condition("OAI", "atn", 1e-4, 193.0),
+        ];
+        let f = family_sweeps(&conds, Which::Centre);
+        assert_eq!(f.len(), 1, "OAI was not swept");
+        assert_eq!(f[0].0, "BL");
+        let eps: Vec<f64> = f[0].1.iter().map(|p| p.epsilon).collect();
+        assert_eq!(eps, vec![0.0, 1e-5, 1e-4]);
+        assert_eq!(f[0].1[1].mean, 58.0);
+        // Nothing swept (a study without [sweep]): every family, victim and main ATN.
+        let f = family_sweeps(&conds[..2], Which::Centre);
+        assert_eq!((f.len(), f[0].1.len()), (1, 2));
+        let unswept = [
+            condition("BL", "victim", 0.0, 120.0),
+            condition("OAI", "victim", 0.0, 116.0),
+        ];
+        assert_eq!(family_sweeps(&unswept, Which::Centre).len(), 2);
+    }
 }
