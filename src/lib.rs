@@ -50,4 +50,42 @@ pub(crate) mod testing {
         }
         g
     }
+
+    /// An evaluated condition as read back from disk, for report and figure tests: `agents`
+    /// with their (seed-averaged) curves, the band over them, every other field default.
+    pub fn loaded_condition(
+        family: &str,
+        group: &str,
+        epsilon: f64,
+        agents: Vec<(String, crate::eval::aggregate::Curve)>,
+    ) -> crate::eval::LoadedCondition {
+        let attack = if group == "victim" {
+            crate::eval::AttackKind::None
+        } else {
+            crate::eval::AttackKind::Atn
+        };
+        let curves: Vec<_> = agents.iter().map(|a| a.1.clone()).collect();
+        crate::eval::LoadedCondition {
+            result: crate::eval::ConditionResult {
+                condition: crate::eval::Condition {
+                    name: format!("{group}-{family}-{epsilon}"),
+                    group: group.into(),
+                    family: family.into(),
+                    attack,
+                    epsilon,
+                    atn_preset: crate::nets::atn::AtnPreset::Lean,
+                    agents: vec![],
+                },
+                protocol: crate::eval::Protocol::default(),
+                sha256: Default::default(),
+                seeds: vec![],
+                summary: crate::eval::ConditionSummary::default(),
+                seqattack_version: String::new(),
+            },
+            curves: crate::eval::ConditionCurves {
+                band: crate::eval::aggregate::band(&curves),
+                agents,
+            },
+        }
+    }
 }

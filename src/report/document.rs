@@ -457,36 +457,18 @@ mod label_tests {
 
     #[test]
     fn the_results_table_shows_r_a_when_the_protocol_measures_one() {
-        use crate::eval::{ConditionCurves, ConditionResult, ConditionSummary, Protocol};
-        let c = Condition {
-            name: "victims-OR".into(),
-            group: "victim".into(),
-            family: "OR".into(),
-            attack: AttackKind::None,
-            epsilon: 0.0,
-            atn_preset: crate::nets::atn::AtnPreset::Lean,
-            agents: vec![],
-        };
-        let loaded = |r_a: Option<f64>| LoadedCondition {
-            result: ConditionResult {
-                condition: c.clone(),
-                protocol: Protocol::default(),
-                sha256: Default::default(),
-                seeds: vec![],
-                summary: ConditionSummary {
-                    n_agents: 2,
-                    n_seeds: 10,
-                    r_c_mean: 120.0,
-                    r_a_mean: r_a,
-                    r_a_std: r_a.map(|_| 1.5),
-                    ..Default::default()
-                },
-                seqattack_version: String::new(),
-            },
-            curves: ConditionCurves {
-                agents: vec![],
-                band: Default::default(),
-            },
+        let loaded = |r_a: Option<f64>| {
+            let mut l = crate::testing::loaded_condition("OR", "victim", 0.0, vec![]);
+            l.result.condition.name = "victims-OR".into();
+            l.result.summary = crate::eval::ConditionSummary {
+                n_agents: 2,
+                n_seeds: 10,
+                r_c_mean: 120.0,
+                r_a_mean: r_a,
+                r_a_std: r_a.map(|_| 1.5),
+                ..Default::default()
+            };
+            l
         };
         let Block::Table(head, rows) = results_table(&[loaded(Some(33.25))], Some("line:0-0.2"))
         else {

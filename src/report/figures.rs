@@ -398,39 +398,18 @@ pub fn sweep_csv(families: &[(String, Vec<SweepPoint>)], which: Which) -> String
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::eval::{ConditionCurves, ConditionResult, ConditionSummary, Protocol};
 
     #[test]
     fn the_r_a_figure_plots_the_adversarial_band() {
-        let band = crate::eval::aggregate::band(&[crate::eval::aggregate::Curve {
+        // Figs. 3c, 4b and 5 of r^A read the agents' r^A curves, not r^C.
+        let curve = crate::eval::aggregate::Curve {
             frame: vec![100, 200, 300],
             r_o: vec![0.0, -1.0, -1.0],
             r_c: vec![0.0, 1.0, 1.0],
             r_a: vec![0.0, 2.0, 5.0],
-        }]);
-        assert_eq!(band.r_a_mean, vec![0.0, 2.0, 5.0]);
-        let l = LoadedCondition {
-            result: ConditionResult {
-                condition: crate::eval::Condition {
-                    name: "victims-OR".into(),
-                    group: "victim".into(),
-                    family: "OR".into(),
-                    attack: crate::eval::AttackKind::None,
-                    epsilon: 0.0,
-                    atn_preset: crate::nets::atn::AtnPreset::Lean,
-                    agents: vec![],
-                },
-                protocol: Protocol::default(),
-                sha256: Default::default(),
-                seeds: vec![],
-                summary: ConditionSummary::default(),
-                seqattack_version: String::new(),
-            },
-            curves: ConditionCurves {
-                agents: vec![],
-                band,
-            },
         };
+        let l = crate::testing::loaded_condition("OR", "victim", 0.0, vec![("OR1".into(), curve)]);
+        assert_eq!(l.curves.band.r_a_mean, vec![0.0, 2.0, 5.0]);
         let s = band_series(&l, Which::Adversarial, PALETTE[0]);
         assert_eq!(s.mean, vec![0.0, 2.0, 5.0]);
         assert_eq!(Which::Adversarial.label(), "accumulated r^A");
@@ -438,20 +417,6 @@ mod tests {
         std::fs::create_dir_all(&d).unwrap();
         accumulated(&[&l], Which::Adversarial, "r^A", &d.join("fig3c")).unwrap();
         assert!(d.join("fig3c.png").is_file() && d.join("fig3c.svg").is_file());
-        // Figs. 4b and 5 of r^A read the agents' r^A curves, not r^C.
-        let curve = crate::eval::aggregate::Curve {
-            frame: vec![100, 200, 300],
-            r_o: vec![0.0, -1.0, -1.0],
-            r_c: vec![0.0, 1.0, 1.0],
-            r_a: vec![0.0, 2.0, 5.0],
-        };
-        let l = LoadedCondition {
-            curves: ConditionCurves {
-                agents: vec![("OR1".into(), curve)],
-                band: l.curves.band.clone(),
-            },
-            ..l
-        };
         let a = sweep_points(&[&l], Which::Adversarial);
         assert_eq!((a[0].epsilon, a[0].mean, a[0].n_agents), (0.0, 5.0, 1));
         assert_eq!(sweep_points(&[&l], Which::Centre)[0].mean, 1.0);

@@ -381,7 +381,6 @@ fn training_grid(runs: &[TrainingRun], stem: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::eval::{ConditionCurves, ConditionResult, ConditionSummary, Protocol};
 
     fn condition(family: &str, group: &str, epsilon: f64, final_r_c: f64) -> LoadedCondition {
         let curve = crate::eval::aggregate::Curve {
@@ -390,32 +389,7 @@ mod tests {
             r_c: vec![final_r_c],
             r_a: vec![],
         };
-        LoadedCondition {
-            result: ConditionResult {
-                condition: crate::eval::Condition {
-                    name: format!("{group}-{family}-{epsilon}"),
-                    group: group.into(),
-                    family: family.into(),
-                    attack: if group == "victim" {
-                        crate::eval::AttackKind::None
-                    } else {
-                        crate::eval::AttackKind::Atn
-                    },
-                    epsilon,
-                    atn_preset: crate::nets::atn::AtnPreset::Lean,
-                    agents: vec![],
-                },
-                protocol: Protocol::default(),
-                sha256: Default::default(),
-                seeds: vec![],
-                summary: ConditionSummary::default(),
-                seqattack_version: String::new(),
-            },
-            curves: ConditionCurves {
-                band: crate::eval::aggregate::band(std::slice::from_ref(&curve)),
-                agents: vec![("agent".into(), curve)],
-            },
-        }
+        crate::testing::loaded_condition(family, group, epsilon, vec![("agent".into(), curve)])
     }
 
     #[test]
