@@ -3,21 +3,9 @@
 
 use std::path::Path;
 
-/// A file that could not be read to hash it.
-#[derive(Debug, thiserror::Error)]
-#[error("cannot read {}", path.display())]
-pub struct ChecksumError {
-    pub path: std::path::PathBuf,
-    #[source]
-    pub source: std::io::Error,
-}
-
 /// SHA-256 of a file, hex.
-pub fn sha256_file(path: &Path) -> Result<String, ChecksumError> {
-    let bytes = std::fs::read(path).map_err(|source| ChecksumError {
-        path: path.to_path_buf(),
-        source,
-    })?;
+pub fn sha256_file(path: &Path) -> Result<String, crate::output::FileError> {
+    let bytes = std::fs::read(path).map_err(crate::output::FileError::of("read", path))?;
     Ok(sha256_hex(&bytes))
 }
 

@@ -90,11 +90,36 @@ pub fn write(path: impl AsRef<Path>, bytes: impl AsRef<[u8]>) -> std::io::Result
     s.commit()
 }
 
+/// A filesystem operation that failed, naming the operation and the path ("cannot write
+/// runs/x/summary.csv: No space left on device" once the source is printed): the one file
+/// error that evaluation, training and checksums report.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot {op} {}", path.display())]
+pub struct FileError {
+    /// What was attempted: "read", "write", "create", "replace".
+    pub op: &'static str,
+    pub path: PathBuf,
+    #[source]
+    pub source: std::io::Error,
+}
+
+impl FileError {
+    /// For `map_err`: the failure of `op` on `path`.
+    pub fn of(op: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> FileError {
+        let path = path.to_path_buf();
+        move |source| FileError { op, path, source }
+    }
+}
+
 /// [`write`] with the destination named in the error.
-pub fn write_named(path: impl AsRef<Path>, bytes: impl AsRef<[u8]>) -> anyhow::Result<()> {
-    use anyhow::Context;
+pub fn write_named(path: impl AsRef<Path>, bytes: impl AsRef<[u8]>) -> Result<(), FileError> {
     let path = path.as_ref();
-    write(path, bytes).with_context(|| format!("cannot write {}", path.display()))
+    write(path, bytes).map_err(FileError::of("write", path))
+}
+
+/// `create_dir_all` with the directory named in the error.
+pub fn create_dir_named(path: &Path) -> Result<(), FileError> {
+    std::fs::create_dir_all(path).map_err(FileError::of("create", path))
 }
 
 /// fsync every file in `dir` and `dir` itself (for a directory published by rename).

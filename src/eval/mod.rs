@@ -48,13 +48,8 @@ pub enum EvalError {
     /// The agent of an FGSM grid cell, or its wrappers.
     #[error(transparent)]
     Build(Box<crate::agent::AgentError>),
-    #[error("cannot {op} {}", path.display())]
-    File {
-        op: &'static str,
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    File(#[from] crate::output::FileError),
     #[error("cannot read {}", path.display())]
     CsvFile {
         path: PathBuf,
@@ -76,8 +71,6 @@ pub enum EvalError {
     },
     #[error("{} has no curve of agent '{agent}'", csv.display())]
     MissingCurve { csv: PathBuf, agent: String },
-    #[error(transparent)]
-    Checksum(#[from] crate::checksum::ChecksumError),
     #[error("cannot write the evaluation spec as TOML")]
     Toml(#[from] toml::ser::Error),
     /// Playing a game (the emulator, a network, the attacker).
@@ -88,14 +81,6 @@ pub enum EvalError {
 impl From<crate::agent::AgentError> for EvalError {
     fn from(e: crate::agent::AgentError) -> Self {
         EvalError::Build(Box::new(e))
-    }
-}
-
-impl EvalError {
-    /// A failed filesystem operation `op` ("read", "write", "create", …) on `path`.
-    pub fn file(op: &'static str, path: &std::path::Path) -> impl FnOnce(std::io::Error) -> Self {
-        let path = path.to_path_buf();
-        move |source| EvalError::File { op, path, source }
     }
 }
 

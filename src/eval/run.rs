@@ -251,7 +251,7 @@ pub fn run_spec(
     jobs: usize,
 ) -> Result<Vec<LoadedCondition>> {
     spec.validate()?;
-    std::fs::create_dir_all(dir).map_err(EvalError::file("create", dir))?;
+    crate::output::create_dir_named(dir)?;
     for c in &spec.conditions {
         let cdir = dir.join(&c.name);
         if let Ok(old) = load_condition(&cdir)
@@ -278,9 +278,7 @@ pub fn run_spec(
             .collect::<Vec<_>>(),
     )?;
     // Last: spec.toml always describes the results beside it.
-    let p = dir.join("spec.toml");
-    let text = toml::to_string(spec)?;
-    crate::output::write(&p, text).map_err(EvalError::file("write", &p))?;
+    crate::output::write_named(dir.join("spec.toml"), toml::to_string(spec)?)?;
     Ok(all)
 }
 

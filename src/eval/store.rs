@@ -6,6 +6,7 @@
 use std::path::Path;
 
 use super::{EvalError, Result};
+use crate::output::FileError;
 
 use super::aggregate::{Band, Curve, band, mean_curve};
 use super::run::{ConditionCurves, ConditionResult};
@@ -100,20 +101,19 @@ pub fn write_condition(
 ) -> Result<()> {
     let tmp = dir.with_extension("partial");
     let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).map_err(EvalError::file("create", &tmp))?;
+    crate::output::create_dir_named(&tmp)?;
     let json = serde_json::to_string_pretty(result).expect("a condition's result is JSON");
     for (name, text) in [
         ("seed-curves.csv", seed_curves_csv(rows)),
         ("aggregate.csv", band_csv(&curves.band)),
         ("condition.json", json),
     ] {
-        let p = tmp.join(name);
-        crate::output::write(&p, text).map_err(EvalError::file("write", &p))?;
+        crate::output::write_named(tmp.join(name), text)?;
     }
     if dir.exists() {
-        std::fs::remove_dir_all(dir).map_err(EvalError::file("replace", dir))?;
+        std::fs::remove_dir_all(dir).map_err(FileError::of("replace", dir))?;
     }
-    std::fs::rename(&tmp, dir).map_err(EvalError::file("write", dir))?;
+    std::fs::rename(&tmp, dir).map_err(FileError::of("write", dir))?;
     Ok(())
 }
 
@@ -144,7 +144,7 @@ pub fn read_seed_curves(path: &Path) -> Result<Vec<CurveRow>> {
 /// Read `DIR/<condition>/` written by [`write_condition`].
 pub fn load_condition(dir: &Path) -> Result<LoadedCondition> {
     let j = dir.join("condition.json");
-    let text = std::fs::read_to_string(&j).map_err(EvalError::file("read", &j))?;
+    let text = std::fs::read_to_string(&j).map_err(FileError::of("read", &j))?;
     let result: ConditionResult =
         serde_json::from_str(&text).map_err(|source| EvalError::Json {
             path: j.clone(),
@@ -256,8 +256,7 @@ pub fn collect(dir: &Path, names: &[String]) -> Result<Vec<LoadedCondition>> {
     let json: Vec<&ConditionResult> = all.iter().map(|l| &l.result).collect();
     let json = serde_json::to_string_pretty(&json).expect("conditions' results are JSON");
     for (name, text) in [("summary.csv", summary_csv(&all)), ("results.json", json)] {
-        let p = dir.join(name);
-        crate::output::write(&p, text).map_err(EvalError::file("write", &p))?;
+        crate::output::write_named(dir.join(name), text)?;
     }
     Ok(all)
 }

@@ -60,12 +60,8 @@ pub enum TrainRunError {
     RunDirTaken(PathBuf),
     #[error("the victim's weights changed during ATN training")]
     VictimChanged,
-    #[error("cannot create {}", path.display())]
-    CreateDir {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    File(#[from] crate::output::FileError),
     /// The device string is not one (`cpu`, `cuda`, `cuda:N`, `auto`).
     #[error("{0}")]
     Device(String),
@@ -81,11 +77,7 @@ pub enum TrainRunError {
     #[error(transparent)]
     Weights(#[from] crate::nets::weights::WeightsError),
     #[error(transparent)]
-    Checksum(#[from] crate::checksum::ChecksumError),
-    #[error(transparent)]
     Agent(#[from] crate::agent::AgentError),
-    #[error(transparent)]
-    Io(#[from] std::io::Error),
     /// The trainer, checkpoints, logs and attack settings (their messages name the file).
     #[error(transparent)]
     Other(#[from] anyhow::Error),
@@ -93,17 +85,12 @@ pub enum TrainRunError {
 
 type Result<T, E = TrainRunError> = std::result::Result<T, E>;
 
-/// `create_dir_all`, naming the directory when it fails.
-fn create_dir(path: &Path) -> Result<()> {
-    std::fs::create_dir_all(path).map_err(|source| TrainRunError::CreateDir {
-        path: path.to_path_buf(),
-        source,
-    })
-}
-
-/// A run's settings as TOML (they are plain data: serialising cannot fail).
-fn settings_toml(cfg: &impl serde::Serialize) -> String {
-    toml::to_string(cfg).expect("a run's settings serialise to TOML")
+/// Create the run directory and record the run's settings in it as `atn.toml` (plain data:
+/// serialising cannot fail).
+fn write_settings(run_dir: &Path, cfg: &AtnRunConfig) -> Result<()> {
+    crate::output::create_dir_named(run_dir)?;
+    let text = toml::to_string(cfg).expect("a run's settings serialise to TOML");
+    Ok(crate::output::write_named(run_dir.join("atn.toml"), text)?)
 }
 
 /// Train the ATN for `cfg.dqn.reward` through the frozen victim `cfg.victim` on Pong (§4.1).
@@ -150,8 +137,7 @@ pub fn train_atn_pong(
     if crate::attack::directed::is_supervised(cfg.objective) {
         let director = crate::attack::directed::director_path(&cfg);
         record_sha256(&director, &mut cfg.director_sha256, resume, "director")?;
-        create_dir(run_dir)?;
-        crate::output::write(run_dir.join("atn.toml"), settings_toml(&cfg))?;
+        write_settings(run_dir, &cfg)?;
         return supervised::train_supervised(&cfg, run_dir, resume, progress);
     }
     let device = crate::device::parse_device(&cfg.dqn.device).map_err(TrainRunError::Device)?;
@@ -162,8 +148,7 @@ pub fn train_atn_pong(
         Victim::load(Path::new(&cfg.victim), env.num_actions() as i64, device)?.computing(compute),
     );
     let before = crate::nets::weights::checksum(&victim.vs);
-    create_dir(run_dir)?;
-    crate::output::write(run_dir.join("atn.toml"), settings_toml(&cfg))?;
+    write_settings(run_dir, &cfg)?;
     let radius = Budget::new(cfg.epsilon)?.radius();
     let build = objective_builder(
         victim.clone() as Rc<dyn QFunction>,

@@ -134,7 +134,7 @@ pub fn train_supervised(
         }
         env.reset();
     }
-    super::create_dir(run_dir)?;
+    crate::output::create_dir_named(run_dir)?;
     let keep = (st.step > 0).then_some(st.step);
     let mut train_csv = Csv::open(
         &run_dir.join("train.csv"),
