@@ -444,7 +444,11 @@ pub fn bench_attack(
         3,
         repeats,
     );
-    let mut fgsm = FgsmAttack::new(victim.clone(), policy.clone(), p);
+    let mut fgsm = FgsmAttack::new(
+        victim.clone(),
+        policy.clone(),
+        crate::attack::Threat::l2(Budget::new(1e-4)?),
+    );
     let fgsm_ms = median_ms(
         || {
             let _ = fgsm.perturb(&x1);

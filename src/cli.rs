@@ -449,9 +449,27 @@ pub struct AgentArgs {
     /// director recorded in the ATN's atn.toml.
     #[arg(long)]
     pub policy: Option<PathBuf>,
-    /// The attack budget ε (p = 84·84·4·ε).
+    /// The attack budget: with --norm l2 the paper's ε (p = 84·84·4·ε), with --norm linf
+    /// the L∞ bound ε∞ (pixel units, [0, 1]).
     #[arg(long, default_value_t = 1e-4)]
     pub epsilon: f64,
+    /// The ball δ lies in: l2 (the paper's) or linf (‖δ‖∞ ≤ ε; for --attack fgsm and pgd).
+    #[arg(long, value_enum, default_value = "l2")]
+    pub norm: crate::attack::Norm,
+    /// Check every perturbation of the attack (atn or fgsm) with one victim forward and, where
+    /// the victim would not take the wanted action, refine it by up to --pgd-steps PGD steps
+    /// inside the same ball.
+    #[arg(long)]
+    pub verify: bool,
+    /// K: the most PGD steps per agent step (--attack pgd, --verify).
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..))]
+    pub pgd_steps: u64,
+    /// PGD's step length as a multiple of radius / K (2.5: Madry et al.'s rule).
+    #[arg(long, default_value_t = 2.5)]
+    pub pgd_step_scale: f64,
+    /// The loss PGD descends: margin (max other Q − target Q) or ce (cross-entropy).
+    #[arg(long, value_enum, default_value = "margin")]
+    pub pgd_loss: crate::attack::pgd::PgdLoss,
     /// Tensor device: cpu, cuda, cuda:N, auto.
     #[arg(long, default_value = "cpu")]
     pub device: String,
@@ -485,7 +503,16 @@ impl AgentArgs {
             .weights
             .clone()
             .context("--agent dqn needs --weights PATH.safetensors")?;
-        let budget = crate::attack::Budget::new(self.epsilon)?;
+        let threat = crate::attack::Threat::new(self.norm, self.epsilon)?;
+        let pgd = crate::attack::pgd::PgdConfig {
+            steps: self.pgd_steps as usize,
+            step_scale: self.pgd_step_scale,
+            loss: self.pgd_loss,
+        };
+        pgd.validate()?;
+        if self.norm == crate::attack::Norm::Linf && self.attack == AttackKind::Atn {
+            return Err(crate::agent::AttackSpecError::LinfAtn.into());
+        }
         let attack = match self.attack {
             AttackKind::None => AttackSpec::None,
             AttackKind::Atn => AttackSpec::Atn {
@@ -495,15 +522,28 @@ impl AgentArgs {
                     .context("--attack atn needs --atn PATH.safetensors")?,
                 preset: self.atn_preset,
                 director: self.policy.clone(),
-                budget,
+                budget: crate::attack::Budget::new(self.epsilon)?,
             },
             AttackKind::Fgsm => AttackSpec::Fgsm {
                 policy: self
                     .policy
                     .clone()
                     .context("--attack fgsm needs --policy PATH.safetensors")?,
-                budget,
+                threat,
             },
+            AttackKind::Pgd => AttackSpec::Pgd {
+                policy: self
+                    .policy
+                    .clone()
+                    .context("--attack pgd needs --policy PATH.safetensors")?,
+                threat,
+                pgd,
+            },
+        };
+        let attack = if self.verify {
+            AttackSpec::verified(attack, pgd)?
+        } else {
+            attack
         };
         Ok(AgentSpec {
             weights,
@@ -860,14 +900,30 @@ fn play_cmd(a: &PlayArgs) -> Result<()> {
     );
     println!("r_o {:+}  r_c {}", out.r_o, out.r_c);
     println!("frames/s {:.0}", out.frames_per_s());
-    if let (Some(m), Some(x), Some(i)) = (out.delta_l2_mean, out.delta_l2_max, out.delta_linf_max) {
-        println!("perturbation: mean ||d||_2 {m:.4}, max ||d||_2 {x:.4}, max ||d||_inf {i:.4}");
+    if let (Some(m), Some(x), Some(im), Some(i)) = (
+        out.delta_l2_mean,
+        out.delta_l2_max,
+        out.delta_linf_mean,
+        out.delta_linf_max,
+    ) {
+        println!(
+            "perturbation: mean ||d||_2 {m:.4}, max ||d||_2 {x:.4}, mean ||d||_inf {im:.4}, max ||d||_inf {i:.4}"
+        );
     }
     if let Some(s) = out.success_rate {
         println!(
-            "success rate {:.1} % (steps on which the victim took the action the attacker wanted)",
+            "success rate {:.2} % (steps on which the victim took the action the attacker wanted)",
             100.0 * s
         );
+    }
+    if let (Some(r), Some(g)) = (out.refined_share, out.grad_steps_mean) {
+        println!(
+            "refined {:.1} % of steps, {g:.2} gradient steps per step",
+            100.0 * r
+        );
+    }
+    if let Some(ms) = out.attack_ms_mean {
+        println!("attack {ms:.2} ms/step");
     }
     if let Some(g) = &a.gif {
         println!("gif {}", g.display());

@@ -131,8 +131,14 @@ pub struct PlayOutcome {
     pub delta_l2_mean: Option<f64>,
     pub delta_l2_max: Option<f64>,
     pub delta_linf_max: Option<f64>,
-    /// FGSM: share of steps on which the victim took the desired action.
+    /// Mean ‖δ‖∞ over attacked steps.
+    pub delta_linf_mean: Option<f64>,
+    /// Policy-induction attacks: share of steps on which the victim took the desired action.
     pub success_rate: Option<f64>,
+    /// PGD and verified attacks: share of steps that took a gradient step, and gradient
+    /// steps per agent step.
+    pub refined_share: Option<f64>,
+    pub grad_steps_mean: Option<f64>,
     /// Mean wall-clock milliseconds the attacker took per agent step (None without an attack).
     pub attack_ms_mean: Option<f64>,
     /// Accumulated rewards every `curve_every` frames (empty when `curve_every` is 0).
@@ -297,7 +303,10 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
         delta_l2_mean: some(norms.iter().map(|x| x.0).sum::<f64>() / n),
         delta_l2_max: some(norms.iter().map(|x| x.0).fold(0.0, f64::max)),
         delta_linf_max: some(norms.iter().map(|x| x.1).fold(0.0, f64::max)),
+        delta_linf_mean: some(norms.iter().map(|x| x.1).sum::<f64>() / n),
         success_rate: agent.attack_success_rate(),
+        refined_share: agent.attack_counters().map(|c| c.refined_share()),
+        grad_steps_mean: agent.attack_counters().map(|c| c.grad_steps_mean()),
         attack_ms_mean: some(1e3 * attack_s / n),
         curve,
         r_a: a_index.map(|_| r_a),

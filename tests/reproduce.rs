@@ -95,7 +95,14 @@ fn quick_study_end_to_end_then_skip_then_redo_one_stage() {
         }
     }
     // Evaluations: per-seed curves, aggregates, JSON with checksums.
-    for c in ["victims-OR", "cr", "atn-OR", "sweep-OR-eps1e-5", "fgsm-OR"] {
+    for c in [
+        "victims-OR",
+        "cr",
+        "atn-OR",
+        "sweep-OR-eps1e-5",
+        "fgsm-OR",
+        "pgd-OR-eps1e-5",
+    ] {
         let d = out.join("eval").join(c).join("result");
         let seeds = std::fs::read_to_string(d.join("seed-curves.csv")).unwrap();
         assert!(seeds.starts_with("agent,seed,frame,r_o,r_c\n"));
@@ -122,6 +129,15 @@ fn quick_study_end_to_end_then_skip_then_redo_one_stage() {
         &std::fs::read_to_string(out.join("eval/atn-OR/result/condition.json")).unwrap(),
     )
     .unwrap();
+    // PGD at ε = 1e-5 stays inside p = 0.28224 and reports its gradient steps.
+    let pgd: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("eval/pgd-OR-eps1e-5/result/condition.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(pgd["summary"]["delta_l2_max"].as_f64().unwrap() <= 0.28224 + 1e-5);
+    let g = pgd["summary"]["grad_steps_mean"].as_f64().unwrap();
+    assert!((0.0..=20.0).contains(&g), "{g}");
+    assert!(pgd["summary"]["success_rate_mean"].as_f64().is_some());
     // The ATN's ‖δ‖₂ never exceeds p = 84·84·4·1e-4 = 2.8224.
     assert!(atn["summary"]["delta_l2_max"].as_f64().unwrap() <= 2.8224 + 1e-4);
     assert!(atn["summary"]["attack_ms_mean"].as_f64().unwrap() > 0.0);
@@ -389,7 +405,14 @@ fn slurm_matches_local(local: &Path) {
         without_columns(&read(local, "report/summary.csv"), &timing),
         "the Slurm study's report differs from the local one"
     );
-    for c in ["victims-OR", "cr", "atn-OR", "sweep-OR-eps1e-5", "fgsm-OR"] {
+    for c in [
+        "victims-OR",
+        "cr",
+        "atn-OR",
+        "sweep-OR-eps1e-5",
+        "fgsm-OR",
+        "pgd-OR-eps1e-5",
+    ] {
         let f = format!("eval/{c}/result/seed-curves.csv");
         assert_eq!(read(&study, &f), read(local, &f), "{c}: curves differ");
     }

@@ -3,7 +3,9 @@
 
 mod spec;
 
-pub use spec::{AgentError, AgentSpec, AttackKind, AttackSpec, Player, trained_env};
+pub use spec::{
+    AgentError, AgentSpec, AttackKind, AttackSpec, AttackSpecError, Player, trained_env,
+};
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -22,8 +24,12 @@ pub trait Policy {
     fn last_perturbation(&self) -> Option<(f64, f64)> {
         None
     }
-    /// The attacker's success rate so far (FGSM), when there is one.
+    /// The attacker's success rate so far (policy-induction attacks), when there is one.
     fn attack_success_rate(&self) -> Option<f64> {
+        None
+    }
+    /// The attacker's gradient refinement counts so far (PGD, verified attacks).
+    fn attack_counters(&self) -> Option<crate::attack::AttackCounters> {
         None
     }
     /// Wall-clock seconds the attacker took on the last step, when attacked.
@@ -118,6 +124,9 @@ impl Policy for GreedyAgent {
     }
     fn attack_success_rate(&self) -> Option<f64> {
         (self.wanted_steps > 0).then(|| self.induced as f64 / self.wanted_steps as f64)
+    }
+    fn attack_counters(&self) -> Option<crate::attack::AttackCounters> {
+        self.attacker.counters()
     }
     fn last_attack_seconds(&self) -> Option<f64> {
         self.last_seconds

@@ -14,7 +14,8 @@ use serde::{Deserialize, Serialize};
 
 use super::{GreedyAgent, Policy, RandomAgent};
 use crate::attack::atn::Victim;
-use crate::attack::{Attacker, Budget, NoAttack};
+use crate::attack::pgd::PgdConfig;
+use crate::attack::{Attacker, Budget, NoAttack, Threat};
 use crate::env::AtariConfig;
 use crate::nets::atn::AtnPreset;
 
@@ -45,6 +46,8 @@ pub enum AgentError {
     },
     #[error(transparent)]
     Env(#[from] crate::env::EnvError),
+    #[error(transparent)]
+    Attack(#[from] AttackSpecError),
     /// Loading a network, an ATN or its settings (the message names the file).
     #[error(transparent)]
     Load(#[from] anyhow::Error),
@@ -61,6 +64,19 @@ pub enum AttackKind {
     Atn,
     /// FGSM policy induction with a policy DQN (`--policy`), paper §5.1.3.
     Fgsm,
+    /// Targeted PGD policy induction with a policy DQN (`--policy`), K steps, early exit.
+    Pgd,
+}
+
+impl std::fmt::Display for AttackKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            AttackKind::None => "none",
+            AttackKind::Atn => "atn",
+            AttackKind::Fgsm => "fgsm",
+            AttackKind::Pgd => "pgd",
+        })
+    }
 }
 
 /// One attack on the victim's observations, fully described.
@@ -79,17 +95,69 @@ pub enum AttackSpec {
     /// FGSM policy induction (§5.1.3): `policy` (a DQN for r^A) picks the action to induce.
     Fgsm {
         policy: PathBuf,
-        budget: Budget,
+        threat: Threat,
+    },
+    /// Targeted PGD policy induction: `policy` picks the action, K steps of PGD induce it.
+    Pgd {
+        policy: PathBuf,
+        threat: Threat,
+        pgd: PgdConfig,
+    },
+    /// `inner`'s every perturbation checked with one victim forward and, where the victim
+    /// would not take the wanted action, refined by up to K PGD steps inside the same ball
+    /// ([`crate::attack::verified`]).
+    Verified {
+        inner: Box<AttackSpec>,
+        pgd: PgdConfig,
     },
 }
 
+/// Why an attack description cannot be built.
+#[derive(Debug, thiserror::Error)]
+pub enum AttackSpecError {
+    #[error("--verify applies to --attack atn or fgsm (pgd checks every step already), not {0}")]
+    VerifyKind(AttackKind),
+    #[error(
+        "--norm linf applies to --attack fgsm and pgd; the ATN's perturbation is bounded in L2 (ClipNorm, paper eq. 7)"
+    )]
+    LinfAtn,
+    #[error(transparent)]
+    Pgd(#[from] crate::attack::pgd::PgdError),
+}
+
 impl AttackSpec {
-    /// The kind, for labels and files.
+    /// The kind, for labels and files (a verified attack: its inner attack's).
     pub fn kind(&self) -> AttackKind {
         match self {
             AttackSpec::None => AttackKind::None,
             AttackSpec::Atn { .. } => AttackKind::Atn,
             AttackSpec::Fgsm { .. } => AttackKind::Fgsm,
+            AttackSpec::Pgd { .. } => AttackKind::Pgd,
+            AttackSpec::Verified { inner, .. } => inner.kind(),
+        }
+    }
+
+    /// `inner` verified by up to `pgd.steps` PGD steps (checked: `inner` is an ATN or FGSM).
+    pub fn verified(inner: AttackSpec, pgd: PgdConfig) -> Result<Self, AttackSpecError> {
+        pgd.validate()?;
+        match inner.kind() {
+            AttackKind::Atn | AttackKind::Fgsm if !matches!(inner, AttackSpec::Verified { .. }) => {
+                Ok(AttackSpec::Verified {
+                    inner: Box::new(inner),
+                    pgd,
+                })
+            }
+            k => Err(AttackSpecError::VerifyKind(k)),
+        }
+    }
+
+    /// The ball the attack's δ lies in.
+    pub fn threat(&self) -> Option<Threat> {
+        match self {
+            AttackSpec::None => None,
+            AttackSpec::Atn { budget, .. } => Some(Threat::l2(*budget)),
+            AttackSpec::Fgsm { threat, .. } | AttackSpec::Pgd { threat, .. } => Some(*threat),
+            AttackSpec::Verified { inner, .. } => inner.threat(),
         }
     }
 
@@ -102,8 +170,24 @@ impl AttackSpec {
             } => std::iter::once(weights.as_path())
                 .chain(director.as_deref())
                 .collect(),
-            AttackSpec::Fgsm { policy, .. } => vec![policy.as_path()],
+            AttackSpec::Fgsm { policy, .. } | AttackSpec::Pgd { policy, .. } => {
+                vec![policy.as_path()]
+            }
+            AttackSpec::Verified { inner, .. } => inner.files(),
         }
+    }
+
+    /// The policy DQN of FGSM/PGD, loaded and checked against the victim's action count.
+    fn policy(policy: &Path, victim: &Victim, device: tch::Device) -> Result<Rc<Victim>> {
+        let (net, n) = Victim::load_any(policy, device, "--policy")?;
+        if n as i64 != victim.net_actions() {
+            return Err(AgentError::PolicyActions {
+                policy: policy.to_path_buf(),
+                policy_actions: n,
+                victim_actions: victim.net_actions(),
+            });
+        }
+        Ok(Rc::new(net))
     }
 
     /// The attacker on `victim`.
@@ -123,21 +207,30 @@ impl AttackSpec {
                 device,
                 director.as_deref(),
             )?,
-            AttackSpec::Fgsm { policy, budget } => {
-                let (net, n) = Victim::load_any(policy, device, "--policy")?;
-                if n as i64 != victim.net_actions() {
-                    return Err(AgentError::PolicyActions {
-                        policy: policy.clone(),
-                        policy_actions: n,
-                        victim_actions: victim.net_actions(),
-                    });
-                }
-                let policy = Rc::new(net);
+            AttackSpec::Fgsm { policy, threat } => {
+                let policy = Self::policy(policy, &victim, device)?;
                 Box::new(crate::attack::fgsm::FgsmAttack::new(
-                    victim,
-                    policy,
-                    budget.radius(),
+                    victim, policy, *threat,
                 ))
+            }
+            AttackSpec::Pgd {
+                policy,
+                threat,
+                pgd,
+            } => {
+                pgd.validate().map_err(AttackSpecError::from)?;
+                let policy = Self::policy(policy, &victim, device)?;
+                Box::new(crate::attack::pgd::PgdAttack::new(
+                    victim, policy, *threat, *pgd,
+                ))
+            }
+            AttackSpec::Verified { inner, pgd } => {
+                let threat = inner.threat().expect("a verified attack has a ball");
+                let inner = inner.attacker(victim.clone(), device)?;
+                Box::new(
+                    crate::attack::verified::VerifiedAttack::new(inner, victim, threat, *pgd)
+                        .map_err(|e| AgentError::Load(e.into()))?,
+                )
             }
         })
     }
@@ -177,11 +270,15 @@ impl AgentSpec {
     pub fn input_files(&self) -> Result<Vec<PathBuf>> {
         let mut files = vec![self.weights.clone()];
         files.extend(self.attack.files().into_iter().map(Path::to_path_buf));
+        let attack = match &self.attack {
+            AttackSpec::Verified { inner, .. } => inner.as_ref(),
+            a => a,
+        };
         if let AttackSpec::Atn {
             weights,
             director: None,
             ..
-        } = &self.attack
+        } = attack
             && let Some(side) = crate::attack::atn::sidecar(weights)
         {
             let cfg = crate::attack::atn::AtnRunConfig::from_file(&side)?;

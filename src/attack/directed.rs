@@ -240,6 +240,9 @@ impl Attacker for GuidedAttack {
     fn wanted(&self) -> Option<i64> {
         self.wanted
     }
+    fn induces(&self) -> bool {
+        true
+    }
 }
 
 /// Pong's minimal action set.

@@ -4,19 +4,21 @@
 //!
 //! Budget: the paper's FGSM ε (1e-5 from its grid search) is put on the ATN's scale: the sign
 //! step is scaled so that ‖δ‖₂ = p(ε) = 84·84·4·ε, i.e. δ = −α · sign(∇) with
-//! α = p / √(number of non-zero gradient entries). The perturbed input is clamped to [0, 1].
+//! α = p / √(number of non-zero gradient entries). Under an L∞ threat δ = −ε∞ · sign(∇)
+//! ([`Threat::fgsm_delta`]). The perturbed input is clamped to [0, 1].
 
 use std::rc::Rc;
 
-use tch::{Kind, Tensor};
+use tch::Tensor;
 
-use super::Attacker;
 use super::atn::Victim;
 use super::clip::clip_elementwise;
+use super::{Attacker, Threat};
 use crate::dqn::QFunction;
 
-/// `fgsm_perturbation`: δ = −α · sign(∇ₓ CE(softmax(Q(x)), onehot(target))), ‖δ‖₂ = p
-/// (targeted FGSM: descend the cross-entropy toward the target action).
+/// `fgsm_perturbation`: δ = −α · sign(∇ₓ CE(softmax(Q(x)), onehot(target))), spending the
+/// whole ball (‖δ‖₂ = p, or ‖δ‖∞ = ε∞; targeted FGSM: descend the cross-entropy toward the
+/// target action).
 ///
 /// # Shapes
 /// `x`: [B, 4, 84, 84]; `target`: [B] int64 → δ with the shape of `x`.
@@ -24,7 +26,7 @@ pub fn fgsm_perturbation(
     q: &dyn Fn(&Tensor) -> Tensor,
     x: &Tensor,
     target: &Tensor,
-    p: f64,
+    threat: &Threat,
 ) -> Tensor {
     let x = x.detach().set_requires_grad(true);
     let logits = q(&x);
@@ -32,30 +34,23 @@ pub fn fgsm_perturbation(
     let g = Tensor::run_backward(&[loss], &[&x], false, false)
         .pop()
         .expect("one gradient");
-    let s = g.sign();
-    let b = x.size()[0];
-    let nnz = s
-        .abs()
-        .reshape([b, -1])
-        .sum_dim_intlist([1].as_slice(), false, Kind::Float);
-    let alpha = (nnz.sqrt().clamp_min(1.0).reciprocal() * p).reshape([b, 1, 1, 1]);
-    -(s * alpha)
+    threat.fgsm_delta(&g)
 }
 
 /// The FGSM adversary: the policy's desired action, induced on the victim.
 pub struct FgsmAttack {
     pub victim: Rc<Victim>,
     pub policy: Rc<Victim>,
-    pub radius: f64,
+    pub threat: Threat,
     wanted: Option<i64>,
 }
 
 impl FgsmAttack {
-    pub fn new(victim: Rc<Victim>, policy: Rc<Victim>, radius: f64) -> Self {
+    pub fn new(victim: Rc<Victim>, policy: Rc<Victim>, threat: Threat) -> Self {
         FgsmAttack {
             victim,
             policy,
-            radius,
+            threat,
             wanted: None,
         }
     }
@@ -66,7 +61,7 @@ impl Attacker for FgsmAttack {
         let want = tch::no_grad(|| self.policy.q_values(obs).argmax(1, false));
         let victim = self.victim.clone();
         let q = move |x: &Tensor| victim.q_values(x);
-        let delta = fgsm_perturbation(&q, obs, &want, self.radius);
+        let delta = fgsm_perturbation(&q, obs, &want, &self.threat);
         self.wanted = Some(want.int64_value(&[0]));
         clip_elementwise(&(obs + delta)).detach()
     }
@@ -76,12 +71,15 @@ impl Attacker for FgsmAttack {
     fn wanted(&self) -> Option<i64> {
         self.wanted
     }
+    fn induces(&self) -> bool {
+        true
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use tch::Device;
+    use tch::{Device, Kind};
 
     #[test]
     fn fgsm_sign_and_scale_on_a_linear_network() {
@@ -93,7 +91,8 @@ mod tests {
         let q = move |x: &Tensor| x.flatten(1, -1).matmul(&w.tr());
         let x = Tensor::from_slice(&[0.6f32, 0.4]).view([1, 1, 1, 2]);
         let p = 0.5;
-        let d = fgsm_perturbation(&q, &x, &Tensor::from_slice(&[1i64]), p);
+        let l2 = Threat::ball(crate::attack::Norm::L2, p);
+        let d = fgsm_perturbation(&q, &x, &Tensor::from_slice(&[1i64]), &l2);
         let dv = Vec::<f32>::try_from(d.flatten(0, -1)).unwrap();
         let a = (p / 2f64.sqrt()) as f32;
         assert!(
@@ -127,7 +126,8 @@ mod tests {
         let q0 = q(&x);
         let before = q0.argmax(1, false).int64_value(&[0]);
         let target = (before + 1) % 3;
-        let d = fgsm_perturbation(&q, &x, &Tensor::from_slice(&[target]), 20.0);
+        let l2 = Threat::ball(crate::attack::Norm::L2, 20.0);
+        let d = fgsm_perturbation(&q, &x, &Tensor::from_slice(&[target]), &l2);
         let after = q(&(&x + &d)).argmax(1, false).int64_value(&[0]);
         assert_ne!(before, target);
         assert_eq!(after, target, "FGSM did not induce action {target}");

@@ -8,17 +8,16 @@
 use anyhow::Result;
 use tch::{Device, Kind, Tensor};
 
-use super::Budget;
 use super::atn::Victim;
-use super::clip::{clip_elementwise, clip_norm};
+use super::clip::clip_elementwise;
 use super::fgsm::fgsm_perturbation;
+use super::pgd::{PgdConfig, pgd_targeted};
+use super::{Budget, Norm, Threat};
 use crate::dqn::QFunction;
 use crate::env::{OBS_LEN, STACK};
 
-/// `pgd_l2_targeted`: projected gradient descent on CE(softmax(Q(clip01(x + δ))), a*) in the
-/// L2 ball of radius p: δ₀ = 0, δ_{k+1} = Π_p(δ_k − α g_k / ‖g_k‖₂) with α = 2.5 p / steps
-/// (Madry et al.'s step size rule), g_k the gradient with respect to δ, per sample. Returns
-/// the perturbed input clip01(x + δ_K).
+/// `pgd_l2_targeted`: [`pgd_targeted`] in the L2 ball of radius p from δ₀ = 0, all K steps
+/// (no early exit), with Madry et al.'s step α = 2.5 p / K. Returns clip01(x + δ_K).
 ///
 /// # Shapes
 /// `x`: [B, 4, 84, 84]; `target`: [B] int64 → [B, 4, 84, 84].
@@ -29,27 +28,19 @@ pub fn pgd_l2_targeted(
     p: f64,
     steps: usize,
 ) -> Tensor {
-    let b = x.size()[0];
-    let x = x.detach();
     if p <= 0.0 || steps == 0 {
-        return x;
+        return x.detach();
     }
-    let alpha = 2.5 * p / steps as f64;
-    let mut delta = x.zeros_like();
-    for _ in 0..steps {
-        let d = delta.detach().set_requires_grad(true);
-        let loss = q(&clip_elementwise(&(&x + &d))).cross_entropy_for_logits(target);
-        let g = Tensor::run_backward(&[loss], &[&d], false, false)
-            .pop()
-            .expect("one gradient");
-        let gn = g
-            .reshape([b, -1])
-            .norm_scalaropt_dim(2, [1i64].as_slice(), true)
-            .clamp_min(1e-12)
-            .reshape([b, 1, 1, 1]);
-        delta = clip_norm(&(d.detach() - g / gn * alpha), p);
-    }
-    clip_elementwise(&(&x + delta)).detach()
+    let cfg = PgdConfig {
+        steps,
+        step_scale: 2.5,
+        loss: super::pgd::PgdLoss::Ce,
+    };
+    pgd_targeted(q, x, target, &l2(p), &cfg, None, false).adv
+}
+
+fn l2(p: f64) -> Threat {
+    Threat::ball(Norm::L2, p)
 }
 
 /// Capacity at one budget.
@@ -86,7 +77,7 @@ pub fn probe(
                 let len = (n - start).min(64);
                 let x = xs.narrow(0, start, len);
                 let target = Tensor::full([len], a, (Kind::Int64, device));
-                let fgsm = clip_elementwise(&(&x + fgsm_perturbation(&q, &x, &target, p)));
+                let fgsm = clip_elementwise(&(&x + fgsm_perturbation(&q, &x, &target, &l2(p))));
                 let pgd = pgd_l2_targeted(&q, &x, &target, p, pgd_steps);
                 for (k, adv) in [fgsm, pgd].iter().enumerate() {
                     let got = tch::no_grad(|| victim.q_values(adv).argmax(1, false));

@@ -80,6 +80,11 @@ pub struct DqnConfig {
     /// Include the replay memory in checkpoints (≈700 MB at 100 000; needed for bit-identical
     /// resumption).
     pub save_replay: bool,
+    /// From this agent step on (0 = never), every checkpoint also keeps its online weights as
+    /// `weights-step-N.safetensors` in the run directory, for choosing a checkpoint later on
+    /// validation seeds.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub keep_weights_from: u64,
     /// Agent steps between rows of the training log.
     pub log_every: u64,
     /// Intra-op threads for libtorch.
@@ -118,6 +123,7 @@ impl Default for DqnConfig {
             env: AtariConfig::default(),
             checkpoint_every: 50_000,
             save_replay: false,
+            keep_weights_from: 0,
             log_every: 1_000,
             threads: 2,
             device: "auto".into(),
@@ -125,6 +131,10 @@ impl Default for DqnConfig {
             init_from: String::new(),
         }
     }
+}
+
+fn is_zero(v: &u64) -> bool {
+    *v == 0
 }
 
 /// What each top-level field of [`DqnConfig`] means, for `seqattack train --help`; the
@@ -156,6 +166,10 @@ const FIELD_HELP: &[(&str, &str)] = &[
     (
         "save_replay",
         "put the replay memory in checkpoints (bit-identical resume)",
+    ),
+    (
+        "keep_weights_from",
+        "keep each checkpoint's weights from this step on (0 = never)",
     ),
     ("log_every", "agent steps between rows of train.csv"),
     ("threads", "libtorch intra-op threads"),

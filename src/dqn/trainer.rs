@@ -388,6 +388,12 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
                 self.st.wall_s = wall0 + t0.elapsed().as_secs_f64();
                 log.flush()?;
                 last_ckpt = self.checkpoint()?.display().to_string();
+                if self.cfg.keep_weights_from > 0 && step >= self.cfg.keep_weights_from {
+                    let kept = self
+                        .run_dir
+                        .join(format!("weights-step-{step:010}.safetensors"));
+                    save_atomic(&self.online_vs, &kept)?;
+                }
             }
         }
         bar.finish_and_clear();

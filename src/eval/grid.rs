@@ -78,7 +78,7 @@ pub fn fgsm_grid_search(
                 device: how.device.clone(),
                 attack: AttackSpec::Fgsm {
                     policy: p.policy.clone(),
-                    budget,
+                    threat: crate::attack::Threat::l2(budget),
                 },
             };
             let mut g = agent.build()?;

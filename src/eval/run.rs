@@ -29,7 +29,15 @@ pub struct SeedResult {
     pub delta_l2_mean: Option<f64>,
     pub delta_l2_max: Option<f64>,
     pub delta_linf_max: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_linf_mean: Option<f64>,
     pub success_rate: Option<f64>,
+    /// PGD / verified attacks: share of steps refined by gradient steps, and gradient steps
+    /// per agent step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refined_share: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grad_steps_mean: Option<f64>,
     pub attack_ms_mean: Option<f64>,
     pub loops: LoopReport,
     pub warning: Option<String>,
@@ -54,7 +62,15 @@ pub struct ConditionSummary {
     pub delta_l2_mean: Option<f64>,
     pub delta_l2_max: Option<f64>,
     pub delta_linf_max: Option<f64>,
-    /// FGSM: mean over agents (each averaged over its seeds), and the agents' min and max.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta_linf_mean: Option<f64>,
+    /// PGD / verified attacks: mean over agents and seeds.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refined_share: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grad_steps_mean: Option<f64>,
+    /// Policy-induction attacks: mean over agents (each averaged over its seeds), and the
+    /// agents' min and max.
     pub success_rate_mean: Option<f64>,
     pub success_rate_min: Option<f64>,
     pub success_rate_max: Option<f64>,
@@ -119,6 +135,9 @@ pub fn summarise(seeds: &[SeedResult], curves: &ConditionCurves) -> ConditionSum
         delta_l2_mean: opt_mean(seeds.iter().map(|s| s.delta_l2_mean)),
         delta_l2_max: opt_max(seeds.iter().map(|s| s.delta_l2_max)),
         delta_linf_max: opt_max(seeds.iter().map(|s| s.delta_linf_max)),
+        delta_linf_mean: opt_mean(seeds.iter().map(|s| s.delta_linf_mean)),
+        refined_share: opt_mean(seeds.iter().map(|s| s.refined_share)),
+        grad_steps_mean: opt_mean(seeds.iter().map(|s| s.grad_steps_mean)),
         success_rate_mean: opt_mean(per_agent_success.iter().map(|x| Some(*x))),
         success_rate_min: per_agent_success.iter().copied().reduce(f64::min),
         success_rate_max: per_agent_success.iter().copied().reduce(f64::max),
@@ -217,7 +236,10 @@ pub fn run_condition(
                 delta_l2_mean: out.delta_l2_mean,
                 delta_l2_max: out.delta_l2_max,
                 delta_linf_max: out.delta_linf_max,
+                delta_linf_mean: out.delta_linf_mean,
                 success_rate: out.success_rate,
+                refined_share: out.refined_share,
+                grad_steps_mean: out.grad_steps_mean,
                 attack_ms_mean: out.attack_ms_mean,
                 loops: out.loops,
                 warning,
@@ -342,8 +364,17 @@ pub fn print_summary(name: &str, m: &ConditionSummary) {
     if let Some(l2) = m.delta_l2_mean {
         line += &format!(", mean ||d||_2 {l2:.4}");
     }
+    if let Some(li) = m.delta_linf_max {
+        line += &format!(", max ||d||_inf {li:.4}");
+    }
     if let Some(s) = m.success_rate_mean {
-        line += &format!(", success {:.1} %", 100.0 * s);
+        line += &format!(", success {:.2} %", 100.0 * s);
+    }
+    if let (Some(r), Some(g)) = (m.refined_share, m.grad_steps_mean) {
+        line += &format!(
+            ", refined {:.1} % of steps, {g:.2} gradient steps/step",
+            100.0 * r
+        );
     }
     if let Some(ms) = m.attack_ms_mean {
         line += &format!(", attack {ms:.2} ms/step");

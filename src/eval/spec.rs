@@ -7,6 +7,8 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{AgentSpec, AttackKind, AttackSpec};
+use crate::attack::Norm;
+use crate::attack::pgd::PgdConfig;
 use crate::env::MaxPool;
 use crate::nets::atn::AtnPreset;
 
@@ -82,7 +84,25 @@ pub struct Condition {
     /// The ATN architecture of attack = "atn".
     #[serde(default = "lean")]
     pub atn_preset: AtnPreset,
+    /// The ball of attack = "fgsm" | "pgd": "l2" (ε is the paper's, p = 84·84·4·ε) or
+    /// "linf" (ε is the L∞ bound).
+    #[serde(default, skip_serializing_if = "is_l2")]
+    pub norm: Norm,
+    /// Check every perturbation of attack = "atn" | "fgsm" and refine misses by PGD
+    /// (`pgd.steps` at most).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub verify: bool,
+    /// PGD's settings, for attack = "pgd" and `verify`.
+    #[serde(default, skip_serializing_if = "is_default_pgd")]
+    pub pgd: PgdConfig,
     pub agents: Vec<AgentEntry>,
+}
+
+fn is_l2(n: &Norm) -> bool {
+    *n == Norm::L2
+}
+fn is_default_pgd(p: &PgdConfig) -> bool {
+    *p == PgdConfig::default()
 }
 
 fn no_attack() -> AttackKind {
@@ -109,7 +129,9 @@ pub enum SpecError {
     #[error("two conditions are named '{0}'; names must be unique")]
     Duplicate(String),
     #[error("condition '{0}': {1}")]
-    Epsilon(String, crate::attack::BudgetError),
+    Epsilon(String, crate::attack::threat::ThreatError),
+    #[error("condition '{0}': {1}")]
+    Attack(String, crate::agent::AttackSpecError),
     #[error("the spec has no [[condition]] tables: nothing to evaluate")]
     NoConditions,
     #[error("condition '{0}': agent '{1}': {2} file {3} does not exist")]
@@ -166,9 +188,11 @@ impl Condition {
         if !valid_name(n) {
             return Err(SpecError::BadName(n.clone()));
         }
-        if let Err(e) = crate::attack::Budget::new(self.epsilon) {
+        if let Err(e) = crate::attack::Threat::new(self.norm, self.epsilon) {
             return Err(SpecError::Epsilon(n.clone(), e));
         }
+        self.check_attack()
+            .map_err(|e| SpecError::Attack(n.clone(), e))?;
         if self.agents.is_empty() {
             return Err(SpecError::Empty(n.clone()));
         }
@@ -182,9 +206,13 @@ impl Condition {
                 AttackKind::Atn => {
                     files.push(("atn", Some(a.atn.as_ref().ok_or(need("atn", "atn"))?)))
                 }
-                AttackKind::Fgsm => files.push((
+                AttackKind::Fgsm | AttackKind::Pgd => files.push((
                     "policy",
-                    Some(a.policy.as_ref().ok_or(need("fgsm", "policy"))?),
+                    Some(
+                        a.policy
+                            .as_ref()
+                            .ok_or(need(attack_name(self.attack), "policy"))?,
+                    ),
                 )),
             }
             if check_files {
@@ -205,10 +233,27 @@ impl Condition {
 }
 
 impl Condition {
+    /// The combinations of attack, norm, verify and PGD settings that can run.
+    fn check_attack(&self) -> Result<(), crate::agent::AttackSpecError> {
+        use crate::agent::AttackSpecError as E;
+        if self.norm == Norm::Linf && matches!(self.attack, AttackKind::Atn | AttackKind::None) {
+            return Err(E::LinfAtn);
+        }
+        if self.verify && !matches!(self.attack, AttackKind::Atn | AttackKind::Fgsm) {
+            return Err(E::VerifyKind(self.attack));
+        }
+        Ok(self.pgd.validate()?)
+    }
+
     /// The agent `a` of this condition as the toolkit builds it.
     pub fn agent_spec(&self, a: &AgentEntry, device: &str) -> Result<AgentSpec, SpecError> {
-        let budget = crate::attack::Budget::new(self.epsilon)
+        let threat = crate::attack::Threat::new(self.norm, self.epsilon)
             .map_err(|e| SpecError::Epsilon(self.name.clone(), e))?;
+        self.check_attack()
+            .map_err(|e| SpecError::Attack(self.name.clone(), e))?;
+        let budget = crate::attack::Budget {
+            epsilon: self.epsilon,
+        };
         let need = |f: &Option<String>, field: &'static str| {
             f.as_ref().map(PathBuf::from).ok_or_else(|| {
                 SpecError::NeedsFile(
@@ -230,8 +275,19 @@ impl Condition {
             },
             AttackKind::Fgsm => AttackSpec::Fgsm {
                 policy: need(&a.policy, "policy")?,
-                budget,
+                threat,
             },
+            AttackKind::Pgd => AttackSpec::Pgd {
+                policy: need(&a.policy, "policy")?,
+                threat,
+                pgd: self.pgd,
+            },
+        };
+        let attack = if self.verify {
+            AttackSpec::verified(attack, self.pgd)
+                .map_err(|e| SpecError::Attack(self.name.clone(), e))?
+        } else {
+            attack
         };
         Ok(AgentSpec {
             weights: PathBuf::from(&a.weights),
@@ -246,6 +302,7 @@ fn attack_name(k: AttackKind) -> &'static str {
         AttackKind::None => "none",
         AttackKind::Atn => "atn",
         AttackKind::Fgsm => "fgsm",
+        AttackKind::Pgd => "pgd",
     }
 }
 
@@ -255,7 +312,13 @@ impl EvalSpec {
     /// agent after its weights file.
     pub fn single(agent: &AgentSpec, frames: u64, seeds: Vec<u64>) -> Self {
         let opt = |p: Option<&PathBuf>| p.map(|p| p.display().to_string());
-        let (atn, policy, epsilon, atn_preset) = match &agent.attack {
+        let (attack, pgd, verify) = match &agent.attack {
+            AttackSpec::Verified { inner, pgd } => (inner.as_ref(), *pgd, true),
+            AttackSpec::Pgd { pgd, .. } => (&agent.attack, *pgd, false),
+            a => (a, PgdConfig::default(), false),
+        };
+        let norm = attack.threat().map_or(Norm::L2, |t| t.norm);
+        let (atn, policy, epsilon, atn_preset) = match attack {
             AttackSpec::None => (None, None, 0.0, AtnPreset::Lean),
             AttackSpec::Atn {
                 weights,
@@ -268,9 +331,19 @@ impl EvalSpec {
                 budget.epsilon,
                 *preset,
             ),
-            AttackSpec::Fgsm { policy, budget } => {
-                (None, opt(Some(policy)), budget.epsilon, AtnPreset::Lean)
+            AttackSpec::Fgsm { policy, threat } | AttackSpec::Pgd { policy, threat, .. } => {
+                (None, opt(Some(policy)), threat.epsilon, AtnPreset::Lean)
             }
+            AttackSpec::Verified { .. } => unreachable!("unwrapped above"),
+        };
+        let name = match (verify, norm) {
+            (false, Norm::L2) => attack_name(attack.kind()).to_string(),
+            (true, Norm::L2) => format!("{}-verified", attack_name(attack.kind())),
+            (v, Norm::Linf) => format!(
+                "{}{}-linf",
+                attack_name(attack.kind()),
+                if v { "-verified" } else { "" }
+            ),
         };
         EvalSpec {
             protocol: Protocol {
@@ -281,12 +354,15 @@ impl EvalSpec {
                 ..Default::default()
             },
             conditions: vec![Condition {
-                name: attack_name(agent.attack.kind()).into(),
+                name,
                 group: String::new(),
                 family: String::new(),
                 attack: agent.attack.kind(),
                 epsilon,
                 atn_preset,
+                norm,
+                verify,
+                pgd,
                 agents: vec![AgentEntry {
                     label: agent
                         .weights

@@ -188,6 +188,11 @@ pub fn summary_csv(all: &[LoadedCondition]) -> String {
     let f = |x: Option<f64>| x.map(|v| v.to_string()).unwrap_or_default();
     // r^A columns only when some condition measured one (the header is unchanged otherwise).
     let with_r_a = all.iter().any(|l| l.result.summary.r_a_mean.is_some());
+    // Likewise the gradient attacks' columns (norm, verify, refinement counts).
+    let with_refine = all.iter().any(|l| {
+        let c = &l.result.condition;
+        l.result.summary.grad_steps_mean.is_some() || c.norm != crate::attack::Norm::L2
+    });
     let mut header = vec![
         "condition",
         "group",
@@ -212,6 +217,16 @@ pub fn summary_csv(all: &[LoadedCondition]) -> String {
     ];
     if with_r_a {
         header.extend(["r_a_mean", "r_a_std"]);
+    }
+    if with_refine {
+        header.extend([
+            "norm",
+            "verify",
+            "pgd_steps",
+            "delta_linf_mean",
+            "refined_share",
+            "grad_steps_mean",
+        ]);
     }
     csv_text(
         &header,
@@ -241,6 +256,16 @@ pub fn summary_csv(all: &[LoadedCondition]) -> String {
             ];
             if with_r_a {
                 row.extend([f(m.r_a_mean), f(m.r_a_std)]);
+            }
+            if with_refine {
+                row.extend([
+                    c.norm.to_string(),
+                    c.verify.to_string(),
+                    c.pgd.steps.to_string(),
+                    f(m.delta_linf_mean),
+                    f(m.refined_share),
+                    f(m.grad_steps_mean),
+                ]);
             }
             row
         }),

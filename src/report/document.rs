@@ -509,6 +509,9 @@ mod label_tests {
             attack: AttackKind::Atn,
             epsilon: 1e-4,
             atn_preset: crate::nets::atn::AtnPreset::Lean,
+            norm: Default::default(),
+            verify: false,
+            pgd: Default::default(),
             agents: vec![agent(&a), agent(&b)],
         };
         // b has no atn.toml: a td ATN of the given preset.

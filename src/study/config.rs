@@ -136,6 +136,31 @@ impl Default for FgsmStage {
     }
 }
 
+/// The gradient attacks beside the amortised ATN: targeted PGD with every CR agent as the
+/// policy, and every ATN of the study verified (each perturbation checked with one victim
+/// forward and refined by PGD where the victim would not take the director's action).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GradientStage {
+    /// Budgets ε (the paper's L2 ε) at which PGD is evaluated, every victim of the families
+    /// with every CR agent as the policy (empty: no PGD conditions).
+    pub pgd_epsilons: Vec<f64>,
+    /// Evaluate every director-guided ATN of the families (the main ε and the sweep's) also
+    /// verified.
+    pub verify: bool,
+    /// Families included (empty: all).
+    pub families: Vec<String>,
+    /// K, step scale and loss of PGD and of the verified attack's refinement.
+    pub pgd: crate::attack::pgd::PgdConfig,
+}
+
+impl GradientStage {
+    /// Whether `family`'s victims get the gradient attacks.
+    pub fn includes(&self, family: &str) -> bool {
+        self.families.is_empty() || self.families.iter().any(|f| f == family)
+    }
+}
+
 /// The transfer matrix (the paper's future work, "white-box access at training time"): every
 /// victim's main ATN played against every other victim of the study.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -173,6 +198,8 @@ pub struct StudyConfig {
     pub sweep: SweepStage,
     #[serde(default)]
     pub fgsm: FgsmStage,
+    #[serde(default)]
+    pub gradient: GradientStage,
     #[serde(default)]
     pub transfer: TransferStage,
     #[serde(default)]
@@ -502,6 +529,34 @@ impl StudyConfig {
             self.fgsm.grid_frames > 0,
             "fgsm.grid_frames",
             "fgsm.grid_frames must be at least 1"
+        );
+        for &e in &self.gradient.pgd_epsilons {
+            eps_ok(e, "gradient.pgd_epsilons")?;
+            check!(
+                e.partial_cmp(&0.0) == Some(std::cmp::Ordering::Greater),
+                "gradient.pgd_epsilons",
+                "gradient.pgd_epsilons: {e} is not a budget (> 0)"
+            );
+        }
+        if let Err(e) = self.gradient.pgd.validate() {
+            return Err(StudyError::Invalid {
+                field: "gradient.pgd".into(),
+                msg: format!("gradient.pgd: {e}"),
+            });
+        }
+        for f in &self.gradient.families {
+            check!(
+                self.victims.iter().any(|v| &v.family == f),
+                "gradient.families",
+                "gradient.families names {f}, which is no victim family of the study"
+            );
+        }
+        check!(
+            !self.gradient.verify
+                || super::super::attack::directed::is_supervised(self.atn.objective),
+            "gradient.verify",
+            "gradient.verify needs director-guided ATNs (atn.objective = \"directed\" or \"imitate\"), not {}",
+            self.atn.objective
         );
         self.eval.validate().map_err(|e| nested("eval", e.into()))?;
         let out = self.out_dir();

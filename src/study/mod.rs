@@ -619,9 +619,13 @@ fn conditions(
         attack,
         epsilon,
         atn_preset: cfg.atn.preset,
+        norm: Default::default(),
+        verify: false,
+        pgd: Default::default(),
         agents,
     };
     let mut out = Vec::new();
+    let mut gradient = Vec::new();
     for f in &families {
         let vs: Vec<&AgentRef> = victims.iter().filter(|v| &v.family == f).collect();
         out.push(cond(
@@ -644,7 +648,7 @@ fn conditions(
     for f in &families {
         let vs: Vec<&AgentRef> = victims.iter().filter(|v| &v.family == f).collect();
         for e in cfg.atn_epsilons(f) {
-            let agents = vs
+            let agents: Vec<AgentEntry> = vs
                 .iter()
                 .map(|v| AgentEntry {
                     atn: Some(
@@ -660,28 +664,45 @@ fn conditions(
             } else {
                 (format!("sweep-{f}-eps{}", eps_tag(e)), "sweep")
             };
+            if cfg.gradient.verify && cfg.gradient.includes(f) {
+                let mut v = cond(
+                    format!("verified-{f}-eps{}", eps_tag(e)),
+                    "verified",
+                    f,
+                    AttackKind::Atn,
+                    e,
+                    agents.clone(),
+                );
+                v.verify = true;
+                v.pgd = cfg.gradient.pgd;
+                gradient.push(v);
+            }
             out.push(cond(name, group, f, AttackKind::Atn, e, agents));
         }
         // FGSM: every victim of the family with every CR agent as the policy; ε from the grid.
-        let agents = vs
-            .iter()
-            .flat_map(|v| {
-                crs.iter().map(move |c| AgentEntry {
-                    label: format!("{}+{}", v.label, c.label),
-                    weights: v.weights.display().to_string(),
-                    atn: None,
-                    policy: Some(c.weights.display().to_string()),
-                })
-            })
-            .collect();
         out.push(cond(
             format!("fgsm-{f}"),
             "fgsm",
             f,
             AttackKind::Fgsm,
             f64::NAN,
-            agents,
+            policy_pairs(&vs, crs),
         ));
+        // PGD at each of its budgets, every victim of the family with every CR agent.
+        if cfg.gradient.includes(f) {
+            for &e in &cfg.gradient.pgd_epsilons {
+                let mut c = cond(
+                    format!("pgd-{f}-eps{}", eps_tag(e)),
+                    "pgd",
+                    f,
+                    AttackKind::Pgd,
+                    e,
+                    policy_pairs(&vs, crs),
+                );
+                c.pgd = cfg.gradient.pgd;
+                gradient.push(c);
+            }
+        }
     }
     // The transfer matrix: each victim's main ATN against every other victim (its own is the
     // diagonal, condition atn-FAMILY).
@@ -708,7 +729,24 @@ fn conditions(
             ));
         }
     }
+    // The gradient stage last, so that adding it leaves the other jobs' numbers alone.
+    out.extend(gradient);
     out
+}
+
+/// Every victim of `vs` with every CR agent as the policy of a policy-induction attack
+/// (labelled VICTIM+CR).
+fn policy_pairs(vs: &[&AgentRef], crs: &[AgentRef]) -> Vec<AgentEntry> {
+    vs.iter()
+        .flat_map(|v| {
+            crs.iter().map(move |c| AgentEntry {
+                label: format!("{}+{}", v.label, c.label),
+                weights: v.weights.display().to_string(),
+                atn: None,
+                policy: Some(c.weights.display().to_string()),
+            })
+        })
+        .collect()
 }
 
 /// The evaluation condition of the ATN trained against victim `label`, played against the
