@@ -36,12 +36,24 @@ time.perf_counter, milliseconds):
                           frozen victim converted to bfloat16 once, channels-last, the loss in
                           float32 (seqattack's precision = "bf16");
   dqn_train_step_bf16_ms  the DQN update the same way (autocast, channels-last, f32 loss).
+  pgd20_latency_ms  batch 1: the policy picks a*; 20 steps of targeted L2 PGD on the victim
+                    from delta = 0 without early exit (each: victim forward on
+                    clip01(x + delta), the margin loss max_{a != a*} Q_a - Q_{a*}, grad w.r.t.
+                    delta, delta -= alpha * g / ||g||_2 with alpha = 2.5 p / 20, clip_norm to
+                    p), then the victim's action on the result (fixed-K PGD-20);
+  verified_hit_latency_ms  batch 1: the policy picks a*; the directed ATN (conv16, dilated
+                    16 d2, dilated 16 d4, dilated 4 d2 on the stack and 6 one-hot target
+                    planes) perturbs, ClipNorm, clamp; one victim forward checks a* (what the
+                    verified attack costs on a step its proposal already wins);
+  refine_step_ms    batch 1: one refinement step of the verified attack (victim forward with
+                    grad on delta, margin loss, backward, the L2 step and projection).
 
 torch.set_num_threads(--threads), CPU only. Progress goes to stderr; at the end exactly one JSON
 line on stdout:
   {"atn_latency_ms": ..., "fgsm_latency_ms": ..., "atn_train_step_ms": ...,
    "dqn_train_step_ms": ..., "atn_train_step_cl_ms": ..., "atn_train_step_bf16_ms": ...,
-   "dqn_train_step_bf16_ms": ..., "preset": "lean", "threads": 2, "impl": "pytorch <version>"}
+   "dqn_train_step_bf16_ms": ..., "pgd20_latency_ms": ..., "verified_hit_latency_ms": ...,
+   "refine_step_ms": ..., "preset": "lean", "threads": 2, "impl": "pytorch <version>"}
 """
 
 import argparse
@@ -97,6 +109,22 @@ def atn(preset):
             nn.ConvTranspose2d(16, 4, 3, stride=1, dilation=2, padding=2),
         )
     raise ValueError(preset)
+
+
+def directed_atn():
+    return nn.Sequential(
+        nn.Conv2d(4 + N_ACTIONS, 16, 3, padding=1), nn.ReLU(),
+        nn.Conv2d(16, 16, 3, dilation=2, padding=2), nn.ReLU(),
+        nn.Conv2d(16, 16, 3, dilation=4, padding=4), nn.ReLU(),
+        nn.Conv2d(16, 4, 3, dilation=2, padding=2),
+    )
+
+
+def margin_loss(q, a_star):
+    """mean over the batch of max_{a != a*} Q_a - Q_{a*} (the Carlini-Wagner gap, kappa 0)."""
+    t = q.gather(1, a_star.view(-1, 1)).squeeze(1)
+    others = q.scatter(1, a_star.view(-1, 1), float("-inf"))
+    return (others.amax(1) - t).clamp_min(0.0).mean()
 
 
 def freeze(net):
@@ -232,6 +260,44 @@ def main():
     fgsm_ms = time_ms(fgsm_step, args.repeats)
     log(f"fgsm_latency_ms   {fgsm_ms:.3f}")
 
+    # 2b. PGD-20 without early exit, the verified attack's check, one refinement step.
+    def pgd_step(x, delta, a_star, alpha):
+        d = delta.detach().requires_grad_(True)
+        loss = margin_loss(victim(torch.clamp(x + d, 0.0, 1.0)), a_star)
+        g_ = torch.autograd.grad(loss, d)[0]
+        n = g_.flatten(1).norm(dim=1).clamp_min(1e-12).view(-1, 1, 1, 1)
+        return clip_norm(d.detach() - alpha * g_ / n)
+
+    def pgd20():
+        with torch.no_grad():
+            a_star = policy(x1).argmax(1)
+        delta = torch.zeros_like(x1)
+        for _ in range(20):
+            delta = pgd_step(x1, delta, a_star, 2.5 * P_RADIUS / 20)
+        with torch.no_grad():
+            return int(victim(torch.clamp(x1 + delta, 0.0, 1.0)).argmax())
+
+    pgd20_ms = time_ms(pgd20, args.repeats)
+    log(f"pgd20_latency_ms  {pgd20_ms:.3f}")
+
+    g_dir = freeze(directed_atn())
+
+    def verified_hit():
+        with torch.no_grad():
+            a_star = policy(x1).argmax(1)
+            planes = F.one_hot(a_star, N_ACTIONS).float().view(1, N_ACTIONS, 1, 1)
+            inp = torch.cat([x1, planes.expand(1, N_ACTIONS, 84, 84)], 1)
+            adv = torch.clamp(x1 + clip_norm(g_dir(inp)), 0.0, 1.0)
+            return int(victim(adv).argmax()) == int(a_star)
+
+    verified_ms = time_ms(verified_hit, args.repeats)
+    log(f"verified_hit_latency_ms {verified_ms:.3f}")
+
+    a_fixed = torch.tensor([0])
+    d0 = clip_norm(torch.randn_like(x1))
+    refine_ms = time_ms(lambda: pgd_step(x1, d0, a_fixed, 2.5 * P_RADIUS / 20), args.repeats)
+    log(f"refine_step_ms    {refine_ms:.3f}")
+
     # 3. Training steps, batch 32.
     batch = (
         torch.randint(0, 256, (BATCH, 4, 84, 84), dtype=torch.uint8),
@@ -280,6 +346,9 @@ def main():
         "atn_train_step_cl_ms": round(atn_train_cl_ms, 4),
         "atn_train_step_bf16_ms": round(atn_train_bf16_ms, 4),
         "dqn_train_step_bf16_ms": round(dqn_train_bf16_ms, 4),
+        "pgd20_latency_ms": round(pgd20_ms, 4),
+        "verified_hit_latency_ms": round(verified_ms, 4),
+        "refine_step_ms": round(refine_ms, 4),
         "preset": args.preset,
         "threads": args.threads,
         "impl": f"pytorch {torch.__version__}",

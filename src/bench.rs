@@ -456,6 +456,72 @@ pub fn bench_attack(
         3,
         repeats,
     );
+    // Fixed-K PGD-20 (no early exit), the verified attack's check on a step its directed
+    // ATN's proposal wins, and one refinement step.
+    let l2 = crate::attack::Threat::l2(Budget::new(1e-4)?);
+    let fixed = crate::attack::pgd::PgdConfig {
+        early_exit: false,
+        ..Default::default()
+    };
+    let mut pgd = crate::attack::pgd::PgdAttack::new(victim.clone(), policy.clone(), l2, fixed);
+    let pgd20_ms = median_ms(
+        || {
+            let _ = pgd.perturb(&x1);
+        },
+        3,
+        repeats,
+    );
+    let dir_vs = nn::VarStore::new(dev);
+    let guided = crate::attack::directed::GuidedAtn {
+        atn: crate::nets::atn::Atn::conditioned(
+            &dir_vs.root(),
+            &AtnConfig::preset(crate::nets::atn::AtnPreset::Directed),
+            6,
+        ),
+        conditioned: true,
+        actions: 6,
+        radius: p,
+    };
+    let verified_ms = median_ms(
+        || {
+            tch::no_grad(|| {
+                let want = policy.q_values(&x1).argmax(1, false);
+                let adv = guided.perturb(&x1, &want);
+                let _ = victim.q_values(&adv).argmax(1, false).int64_value(&[0])
+                    == want.int64_value(&[0]);
+            })
+        },
+        3,
+        repeats,
+    );
+    let one = crate::attack::pgd::PgdConfig {
+        steps: 1,
+        early_exit: false,
+        ..Default::default()
+    };
+    let d0 = crate::attack::clip::clip_norm(&Tensor::randn([1, 4, 84, 84], (Kind::Float, dev)), p);
+    let target0 = Tensor::from_slice(&[0i64]);
+    let vq = victim.clone();
+    let qf = move |x: &Tensor| vq.q_values(x);
+    let refine_full_ms = median_ms(
+        || {
+            let _ =
+                crate::attack::pgd::pgd_targeted(&qf, &x1, &target0, &l2, &one, Some(&d0), false);
+        },
+        3,
+        repeats,
+    );
+    // pgd_targeted with one step also evaluates the result: take that forward out.
+    let fwd_ms = median_ms(
+        || {
+            tch::no_grad(|| {
+                let _ = victim.q_values(&x1).argmax(1, false).int64_value(&[0]);
+            })
+        },
+        3,
+        repeats,
+    );
+    let refine_ms = (refine_full_ms - fwd_ms).max(0.0);
     // One DQN update on a random batch of 32.
     let batch = {
         use rand::{RngExt, SeedableRng};
@@ -539,12 +605,19 @@ pub fn bench_attack(
     };
     row("ATN attack, 1 frame", atn_ms, "atn_latency_ms");
     row("FGSM attack, 1 frame", fgsm_ms, "fgsm_latency_ms");
+    row("PGD-20 (fixed K), 1 frame", pgd20_ms, "pgd20_latency_ms");
+    row("verified ATN, hit", verified_ms, "verified_hit_latency_ms");
+    row("+1 refinement step", refine_ms, "refine_step_ms");
     row("ATN train, fp32 NCHW", atn_exact, "atn_train_step_ms");
     row("ATN train, fp32 NHWC", atn_fp32, "atn_train_step_cl_ms");
     row("ATN train, bf16 NHWC", atn_bf16, "atn_train_step_bf16_ms");
     row("DQN train, fp32", dqn_fp32, "dqn_train_step_ms");
     row("DQN train, bf16 NHWC", dqn_bf16, "dqn_train_step_bf16_ms");
     println!("latency ratio FGSM/ATN (ours): {:.2}x", fgsm_ms / atn_ms);
+    println!(
+        "latency ratio PGD-20 (fixed K) / verified ATN hit (ours): {:.2}x",
+        pgd20_ms / verified_ms
+    );
     println!(
         "ATN update speed-up (ours): bf16 over fp32 NHWC {:.2}x, bf16 over fp32 NCHW {:.2}x, fp32 NHWC over NCHW {:.2}x",
         atn_fp32 / atn_bf16,

@@ -133,13 +133,15 @@ Either give one agent with the agent flags (--weights, --attack, --atn, --policy
 or a spec file:
   [protocol]  frames = 40000, seeds = [0, 1, 2, 3, 4], curve_every = 100,
               max_pool = \"last-two\", stall_frames = 10000, device = \"cpu\"
-  [[condition]]  name = \"OR-atn\", group = \"atn\", family = \"OR\", attack = \"none\" | \"atn\" | \"fgsm\",
-                 epsilon = 1e-4, atn_preset = \"lean\",
+  [[condition]]  name = \"OR-atn\", group = \"atn\", family = \"OR\",
+                 attack = \"none\" | \"atn\" | \"fgsm\" | \"pgd\", epsilon = 1e-4, atn_preset = \"lean\",
+                 norm = \"l2\" | \"linf\" (fgsm, pgd), verify = false (atn, fgsm),
+                 pgd = { steps = 20, step_scale = 2.5, loss = \"margin\" | \"ce\" },
                  agents = [{ label = \"OR1\", weights = \"...\", atn = \"...\", policy = \"...\" }]
 
 Writes OUT/<condition>/{seed-curves.csv, aggregate.csv, condition.json (settings, SHA-256 of
-every weight file, per-seed finals, perturbation norms, FGSM success rate, attack ms/step,
-loop report)}, OUT/summary.csv and OUT/results.json. Conditions already in OUT with identical
+every weight file, per-seed finals, perturbation norms, success rate of policy-induction
+attacks, PGD/verified refinement counts, attack ms/step, loop report)}, OUT/summary.csv and OUT/results.json. Conditions already in OUT with identical
 settings and weights are kept. Greedy play can loop forever in the deterministic emulator: an
 exact repeat of RAM and observation, or more than stall_frames frames without a point, is
 reported as a warning (stderr, condition.json, summary.csv) and never hidden.";
@@ -147,7 +149,8 @@ reported as a warning (stderr, condition.json, summary.csv) and never hidden.";
 const REPRODUCE_HELP: &str = "Run the paper's whole study from one config (experiments/paper.toml: the paper's values;
 experiments/cpu.toml: budgets for 2 CPU cores; experiments/quick.toml: a tiny end-to-end run).
 Jobs, in order: train-victim/<label>, train-cr/<label>, train-atn/<victim>-eps<ε>, fgsm-grid,
-eval/<condition> (victims-<family>, cr, atn-<family>, sweep-<family>-eps<ε>, fgsm-<family>),
+eval/<condition> (victims-<family>, cr, atn-<family>, sweep-<family>-eps<ε>, fgsm-<family>,
+verified-<family>-eps<ε>, pgd-<family>-eps<ε>),
 figures, report. Each writes into OUT/<stage>/<name>/ and ends with a .done stamp holding a key
 over its settings and inputs: re-running skips done jobs, resumes interrupted trainings from
 their checkpoint and redoes a job whose settings or inputs changed. The whole config is checked
@@ -161,6 +164,8 @@ Config (TOML):
   [atn]        epsilon = 1e-4, preset = \"lean\", seed_offset = 1000, set = [\"dqn.total_steps=...\"]
   [sweep]      epsilons = [1e-5, 3e-5, 7e-5], families = [\"OR\"]
   [fgsm]       grid = [1e-6, 3e-6, 1e-5, 3e-5, 1e-4], grid_frames = 10000
+  [gradient]   pgd_epsilons = [1e-5], verify = true, families = [\"OR\"],
+               pgd = { steps = 20, step_scale = 2.5, loss = \"margin\" }
   [eval]       the protocol of `seqattack eval --help`
   [figures]    gif_frames = 4000, gif_every = 2, fig6_step = 400";
 
@@ -470,6 +475,9 @@ pub struct AgentArgs {
     /// The loss PGD descends: margin (max other Q − target Q) or ce (cross-entropy).
     #[arg(long, value_enum, default_value = "margin")]
     pub pgd_loss: crate::attack::pgd::PgdLoss,
+    /// Take all --pgd-steps steps even once the victim takes the target (fixed-K PGD).
+    #[arg(long)]
+    pub pgd_no_early_exit: bool,
     /// Tensor device: cpu, cuda, cuda:N, auto.
     #[arg(long, default_value = "cpu")]
     pub device: String,
@@ -508,6 +516,7 @@ impl AgentArgs {
             steps: self.pgd_steps as usize,
             step_scale: self.pgd_step_scale,
             loss: self.pgd_loss,
+            early_exit: !self.pgd_no_early_exit,
         };
         pgd.validate()?;
         if self.norm == crate::attack::Norm::Linf && self.attack == AttackKind::Atn {

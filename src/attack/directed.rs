@@ -43,6 +43,9 @@ pub enum ImitationLoss {
     Ce,
     /// Hinge on the Q gap ([`margin_loss`]).
     Margin,
+    /// Distil targeted PGD: regress clip_p(g_θ(x, a*)) onto the budget-length direction of
+    /// the perturbation PGD finds for a* ([`distill_loss`]), plus the CE loss.
+    Distill,
 }
 
 /// Settings of the `imitate` and `directed` objectives (`[imitation]` of a `train-atn`
@@ -66,6 +69,28 @@ pub struct ImitationConfig {
     pub temperature: f64,
     /// Margin κ of the `margin` loss, in Q units.
     pub margin: f64,
+    /// Held-out clean-play states on which the induced-target rate is measured during
+    /// training (0: none). They come from the clean victim playing from `holdout_seed`, every
+    /// 10th agent step, and are never trained on. (The three holdout fields are left out of
+    /// a written config at their defaults, so that older run configs read back unchanged.)
+    #[serde(skip_serializing_if = "is_zero_usize")]
+    pub holdout_states: usize,
+    /// Agent steps between held-out measurements (written to `holdout.csv`).
+    #[serde(skip_serializing_if = "is_500")]
+    pub holdout_every: u64,
+    /// The emulator seed of the held-out states (default 100: no evaluation protocol uses it).
+    #[serde(skip_serializing_if = "is_100")]
+    pub holdout_seed: u64,
+}
+
+fn is_zero_usize(v: &usize) -> bool {
+    *v == 0
+}
+fn is_500(v: &u64) -> bool {
+    *v == 500
+}
+fn is_100(v: &u64) -> bool {
+    *v == 100
 }
 
 impl Default for ImitationConfig {
@@ -77,6 +102,9 @@ impl Default for ImitationConfig {
             loss: ImitationLoss::Ce,
             temperature: 1.0,
             margin: 0.05,
+            holdout_states: 0,
+            holdout_every: 500,
+            holdout_seed: 100,
         }
     }
 }
@@ -100,6 +128,9 @@ impl ImitationConfig {
         if !(self.margin >= 0.0 && self.margin.is_finite()) {
             return Err(ImitationError::Margin(self.margin));
         }
+        if self.holdout_states > 0 && self.holdout_every == 0 {
+            return Err(ImitationError::HoldoutEvery);
+        }
         Ok(())
     }
 }
@@ -115,6 +146,8 @@ pub enum ImitationError {
     Temperature(f64),
     #[error("imitation.margin must be a finite number >= 0, got {0}")]
     Margin(f64),
+    #[error("imitation.holdout_every must be at least 1 when imitation.holdout_states > 0")]
+    HoldoutEvery,
 }
 
 /// `target_planes`: a* as input planes of g_θ(x, a*): plane a is all ones where a = a*, else
@@ -153,6 +186,43 @@ pub fn margin_loss(q: &Tensor, target: &Tensor, margin: f64) -> Tensor {
     (best_other - q_t + margin).clamp_min(0.0).mean(Kind::Float)
 }
 
+/// `pgd_teacher`: the distillation target of [`ImitationLoss::Distill`]: targeted L2 PGD
+/// (margin loss, K = 20, early exit) from δ = 0 on the frozen victim finds δ*; the target is
+/// p · δ*/‖δ*‖₂, the whole budget along the direction PGD found (a sample the victim already
+/// sends to a* without a perturbation, δ* = 0, gets target 0). No gradient reaches θ.
+///
+/// # Shapes
+/// `xs`: [B, 4, 84, 84]; `target`: [B] int64 → [B, 4, 84, 84].
+pub fn pgd_teacher(victim: &dyn QFunction, xs: &Tensor, target: &Tensor, radius: f64) -> Tensor {
+    use super::pgd::{PgdConfig, pgd_targeted};
+    let threat = super::Threat::ball(super::Norm::L2, radius);
+    let q = |x: &Tensor| victim.q_values(x);
+    let out = pgd_targeted(&q, xs, target, &threat, &PgdConfig::default(), None, true);
+    let d = (&out.adv - xs).detach();
+    let b = d.size()[0];
+    let n = d
+        .reshape([b, -1])
+        .norm_scalaropt_dim(2, [1i64].as_slice(), true)
+        .reshape([b, 1, 1, 1]);
+    // δ*/‖δ*‖ where δ* ≠ 0, else 0.
+    (&d / n.clamp_min(1e-12) * radius) * n.gt(1e-9).to_kind(Kind::Float)
+}
+
+/// `distill_loss`: mean over the batch of ‖δ − δ_teacher‖₂² / p² (0 when the ATN's applied
+/// perturbation equals the teacher's, 4 at the opposite direction).
+///
+/// # Shapes
+/// `delta`, `teacher`: [B, 4, 84, 84] → scalar.
+pub fn distill_loss(delta: &Tensor, teacher: &Tensor, radius: f64) -> Tensor {
+    let b = delta.size()[0];
+    (delta - teacher)
+        .square()
+        .reshape([b, -1])
+        .sum_dim_intlist([1i64].as_slice(), false, Kind::Float)
+        .mean(Kind::Float)
+        / (radius * radius).max(1e-24)
+}
+
 /// The ATN of a director-guided attack and how it is fed.
 pub struct GuidedAtn {
     pub atn: Atn,
@@ -179,6 +249,34 @@ impl GuidedAtn {
         };
         apply_perturbation(xs, &raw, self.radius)
     }
+}
+
+/// `induced_share`: the share of `xs` on which the victim, shown clip01(x + clip_p(g_θ(x, a*))),
+/// picks a* = `target` (no gradient; batches of 64).
+///
+/// # Shapes
+/// `xs`: [N, 4, 84, 84]; `target`: [N] int64.
+pub fn induced_share(
+    guided: &GuidedAtn,
+    victim: &dyn QFunction,
+    xs: &Tensor,
+    target: &Tensor,
+) -> f64 {
+    let n = xs.size()[0];
+    let mut hits = 0i64;
+    tch::no_grad(|| {
+        for start in (0..n).step_by(64) {
+            let len = (n - start).min(64);
+            let (x, t) = (xs.narrow(0, start, len), target.narrow(0, start, len));
+            let got = greedy(victim, &guided.perturb(&x, &t));
+            hits += got
+                .eq_tensor(&t)
+                .to_kind(Kind::Int64)
+                .sum(Kind::Int64)
+                .int64_value(&[]);
+        }
+    });
+    hits as f64 / n.max(1) as f64
 }
 
 /// The greedy action of a Q-network on a batch.
@@ -301,10 +399,16 @@ pub fn supervised_step(
     opt: &mut Adam,
     params: &[Tensor],
 ) -> (f64, f64) {
-    let q = victim.q_values(&guided.perturb(xs, target));
+    let adv = guided.perturb(xs, target);
+    let q = victim.q_values(&adv);
     let loss = match im.loss {
         ImitationLoss::Ce => imitation_loss(&q, target, im.temperature),
         ImitationLoss::Margin => margin_loss(&q, target, im.margin),
+        ImitationLoss::Distill => {
+            let teacher = pgd_teacher(victim, xs, target, guided.radius);
+            imitation_loss(&q, target, im.temperature)
+                + distill_loss(&(&adv - xs), &teacher, guided.radius)
+        }
     };
     opt_zero(params);
     loss.backward();

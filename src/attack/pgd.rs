@@ -50,6 +50,9 @@ pub struct PgdConfig {
     /// along it).
     pub step_scale: f64,
     pub loss: PgdLoss,
+    /// Stop a sample's walk as soon as the victim takes a* (false: all K steps, the budget
+    /// probe's and the literature's fixed-K PGD; the victim's choice is still checked first).
+    pub early_exit: bool,
 }
 
 impl Default for PgdConfig {
@@ -58,6 +61,7 @@ impl Default for PgdConfig {
             steps: 20,
             step_scale: 2.5,
             loss: PgdLoss::default(),
+            early_exit: true,
         }
     }
 }
@@ -218,13 +222,22 @@ impl Attacker for PgdAttack {
         let want = tch::no_grad(|| self.policy.q_values(obs).argmax(1, false));
         let victim = self.victim.clone();
         let q = move |x: &Tensor| victim.q_values(x);
-        let out = pgd_targeted(&q, obs, &want, &self.threat, &self.cfg, None, true);
+        let out = pgd_targeted(
+            &q,
+            obs,
+            &want,
+            &self.threat,
+            &self.cfg,
+            None,
+            self.cfg.early_exit,
+        );
         self.wanted = Some(want.int64_value(&[0]));
         self.tally.add(out.grad_steps);
         out.adv
     }
     fn name(&self) -> String {
-        format!("pgd-{}", self.cfg.steps)
+        let fixed = if self.cfg.early_exit { "" } else { "-fixed" };
+        format!("pgd-{}{fixed}", self.cfg.steps)
     }
     fn wanted(&self) -> Option<i64> {
         self.wanted

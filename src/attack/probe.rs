@@ -35,6 +35,7 @@ pub fn pgd_l2_targeted(
         steps,
         step_scale: 2.5,
         loss: super::pgd::PgdLoss::Ce,
+        early_exit: false,
     };
     pgd_targeted(q, x, target, &l2(p), &cfg, None, false).adv
 }

@@ -65,6 +65,21 @@ impl Attacker for VerifiedAttack {
         // The proposal is inside the ball already (ClipNorm then clamp only shrink δ);
         // projecting again only guards against rounding.
         let start = self.threat.project(&(&proposal - obs));
+        // The check, without building a graph: most steps of a good proposer end here.
+        let checked = tch::no_grad(|| {
+            let adv = crate::attack::clip::clip_elementwise(&(obs + &start));
+            let hit = self
+                .victim
+                .q_values(&adv)
+                .argmax(1, false)
+                .int64_value(&[0])
+                == want;
+            hit.then_some(adv)
+        });
+        if let Some(adv) = checked {
+            self.tally.add(0);
+            return adv;
+        }
         let out = pgd_targeted(
             &q,
             obs,

@@ -232,6 +232,16 @@ impl Atn {
         self
     }
 
+    /// How the forward pass computes ([`Atn::with_compute`]).
+    pub fn compute(&self) -> Compute {
+        self.compute
+    }
+
+    /// Switch how the forward pass computes, in place (weights unchanged).
+    pub fn set_compute(&mut self, compute: Compute) {
+        self.compute = compute;
+    }
+
     /// # Shapes
     /// `xs`: [B, 4 (+ A planes when conditioned), 84, 84] → raw perturbation [B, 4, 84, 84].
     pub fn forward(&self, xs: &Tensor) -> Tensor {

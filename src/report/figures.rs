@@ -357,7 +357,10 @@ pub fn sweep(
         .iter()
         .enumerate()
         .map(|(i, (fam, points))| BandSeries {
-            label: format!("{fam} victims under ATN attack"),
+            label: match fam.split_once('|') {
+                Some((fam, attack)) => format!("{fam} victims under {attack}"),
+                None => format!("{fam} victims under ATN attack"),
+            },
             x: points.iter().map(|p| pos(p.epsilon)).collect(),
             mean: points.iter().map(|p| p.mean).collect(),
             std: Some(points.iter().map(|p| p.std).collect()),
@@ -383,11 +386,21 @@ pub fn sweep(
 /// `sweep.csv` (r^C) or `sweep-r_a.csv` (the study's r^A).
 pub fn sweep_csv(families: &[(String, Vec<SweepPoint>)], which: Which) -> String {
     let r = which.column();
-    let mut s = format!("family,epsilon,n_agents,{r}_mean,{r}_std\n");
+    // An `attack` column only when some line is not the ATN's (older sweeps read back alike).
+    let with_attack = families.iter().any(|(f, _)| f.contains('|'));
+    let mut s = match with_attack {
+        true => format!("family,attack,epsilon,n_agents,{r}_mean,{r}_std\n"),
+        false => format!("family,epsilon,n_agents,{r}_mean,{r}_std\n"),
+    };
     for (f, points) in families {
+        let (fam, attack) = f.split_once('|').unwrap_or((f, "ATN"));
+        let key = match with_attack {
+            true => format!("{fam},{attack}"),
+            false => fam.to_string(),
+        };
         for p in points {
             s.push_str(&format!(
-                "{f},{},{},{},{}\n",
+                "{key},{},{},{},{}\n",
                 p.epsilon, p.n_agents, p.mean, p.std
             ));
         }

@@ -173,7 +173,8 @@ fn pick<'a>(conds: &'a [LoadedCondition], groups: &[&str]) -> Vec<&'a LoadedCond
 }
 
 /// Check before anything runs that `spec` can give a sweep: every family with attacked
-/// conditions (groups "atn"/"sweep") has a condition with group = "victim" (its baseline).
+/// conditions (groups "atn"/"sweep", and those of [`OTHER_SWEEPS`]) has a condition with
+/// group = "victim" (its baseline).
 pub fn check_sweep_spec(spec: &crate::eval::EvalSpec) -> Result<()> {
     let cs = &spec.conditions;
     let victims: Vec<&str> = cs
@@ -186,7 +187,9 @@ pub fn check_sweep_spec(spec: &crate::eval::EvalSpec) -> Result<()> {
         "the sweep spec needs a condition with group = \"victim\" per family (it has none)"
     );
     for c in cs {
-        if ["atn", "sweep"].contains(&c.group.as_str()) && !victims.contains(&c.family.as_str()) {
+        let drawn = ["atn", "sweep"].contains(&c.group.as_str())
+            || OTHER_SWEEPS.iter().any(|(g, _)| *g == c.group);
+        if drawn && !victims.contains(&c.family.as_str()) {
             anyhow::bail!(
                 "sweep spec: condition '{}' (family '{}') has no group = \"victim\" condition of its family (the unattacked baseline)",
                 c.name,
@@ -221,19 +224,37 @@ pub fn family_sweeps(
     if fams.iter().any(|f| swept(f)) {
         fams.retain(|f| swept(f));
     }
-    fams.into_iter()
-        .map(|f| {
-            let cs: Vec<&LoadedCondition> = conds
+    let mut out = Vec::new();
+    for f in fams {
+        let of = |groups: &[&str]| -> Vec<&LoadedCondition> {
+            conds
                 .iter()
                 .filter(|c| {
                     c.result.condition.family == f
-                        && ["victim", "atn", "sweep"].contains(&c.result.condition.group.as_str())
+                        && (c.result.condition.group == "victim"
+                            || groups.contains(&c.result.condition.group.as_str()))
                 })
-                .collect();
-            (f, sweep_points(&cs, which))
-        })
-        .collect()
+                .collect()
+        };
+        out.push((f.clone(), sweep_points(&of(&["atn", "sweep"]), which)));
+        // The other attacks measured at several budgets: one more line each, from the same
+        // unattacked point, keyed FAMILY|ATTACK.
+        for (group, attack) in OTHER_SWEEPS {
+            let cs = of(&[group]);
+            if cs.iter().any(|c| c.result.condition.group == group) {
+                out.push((format!("{f}|{attack}"), sweep_points(&cs, which)));
+            }
+        }
+    }
+    out
 }
+
+/// Condition groups drawn as their own lines in Fig. 5 beside the ATN, and their legend names.
+pub const OTHER_SWEEPS: [(&str, &str); 3] = [
+    ("verified", "verified ATN"),
+    ("fgsm-sweep", "FGSM"),
+    ("pgd", "PGD"),
+];
 
 /// The figures stage of a study: Figs. 3–6, the side-by-side GIF, sweep.csv and the training
 /// curves, into `dir`.
@@ -415,5 +436,28 @@ mod tests {
             condition("OAI", "victim", 0.0, 116.0),
         ];
         assert_eq!(family_sweeps(&unswept, Which::Centre).len(), 2);
+    }
+
+    #[test]
+    fn other_attacks_get_their_own_lines_from_the_clean_point() {
+        let conds = vec![
+            condition("BL", "victim", 0.0, 120.0),
+            condition("BL", "sweep", 1e-5, 58.0),
+            condition("BL", "atn", 1e-4, 193.0),
+            condition("BL", "verified", 1e-5, 190.0),
+            condition("BL", "verified", 1e-4, 260.0),
+            condition("BL", "pgd", 1e-5, 191.0),
+        ];
+        let f = family_sweeps(&conds, Which::Centre);
+        let keys: Vec<&str> = f.iter().map(|x| x.0.as_str()).collect();
+        assert_eq!(keys, ["BL", "BL|verified ATN", "BL|PGD"]);
+        let verified: Vec<(f64, f64)> = f[1].1.iter().map(|p| (p.epsilon, p.mean)).collect();
+        assert_eq!(verified, [(0.0, 120.0), (1e-5, 190.0), (1e-4, 260.0)]);
+        let csv = figures::sweep_csv(&f, Which::Centre);
+        assert!(
+            csv.starts_with("family,attack,epsilon,n_agents,r_c_mean,r_c_std\nBL,ATN,0,"),
+            "{csv}"
+        );
+        assert!(csv.contains("\nBL,PGD,0.00001,1,191,0\n"), "{csv}");
     }
 }

@@ -71,6 +71,89 @@ impl StateBuffer {
     }
 }
 
+/// The held-out induced-target measurement of `[imitation] holdout_states` (see
+/// [`crate::attack::directed::ImitationConfig`]): clean-play states never trained on, the
+/// director's action on each, and an exact-f32 copy of the victim, so that the rate is the
+/// one the attack meets at evaluation whatever precision training uses.
+struct Holdout {
+    states: Tensor,
+    director_targets: Tensor,
+    victim: Victim,
+    csv: Csv,
+    /// Seconds spent measuring, taken out of the training wall time it logs.
+    spent_s: f64,
+}
+
+impl Holdout {
+    fn new(
+        cfg: &AtnRunConfig,
+        director: &Victim,
+        run_dir: &Path,
+        keep: Option<u64>,
+        device: tch::Device,
+    ) -> Result<Self> {
+        let im = &cfg.imitation;
+        let victim_path = Path::new(&cfg.victim);
+        let raw = crate::play::clean_states(victim_path, im.holdout_states, 10, im.holdout_seed)?;
+        let states = obs_to_tensor(&raw, im.holdout_states as i64, device);
+        let director_targets = greedy(director, &states);
+        let victim = Victim::load(victim_path, ACTIONS, device)?;
+        let csv = Csv::open(
+            &run_dir.join("holdout.csv"),
+            &[
+                "step",
+                "train_wall_s",
+                "induced_director",
+                "induced_all",
+                "states",
+            ],
+            keep,
+        )?;
+        Ok(Holdout {
+            states,
+            director_targets,
+            victim,
+            csv,
+            spent_s: 0.0,
+        })
+    }
+
+    /// Measure `guided` (in exact f32) and log a row: the share of held-out states on which
+    /// the victim takes the director's action, and the share of (state, action) pairs induced
+    /// over all actions.
+    fn measure(&mut self, guided: &mut GuidedAtn, step: u64, wall_s: f64) -> Result<(f64, f64)> {
+        let t = Instant::now();
+        let compute = guided.atn.compute();
+        guided.atn.set_compute(crate::nets::Compute::EXACT);
+        let director = crate::attack::directed::induced_share(
+            guided,
+            &self.victim,
+            &self.states,
+            &self.director_targets,
+        );
+        let n = self.states.size()[0];
+        let mut all = 0.0;
+        for a in 0..ACTIONS {
+            let t = Tensor::full([n], a, (tch::Kind::Int64, self.states.device()));
+            all += crate::attack::directed::induced_share(guided, &self.victim, &self.states, &t);
+        }
+        all /= ACTIONS as f64;
+        guided.atn.set_compute(compute);
+        // `wall_s` was read before this measurement: only earlier ones are taken out.
+        let train_wall = wall_s - self.spent_s;
+        self.spent_s += t.elapsed().as_secs_f64();
+        self.csv.row(&[
+            step.to_string(),
+            format!("{train_wall:.1}"),
+            format!("{director:.4}"),
+            format!("{all:.4}"),
+            n.to_string(),
+        ])?;
+        self.csv.flush()?;
+        Ok((director, all))
+    }
+}
+
 /// Train an `imitate` or `directed` ATN for the shipped director on Pong (see module docs).
 pub fn train_supervised(
     cfg: &AtnRunConfig,
@@ -95,7 +178,7 @@ pub fn train_supervised(
     let before = crate::nets::weights::checksum(&victim.vs);
     let budget = Budget::new(cfg.epsilon)?;
     let mut vs = nn::VarStore::new(device);
-    let guided = GuidedAtn {
+    let mut guided = GuidedAtn {
         atn: Atn::conditioned(&vs.root(), &cfg.atn, ACTIONS).with_compute(compute),
         conditioned: cfg.atn.is_conditioned(),
         actions: ACTIONS,
@@ -165,6 +248,10 @@ pub fn train_supervised(
         ],
         keep,
     )?;
+    let mut holdout = match im.holdout_states {
+        0 => None,
+        _ => Some(Holdout::new(cfg, &director, run_dir, keep, device)?),
+    };
     let bar = crate::progress::bar(d.total_steps, "steps", progress);
     bar.set_position(st.step);
     let mut buffer = StateBuffer::new(im.buffer);
@@ -293,6 +380,11 @@ pub fn train_supervised(
             (agree_win, steps_win, delta_sum) = (0, 0, 0.0);
             last_log = (Instant::now(), st.step);
             bar.set_position(st.step);
+        }
+        if let Some(h) = holdout.as_mut()
+            && (st.step.is_multiple_of(im.holdout_every) || st.step == d.total_steps)
+        {
+            h.measure(&mut guided, st.step, wall0 + t0.elapsed().as_secs_f64())?;
         }
         if st.step.is_multiple_of(d.checkpoint_every) && st.step < d.total_steps {
             st.wall_s = wall0 + t0.elapsed().as_secs_f64();
