@@ -27,7 +27,20 @@ fn the_manifest_matches_the_shipped_files_and_logs() {
         let head: Vec<&str> = log.lines().next().unwrap().split(',').collect();
         let last: Vec<&str> = log.lines().last().unwrap().split(',').collect();
         let wall = head.iter().position(|h| *h == "wall_s").unwrap();
-        assert_eq!(last[0].parse::<u64>().unwrap(), e.agent_steps, "{}", e.path);
+        // Weights kept between two log rows (a run stopped by Ctrl-C after its last row) count
+        // their own steps, less than one log interval past the last row.
+        let logged = last[0].parse::<u64>().unwrap();
+        let every = std::fs::read_to_string(root.join(&e.config))
+            .ok()
+            .and_then(|t| t.parse::<toml::Table>().ok())
+            .and_then(|t| t.get("log_every").and_then(|v| v.as_integer()))
+            .unwrap_or(1) as u64;
+        assert!(
+            e.agent_steps >= logged && e.agent_steps < logged + every.max(1),
+            "{}: {} agent steps, last log row {logged}",
+            e.path,
+            e.agent_steps
+        );
         assert_eq!(e.frames, 4 * e.agent_steps, "{}", e.path);
         assert!(
             (last[wall].parse::<f64>().unwrap() - e.wall_s).abs() < 1e-6,
