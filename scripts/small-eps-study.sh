@@ -8,14 +8,14 @@ cd "$(dirname "$0")/.."
 runs=${1:?usage: scripts/small-eps-study.sh RUNS [VARIANT...]}
 shift
 variants=("$@")
-[ ${#variants[@]} -eq 0 ] && variants=(bf16 fp32 margin init3e5 wide mixed distill)
+[ ${#variants[@]} -eq 0 ] && variants=(bf16 fp32 margin init1e4 wide mixed distill)
 B=target/release/seqattack
 for v in "${variants[@]}"; do
   case "$v" in
     bf16) set=(--set 'dqn.precision="bf16"') ;;                     # the study's recipe
     fp32) set=() ;;                                                 # exact arithmetic
     margin) set=(--set 'imitation.loss="margin"' --set imitation.margin=0.01) ;;
-    init3e5) set=(--set dqn.init_from=models/atn-directed-bl-seed1-centre-eps3e-5/stage1/online.safetensors) ;;
+    init1e4) set=(--set dqn.init_from=models/atn-directed-cr600k-centre-eps1e-4/online.safetensors) ;;  # from the 1e-4 ATN
     wide) set=(--set 'atn.preset="custom"' --set 'atn.conditioned=true' --set 'atn.layers=[{kind="conv",out=32,kernel=3},{kind="dilated",out=32,kernel=3,dilation=2},{kind="dilated",out=32,kernel=3,dilation=4},{kind="dilated",out=4,kernel=3,dilation=2}]') ;;
     mixed) set=(--set imitation.random_targets=0.5) ;;              # half director targets
     distill) set=(--set 'imitation.loss="distill"') ;;              # PGD's directions as targets

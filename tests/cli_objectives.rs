@@ -87,9 +87,15 @@ fn init_from_starts_from_the_weights_and_refuses_a_mismatch() {
 #[test]
 fn director_guided_atns_train_and_attack_in_play_and_eval() {
     let d = common_py::tmp("guided");
-    for (objective, preset, extra) in [
-        ("directed", "lean", "conditioned = true"),
-        ("imitate", "lean", ""),
+    for (objective, preset, extra, im) in [
+        (
+            "directed",
+            "lean",
+            "conditioned = true",
+            // The distillation loss and the held-out measurement, on the directed objective.
+            "loss = \"distill\"\nholdout_states = 12\nholdout_every = 20\n",
+        ),
+        ("imitate", "lean", "", ""),
     ] {
         let cfg = d.join(format!("{objective}.toml"));
         // The victim doubles as the director here: the plumbing is under test, not the goal.
@@ -98,7 +104,7 @@ fn director_guided_atns_train_and_attack_in_play_and_eval() {
             format!(
                 "victim = \"{VICTIM}\"\nepsilon = 1e-4\nobjective = \"{objective}\"\n\
                  director = \"{VICTIM}\"\n[atn]\npreset = \"{preset}\"\n{extra}\n\
-                 [imitation]\nbuffer = 100\n[dqn]\ntotal_steps = 60\nlearning_starts = 30\n\
+                 [imitation]\nbuffer = 100\n{im}[dqn]\ntotal_steps = 60\nlearning_starts = 30\n\
                  train_freq = 2\nbatch_size = 8\nlog_every = 20\ncheckpoint_every = 40\n\
                  threads = 1\ndevice = \"cpu\"\n"
             ),
@@ -121,6 +127,55 @@ fn director_guided_atns_train_and_attack_in_play_and_eval() {
                 && train.contains("\n60,"),
             "{train}"
         );
+        if !im.is_empty() {
+            // Held-out rates at every 20th step, in [0, 1], over the 12 states.
+            let h = std::fs::read_to_string(run.join("holdout.csv")).unwrap();
+            let rows: Vec<Vec<&str>> = h.lines().skip(1).map(|l| l.split(',').collect()).collect();
+            assert!(
+                h.starts_with("step,train_wall_s,induced_director,induced_all,states\n"),
+                "{h}"
+            );
+            let steps: Vec<&str> = rows.iter().map(|r| r[0]).collect();
+            assert_eq!(steps, ["20", "40", "60"], "{h}");
+            for r in &rows {
+                for v in &r[2..4] {
+                    let x: f64 = v.parse().unwrap();
+                    assert!((0.0..=1.0).contains(&x), "{h}");
+                }
+                assert_eq!(r[4], "12");
+            }
+            // The same ATN verified: never below the ATN alone.
+            let rate = |extra: &[&str]| {
+                let atn = run.join("online.safetensors");
+                let mut args = vec![
+                    "play",
+                    "--agent",
+                    "dqn",
+                    "--weights",
+                    VICTIM,
+                    "--attack",
+                    "atn",
+                    "--atn",
+                    atn.to_str().unwrap(),
+                    "--frames",
+                    "200",
+                    "--no-progress",
+                ];
+                args.extend(extra);
+                let (rc, out, err) = seqattack(&args);
+                assert_eq!(rc, 0, "{err}");
+                let line = out.lines().find(|l| l.starts_with("success rate")).unwrap();
+                let pct: f64 = line.split_whitespace().nth(2).unwrap().parse().unwrap();
+                (pct, out)
+            };
+            let (alone, _) = rate(&[]);
+            let (verified, out) = rate(&["--verify"]);
+            assert!(verified >= alone, "verified {verified} < alone {alone}");
+            assert!(
+                out.contains("refined") && out.contains("+verify20"),
+                "{out}"
+            );
+        }
         let side = std::fs::read_to_string(run.join("atn.toml")).unwrap();
         assert!(
             side.contains(&format!("objective = \"{objective}\""))
