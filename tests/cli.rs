@@ -143,7 +143,23 @@ fn eval_jobs_gives_the_serial_results() {
     let (c3, s3) = run("3");
     assert!(c1.lines().count() > 3 * 25, "too few curve rows:\n{c1}");
     assert_eq!(c1, c3, "--jobs 3 changed the curves");
-    assert_eq!(s1, s3, "--jobs 3 changed the summary");
+    // The games (curves, rewards, success rates) are identical; the perturbation norms may
+    // differ in the last digits, since libtorch's convolutions can round differently with
+    // another intra-op thread count (seen on an AMD EPYC host: 2.81663161450 against
+    // 2.81663161418).
+    assert_eq!(s1[0], s3[0], "--jobs 3 changed the summary's columns");
+    let header: Vec<&str> = s1[0].split(',').collect();
+    for (a, b) in s1[1..].iter().zip(&s3[1..]) {
+        for ((h, x), y) in header.iter().zip(a.split(',')).zip(b.split(',')) {
+            if h.starts_with("delta_") {
+                let (x, y): (f64, f64) = (x.parse().unwrap(), y.parse().unwrap());
+                assert!((x - y).abs() <= 1e-6 * x.abs().max(1.0), "{h}: {x} vs {y}");
+            } else {
+                assert_eq!(x, y, "--jobs 3 changed {h}");
+            }
+        }
+    }
+    assert_eq!(s1.len(), s3.len());
     let (rc, _, err) = seqattack(&["eval", "--jobs", "0", "--out", "/tmp/x"]);
     assert_ne!(rc, 0);
     assert!(err.contains("--jobs"), "{err}");

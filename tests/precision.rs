@@ -4,7 +4,10 @@
 //! operation), so the loss must agree within 1 % and every parameter's gradient must point the
 //! same way (cosine ≥ 0.99) with a norm within 5 % (measured when written: loss 0.06-0.11 %,
 //! cosines ≥ 0.998, norms within 1.4 %). Channels-last f32 must agree with the contiguous
-//! computation to f32 rounding (1e-4 relative).
+//! computation to f32 rounding: loss within 1e-4 relative, cosines ≥ 0.99999, gradient norms
+//! within 1e-3 (a bias gradient sums ~10 000 terms with cancellation, and oneDNN's kernels
+//! accumulate in another order per layout and CPU: 4.1e-4 was seen for c1.bias on an AMD EPYC
+//! host, under 1e-4 on the Intel host the test was written on).
 
 use std::rc::Rc;
 
@@ -132,7 +135,7 @@ fn dqn_loss_and_gradients_agree_in_bf16() {
     assert_close("DQN bf16", &exact, &bf16, 0.01, 0.99, 0.05);
     let (vs, q, t) = dqn_pair(Compute::training(Precision::Fp32));
     let cl = loss_and_grads(&q, &t, &vs, &b);
-    assert_close("DQN f32 channels-last", &exact, &cl, 1e-4, 0.999_99, 1e-4);
+    assert_close("DQN f32 channels-last", &exact, &cl, 1e-4, 0.999_99, 1e-3);
 }
 
 /// A random Nature DQN from `seed`, frozen, computing as `compute`.
@@ -182,7 +185,7 @@ fn atn_loss_and_gradients_agree_through_a_bf16_victim() {
     assert_close("ATN bf16", &exact, &bf16, 0.01, 0.99, 0.05);
     let (vs, o, t) = atn_composite(Compute::training(Precision::Fp32));
     let cl = loss_and_grads(o.as_ref(), t.as_ref(), &vs, &b);
-    assert_close("ATN f32 channels-last", &exact, &cl, 1e-4, 0.999_99, 1e-4);
+    assert_close("ATN f32 channels-last", &exact, &cl, 1e-4, 0.999_99, 1e-3);
 }
 
 #[test]

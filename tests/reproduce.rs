@@ -161,8 +161,15 @@ fn quick_study_end_to_end_then_skip_then_redo_one_stage() {
     assert_eq!(&gif[..6], b"GIF89a");
     assert_eq!(u16::from_le_bytes([gif[6], gif[7]]), 2 * 160 + 2 * 6 + 168);
     let sweep = std::fs::read_to_string(fig.join("sweep.csv")).unwrap();
-    // ε = 0 (victims), 1e-5 (sweep), 1e-4 (main ATN).
-    assert_eq!(sweep.lines().count(), 4, "{sweep}");
+    // The ATN's line: ε = 0 (victims), 1e-5 (sweep), 1e-4 (main ATN); PGD's ([gradient]): 0 and
+    // 1e-5.
+    assert_eq!(sweep.lines().count(), 6, "{sweep}");
+    assert!(
+        sweep.starts_with("family,attack,epsilon,")
+            && sweep.contains("\nOR,ATN,0.0001,")
+            && sweep.contains("\nOR,PGD,0.00001,"),
+        "{sweep}"
+    );
     // Report.
     let md = std::fs::read_to_string(out.join("report/report.md")).unwrap();
     for f in [
