@@ -10,8 +10,8 @@
 //!   deconvs dilated 2), ReLU between layers, linear output;
 //! - `lean`: sized for 2 CPU cores, conv 8 → dilated conv 8 → dilated conv 4. A stride-1
 //!   transposed convolution with dilation 2 computes the same function class as a dilated
-//!   convolution (kernel flipped, in/out axes swapped) and the latter measured 25–30 % faster
-//!   here (DESIGN.md), so `lean` uses the dilated form;
+//!   convolution (kernel flipped, in/out axes swapped; docs/design-notes.md), so `lean` uses
+//!   the dilated form;
 //! - `directed`: conv 16 → dilated 16 (d 2) → dilated 16 (d 4) → dilated 4 (d 2), with
 //!   `conditioned = true`: the target-conditioned ATN g_θ(x, a*) of the `directed` objective
 //!   (issue 9), whose input is the stack plus one constant plane per action, 1 on the plane of
