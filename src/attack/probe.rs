@@ -28,9 +28,7 @@ pub fn pgd_l2_targeted(
     p: f64,
     steps: usize,
 ) -> Tensor {
-    if p <= 0.0 || steps == 0 {
-        return x.detach();
-    }
+    // p = 0 or K = 0 returns x itself: pgd_targeted stops at its first evaluation.
     let cfg = PgdConfig {
         steps,
         step_scale: 2.5,
