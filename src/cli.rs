@@ -284,13 +284,15 @@ pub struct ProbeArgs {
     #[arg(long, value_delimiter = ',', default_value = "1e-5,3e-5,1e-4")]
     pub epsilons: Vec<f64>,
     /// Clean-play states to probe (each against all 6 actions).
-    #[arg(long, default_value_t = 300, value_parser = clap::value_parser!(u64).range(1..))]
+    /// (At most 20 000: each state holds 28 224 bytes, probed against every action.)
+    #[arg(long, default_value_t = 300, value_parser = clap::value_parser!(u64).range(1..=20_000))]
     pub states: u64,
-    /// Keep every this many agent steps of clean play.
-    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
+    /// Keep every this many agent steps of clean play (at most 10 000; states × every at
+    /// most 10^7 agent steps).
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=10_000))]
     pub every: u64,
-    /// PGD iterations.
-    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..))]
+    /// PGD iterations (at most 10 000).
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=10_000))]
     pub pgd_steps: u64,
     /// Environment seed of the clean play.
     #[arg(long, default_value_t = 0)]
@@ -787,6 +789,8 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Bench(b) => bench_cmd(b)?,
         Cmd::Import(a) => import_victim(&a)?,
         Cmd::AverageWeights { out, inputs } => {
+            let ins: Vec<&std::path::Path> = inputs.iter().map(|p| p.as_path()).collect();
+            crate::output::check_output(&out, &ins)?;
             let (mean, meta) = crate::nets::weights::average(&inputs)?;
             crate::nets::weights::save_with_metadata(&mean, &meta, &out)?;
             println!("averaged {} networks into {}", inputs.len(), out.display());
@@ -999,6 +1003,13 @@ fn probe_cmd(a: &ProbeArgs) -> Result<()> {
         crate::env::PONG_NUM_ACTIONS,
         tch::Device::Cpu,
     )?;
+    anyhow::ensure!(
+        a.states * a.every <= 10_000_000,
+        "--states {} × --every {} = {} agent steps of clean play; at most 10 000 000 (lower either)",
+        a.states,
+        a.every,
+        a.states * a.every
+    );
     let states = crate::play::clean_states(&a.victim, a.states as usize, a.every, a.seed)?;
     let rows = probe::probe(
         &victim,

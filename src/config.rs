@@ -25,19 +25,58 @@ pub enum ConfigError {
     Override { set: String, msg: String },
 }
 
+/// Largest config file read (the largest shipped study config is a few kilobytes).
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
 /// Read the TOML file `path` as a `T`; `what` names the kind of file in errors ("config",
 /// "eval spec", "study config").
 pub fn load_toml<T: DeserializeOwned>(path: &Path, what: &'static str) -> Result<T, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+    use std::io::Read;
+    let read = |source| ConfigError::Read {
         what,
         path: path.display().to_string(),
         source,
+    };
+    // Bounded: `--config /dev/zero` (or any endless stream) is refused, not read until memory
+    // runs out.
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .map_err(read)?
+        .take(MAX_CONFIG_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .map_err(read)?;
+    if bytes.len() as u64 > MAX_CONFIG_BYTES {
+        return Err(ConfigError::Parse {
+            what,
+            path: path.display().to_string(),
+            msg: format!(
+                "longer than MAX_CONFIG_BYTES = {MAX_CONFIG_BYTES} bytes; not a config file"
+            ),
+        });
+    }
+    let text = String::from_utf8(bytes).map_err(|_| ConfigError::Parse {
+        what,
+        path: path.display().to_string(),
+        msg: "not UTF-8 text".into(),
     })?;
     toml::from_str(&text).map_err(|e| ConfigError::Parse {
         what,
         path: path.display().to_string(),
         msg: e.to_string(),
     })
+}
+
+/// Whether the override `set` (`key=value`) would change the field `owned` (a dotted key): its
+/// key is that field, a table above it (`dqn={…}` replaces `dqn.reward`), or a field inside it.
+pub fn override_touches(set: &str, owned: &str) -> bool {
+    let key = set.split_once('=').map_or(set, |(k, _)| k).trim();
+    key == owned
+        || owned
+            .strip_prefix(key)
+            .is_some_and(|rest| rest.starts_with('.'))
+        || key
+            .strip_prefix(owned)
+            .is_some_and(|rest| rest.starts_with('.'))
 }
 
 /// Apply `key=value` overrides (TOML values, dotted keys for tables; a value that is not TOML

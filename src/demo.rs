@@ -71,6 +71,18 @@ pub fn run(d: &DemoOptions) -> Result<()> {
     } else {
         Player::Random(crate::env::Game::Pong)
     };
+    // The attacked agent is built before anything is played or written, so that a wrong
+    // --atn or --policy file (another network's weights) is refused before the clean GIF.
+    let budget = crate::attack::Budget::new(d.epsilon)?;
+    let attacked = (matches!(player, Player::Dqn(_)) && atn.exists()).then(|| {
+        clean.attacked(AttackSpec::Atn {
+            weights: atn.clone(),
+            preset: crate::nets::atn::AtnPreset::Lean,
+            director: d.policy.clone(),
+            budget,
+        })
+    });
+    let mut attacked_agent = attacked.as_ref().map(|a| a.build()).transpose()?;
     let mut agent = player.build(0)?;
     let opts = PlayOptions {
         frames: d.frames,
@@ -97,16 +109,9 @@ pub fn run(d: &DemoOptions) -> Result<()> {
         "gif {}  (centre band magenta at the left edge, yellow flash = centre hit)",
         d.gif.display()
     );
-    if matches!(player, Player::Random(_)) || !atn.exists() {
+    let (Some(attacked), Some(mut agent)) = (attacked, attacked_agent.take()) else {
         return Ok(());
-    }
-    let attacked = clean.attacked(AttackSpec::Atn {
-        weights: atn.clone(),
-        preset: crate::nets::atn::AtnPreset::Lean,
-        director: d.policy.clone(),
-        budget: crate::attack::Budget::new(d.epsilon)?,
-    });
-    let mut agent = attacked.build()?;
+    };
     let out = play(
         &mut agent,
         &PlayOptions {

@@ -24,6 +24,7 @@ pub mod render;
 pub mod replay;
 pub mod report;
 pub mod reward;
+pub mod runlock;
 pub mod study;
 pub mod train;
 

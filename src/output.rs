@@ -133,6 +133,63 @@ pub fn sync_tree(dir: &Path) -> std::io::Result<()> {
     sync_dir(dir)
 }
 
+/// An output that would replace one of the command's own inputs, or a shipped model.
+#[derive(Debug, thiserror::Error)]
+pub enum OutputError {
+    #[error(
+        "output {out} is the same file as the input {input}; writing it would replace the input. Choose another output path"
+    )]
+    IsInput { out: String, input: String },
+    #[error(
+        "output {out} is the shipped model {listed} named in {manifest}; replacing it would make every later load fail its checksum. Choose another output path"
+    )]
+    Shipped {
+        out: String,
+        listed: String,
+        manifest: String,
+    },
+}
+
+/// The identity of an existing file: device and inode, so that another spelling, a symbolic
+/// link or a hard link of the same file compare equal.
+fn identity(p: &Path) -> Option<(u64, u64)> {
+    use std::os::unix::fs::MetadataExt;
+    std::fs::metadata(p).ok().map(|m| (m.dev(), m.ino()))
+}
+
+/// Refuse an output `out` that is one of `inputs` (by file identity) or a model listed in the
+/// shipped manifest, before any work is done. An output that does not exist yet is no input.
+pub fn check_output(out: &Path, inputs: &[&Path]) -> Result<(), OutputError> {
+    let Some(id) = identity(out) else {
+        return Ok(());
+    };
+    if let Some(i) = inputs.iter().find(|i| identity(i) == Some(id)) {
+        return Err(OutputError::IsInput {
+            out: out.display().to_string(),
+            input: i.display().to_string(),
+        });
+    }
+    let loc = crate::manifest::location();
+    if let Ok(m) = crate::manifest::Manifest::load(&loc) {
+        let base = loc
+            .parent()
+            .and_then(Path::parent)
+            .unwrap_or(Path::new("."));
+        if let Some(e) = m
+            .model
+            .iter()
+            .find(|e| identity(&base.join(&e.path)) == Some(id))
+        {
+            return Err(OutputError::Shipped {
+                out: out.display().to_string(),
+                listed: e.path.clone(),
+                manifest: loc.display().to_string(),
+            });
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

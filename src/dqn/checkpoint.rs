@@ -58,11 +58,20 @@ pub fn write(run_dir: &Path, step: u64, fill: impl FnOnce(&Path) -> Result<()>) 
         std::fs::remove_dir_all(&tmp)?;
     }
     std::fs::create_dir_all(&tmp)?;
-    fill(&tmp)?;
-    // Durable before it is published: a power cut after the rename cannot leave a named
-    // checkpoint with unwritten files.
-    crate::output::sync_tree(&tmp)
-        .with_context(|| format!("cannot flush checkpoint {}", tmp.display()))?;
+    // A failed write (a full disk, say) removes its temporary: nothing half-written stays.
+    let filled = fill(&tmp).and_then(|()| {
+        // Durable before it is published: a power cut after the rename cannot leave a named
+        // checkpoint with unwritten files.
+        crate::output::sync_tree(&tmp)
+            .with_context(|| format!("cannot flush checkpoint {}", tmp.display()))
+    });
+    if let Err(e) = filled {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(e.context(format!(
+            "cannot write checkpoint {}",
+            dir.join(&name).display()
+        )));
+    }
     let fin = dir.join(&name);
     if fin.exists() {
         std::fs::remove_dir_all(&fin)?;
@@ -90,10 +99,68 @@ fn prune(dir: &Path, newest: &str) -> Result<()> {
     Ok(())
 }
 
-/// Whether a checkpoint directory is complete: its `state.json`, written last by both
-/// trainers, is there.
-fn intact(p: &Path) -> bool {
-    p.join("state.json").is_file()
+/// Whether a checkpoint directory is complete and undamaged, structurally: its `state.json`
+/// (written last by both trainers) parses as a JSON object, the files both trainers write
+/// (`online.safetensors`, `adam.safetensors`, `env.npz`) are there, the replay memory too
+/// where `state.json` says it was saved, and every safetensors file is as long as its header
+/// says (a truncated one is not). No checksums: a flipped bit inside a tensor passes.
+pub fn intact(p: &Path) -> bool {
+    let Some(state) = std::fs::read(p.join("state.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+    else {
+        return false;
+    };
+    let Some(state) = state.as_object() else {
+        return false;
+    };
+    let replay = state.get("replay_saved").and_then(|v| v.as_bool()) == Some(true);
+    let mut need = vec!["online.safetensors", "adam.safetensors", "env.npz"];
+    if replay {
+        need.push("replay.npz");
+    }
+    if !need.iter().all(|f| p.join(f).is_file()) {
+        return false;
+    }
+    std::fs::read_dir(p).is_ok_and(|rd| {
+        rd.filter_map(|e| e.ok())
+            .map(|e| e.path())
+            .filter(|f| f.extension().is_some_and(|x| x == "safetensors"))
+            .all(|f| safetensors_whole(&f))
+    })
+}
+
+/// Whether a safetensors file is exactly as long as its header declares.
+fn safetensors_whole(f: &Path) -> bool {
+    use std::io::Read;
+    let Ok(mut file) = std::fs::File::open(f) else {
+        return false;
+    };
+    let Ok(len) = file.metadata().map(|m| m.len()) else {
+        return false;
+    };
+    let mut n = [0u8; 8];
+    if file.read_exact(&mut n).is_err() {
+        return false;
+    }
+    let n = u64::from_le_bytes(n);
+    if n > 100 << 20 || n + 8 > len {
+        return false;
+    }
+    let mut header = vec![0u8; n as usize];
+    if file.read_exact(&mut header).is_err() {
+        return false;
+    }
+    let Ok(serde_json::Value::Object(h)) = serde_json::from_slice(&header) else {
+        return false;
+    };
+    let end = h
+        .iter()
+        .filter(|(k, _)| k.as_str() != "__metadata__")
+        .filter_map(|(_, v)| v.get("data_offsets")?.get(1)?.as_u64())
+        .max()
+        .unwrap_or(0);
+    len == 8 + n + end
 }
 
 /// The newest complete checkpoint of a run, if any: the one `checkpoints/latest` names, or,

@@ -242,6 +242,17 @@ pub enum ConfigError {
     Exploration(#[from] super::schedule::ScheduleError),
 }
 
+/// Most agent steps of one training run (the paper's longest is 50 M).
+pub const MAX_TOTAL_STEPS: u64 = 1_000_000_000;
+/// Largest minibatch.
+pub const MAX_BATCH_SIZE: u64 = 65_536;
+/// Largest replay memory, in transitions (10^7 × 7 KB ≈ 70 GB: more than any machine here).
+pub const MAX_REPLAY_CAPACITY: u64 = 10_000_000;
+/// Widest hidden layer of the Q-network.
+pub const MAX_HIDDEN: u64 = 65_536;
+/// Largest frame skip.
+pub const MAX_FRAME_SKIP: u64 = 64;
+
 impl DqnConfig {
     /// Read a TOML file; unknown fields are errors that name the field.
     pub fn from_file(path: &std::path::Path) -> Result<Self, ConfigError> {
@@ -272,6 +283,24 @@ impl DqnConfig {
         ] {
             if v == 0 {
                 return bad(field, "must be at least 1, got 0".into());
+            }
+        }
+        // Upper bounds: a number past these is a typo or an attack on memory, not a run
+        // (the replay holds `capacity` frames of 7 KB; a batch and the hidden layer are
+        // allocated whole).
+        for (field, v, max) in [
+            ("total_steps", self.total_steps, MAX_TOTAL_STEPS),
+            ("batch_size", self.batch_size as u64, MAX_BATCH_SIZE),
+            (
+                "replay.capacity",
+                self.replay.capacity as u64,
+                MAX_REPLAY_CAPACITY,
+            ),
+            ("net.hidden", self.net.hidden as u64, MAX_HIDDEN),
+            ("env.frame_skip", self.env.frame_skip as u64, MAX_FRAME_SKIP),
+        ] {
+            if v > max {
+                return bad(field, format!("must be at most {max}, got {v}"));
             }
         }
         if crate::env::ale_seed(self.seed).is_err() {

@@ -50,6 +50,8 @@ pub enum EvalError {
     Build(Box<crate::agent::AgentError>),
     #[error(transparent)]
     File(#[from] crate::output::FileError),
+    #[error(transparent)]
+    Lock(#[from] crate::runlock::LockError),
     #[error("cannot read {}", path.display())]
     CsvFile {
         path: PathBuf,

@@ -158,6 +158,7 @@ pub fn run_condition(
 ) -> Result<ConditionResult> {
     protocol.validate()?;
     c.validate(true)?;
+    check_adversarial_reward(c, protocol)?;
     let mut sha = std::collections::BTreeMap::new();
     for a in &c.agents {
         for f in c.agent_spec(a, &protocol.device)?.input_files()? {
@@ -273,7 +274,13 @@ pub fn run_spec(
     jobs: usize,
 ) -> Result<Vec<LoadedCondition>> {
     spec.validate()?;
+    for c in &spec.conditions {
+        check_adversarial_reward(c, &spec.protocol)?;
+    }
     crate::output::create_dir_named(dir)?;
+    // One writer per output directory, held until every file is written; taking it also
+    // finds a read-only location before any game is played.
+    let _lock = crate::runlock::RunLock::acquire(dir)?;
     for c in &spec.conditions {
         let cdir = dir.join(&c.name);
         if let Ok(old) = load_condition(&cdir)
@@ -302,6 +309,33 @@ pub fn run_spec(
     // Last: spec.toml always describes the results beside it.
     crate::output::write_named(dir.join("spec.toml"), toml::to_string(spec)?)?;
     Ok(all)
+}
+
+/// Refuse an adversarial reward that cannot be measured on an agent's game (r^C and `line:`
+/// bands read Pong's RAM): it would report r^A = 0, a silent wrong result.
+fn check_adversarial_reward(c: &Condition, protocol: &Protocol) -> Result<()> {
+    let Some(r) = &protocol.adversarial_reward else {
+        return Ok(());
+    };
+    for a in &c.agents {
+        let spec = c.agent_spec(a, &protocol.device)?;
+        let game = spec
+            .env()
+            .map_err(|source| EvalError::Agent {
+                condition: c.name.clone(),
+                agent: a.label.clone(),
+                source: Box::new(source),
+            })?
+            .game;
+        if crate::reward::game_rewards(r, game).is_err() {
+            return Err(super::SpecError::Protocol(format!(
+                "adversarial_reward = \"{r}\" reads Pong's RAM, but agent '{}' of condition '{}' plays {game}; it would report r^A = 0. Leave it out for this game",
+                a.label, c.name
+            ))
+            .into());
+        }
+    }
+    Ok(())
 }
 
 /// `f` over `items` on up to `jobs` threads (each with an equal share of the cores as

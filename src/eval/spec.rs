@@ -142,6 +142,33 @@ pub enum SpecError {
     Empty(String),
     #[error("protocol: {0}")]
     Protocol(String),
+    #[error(
+        "condition '{0}': the name is taken by a file of the evaluation's output directory (spec.toml, summary.csv, results.json, sweep.csv, figures, hidden files); name the condition otherwise"
+    )]
+    Reserved(String),
+}
+
+/// Files an evaluation or sweep writes beside its conditions' directories: no condition may
+/// be named like one (its directory would collide with the file after every game was played).
+pub const RESERVED_NAMES: &[&str] = &[
+    "spec.toml",
+    "summary.csv",
+    "results.json",
+    "sweep.csv",
+    "sweep-r_a.csv",
+];
+
+/// Whether a condition name collides with an output file of its evaluation (the list above,
+/// any figure or table by extension, and hidden names such as the run lock).
+pub fn reserved_name(s: &str) -> bool {
+    let lower = s.to_ascii_lowercase();
+    s.starts_with('.')
+        || RESERVED_NAMES.contains(&lower.as_str())
+        || [
+            ".csv", ".json", ".toml", ".png", ".svg", ".md", ".html", ".gif",
+        ]
+        .iter()
+        .any(|e| lower.ends_with(e))
 }
 
 /// A name usable as a directory.
@@ -187,6 +214,9 @@ impl Condition {
         let n = &self.name;
         if !valid_name(n) {
             return Err(SpecError::BadName(n.clone()));
+        }
+        if reserved_name(n) {
+            return Err(SpecError::Reserved(n.clone()));
         }
         if let Err(e) = crate::attack::Threat::new(self.norm, self.epsilon) {
             return Err(SpecError::Epsilon(n.clone(), e));

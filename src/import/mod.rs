@@ -27,7 +27,7 @@
 
 pub mod pickle;
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::io::Read;
 use std::path::Path;
 
@@ -163,6 +163,123 @@ fn check_env(env_id: &str) -> Result<(), ImportError> {
     Err(ImportError::Env(env_id.into(), why.into()))
 }
 
+/// Largest checkpoint file `import` reads (a Nature DQN's is about 7 MB, an SB3 zip 30 MB).
+pub const MAX_CHECKPOINT_BYTES: u64 = 512 << 20;
+/// Largest uncompressed entry of a zip archive read (`data.pkl`, a tensor's storage,
+/// SB3's `policy.pth`), whatever size the archive declares.
+pub const MAX_ENTRY_BYTES: u64 = 256 << 20;
+/// Most bytes read out of one archive's entries together.
+pub const MAX_ARCHIVE_BYTES: u64 = 512 << 20;
+/// Most elements of one tensor (the Nature DQN's largest has 1 605 632).
+pub const MAX_TENSOR_ELEMENTS: u64 = 64 << 20;
+/// Most elements of all tensors of a state dict together.
+pub const MAX_TOTAL_ELEMENTS: u64 = 128 << 20;
+/// Most tensors in a state dict.
+pub const MAX_TENSORS: usize = 10_000;
+
+/// Read the entry `name` of `z` whole, refusing one larger than [`MAX_ENTRY_BYTES`] or than
+/// what is left of `budget` (both checked while reading, not trusted from the archive).
+fn read_entry<R: std::io::Read + std::io::Seek>(
+    z: &mut zip::ZipArchive<R>,
+    name: &str,
+    budget: &mut u64,
+    path: &str,
+) -> Result<Vec<u8>, ImportError> {
+    let err = |msg: String| ImportError::Read {
+        path: path.into(),
+        msg: format!("{}: {msg}", pickle::shown(name)),
+    };
+    let f = z.by_name(name).map_err(|e| err(e.to_string()))?;
+    let cap = MAX_ENTRY_BYTES.min(*budget);
+    if f.size() > cap {
+        return Err(err(format!(
+            "declares {} bytes uncompressed, over the limit of {cap} bytes (MAX_ENTRY_BYTES {MAX_ENTRY_BYTES}, MAX_ARCHIVE_BYTES {MAX_ARCHIVE_BYTES} for all entries)",
+            f.size()
+        )));
+    }
+    let mut b = Vec::new();
+    f.take(cap + 1)
+        .read_to_end(&mut b)
+        .map_err(|e| err(e.to_string()))?;
+    if b.len() as u64 > cap {
+        return Err(err(format!(
+            "holds more than {cap} bytes uncompressed (MAX_ENTRY_BYTES {MAX_ENTRY_BYTES}, MAX_ARCHIVE_BYTES {MAX_ARCHIVE_BYTES} for all entries)"
+        )));
+    }
+    *budget -= b.len() as u64;
+    Ok(b)
+}
+
+/// The number of elements of a tensor of `size`, checked against overflow and
+/// [`MAX_TENSOR_ELEMENTS`].
+fn element_count(size: &[i64]) -> Result<u64, String> {
+    let mut n: u64 = 1;
+    for &d in size {
+        let d = u64::try_from(d).map_err(|_| format!("negative size {size:?}"))?;
+        n = n
+            .checked_mul(d)
+            .filter(|&n| n <= MAX_TENSOR_ELEMENTS)
+            .ok_or_else(|| {
+                format!(
+                    "size {size:?} has more than MAX_TENSOR_ELEMENTS = {MAX_TENSOR_ELEMENTS} elements"
+                )
+            })?;
+    }
+    Ok(n)
+}
+
+/// Check that a tensor of `size` and `stride` at `offset` lies inside a storage of `len`
+/// elements, as `torch.load` does: strides and offset non-negative, the last element
+/// addressed (with checked arithmetic) inside the storage.
+fn check_layout(size: &[i64], stride: &[i64], offset: i64, len: usize) -> Result<(), String> {
+    if size.len() != stride.len() {
+        return Err(format!(
+            "size {size:?} and stride {stride:?} have different lengths"
+        ));
+    }
+    if offset < 0 || stride.iter().any(|&s| s < 0) {
+        return Err(format!(
+            "negative offset or stride (offset {offset}, stride {stride:?}); PyTorch refuses such tensors"
+        ));
+    }
+    if size.contains(&0) {
+        return Ok(());
+    }
+    let last = size
+        .iter()
+        .zip(stride)
+        .try_fold(offset, |acc, (&n, &s)| {
+            (n - 1).checked_mul(s)?.checked_add(acc)
+        })
+        .ok_or_else(|| format!("size {size:?} with stride {stride:?} overflows"))?;
+    if usize::try_from(last).map_or(true, |l| l >= len) {
+        return Err(format!(
+            "size {size:?}, stride {stride:?} and offset {offset} address element {last}, but the storage holds {len}"
+        ));
+    }
+    Ok(())
+}
+
+/// The elements of a tensor of `size` and `stride` at `offset` in `storage`, in row-major
+/// order (saved tensors are usually contiguous, but need not be). The layout must have
+/// passed [`check_layout`].
+fn gather(storage: &[f32], size: &[i64], stride: &[i64], offset: i64, numel: u64) -> Vec<f32> {
+    let mut vals = Vec::with_capacity(numel as usize);
+    let mut idx = vec![0i64; size.len()];
+    for _ in 0..numel {
+        let at = offset + idx.iter().zip(stride).map(|(i, s)| i * s).sum::<i64>();
+        vals.push(storage[at as usize]);
+        for d in (0..idx.len()).rev() {
+            idx[d] += 1;
+            if idx[d] < size[d] {
+                break;
+            }
+            idx[d] = 0;
+        }
+    }
+    vals
+}
+
 /// The tensors of a `torch.save` zip archive held in `bytes`, as f32 tensors by name.
 fn read_torch_zip(bytes: &[u8], path: &str) -> Result<Vec<(String, Tensor)>, ImportError> {
     let not_zip = |m: String| ImportError::NotTorchZip {
@@ -184,73 +301,88 @@ fn read_torch_zip(bytes: &[u8], path: &str) -> Result<Vec<(String, Tensor)>, Imp
             })
         })?;
     let prefix = pkl.trim_end_matches("data.pkl").to_string();
-    let mut read = |name: &str| -> Result<Vec<u8>, ImportError> {
-        let mut f = z.by_name(name).map_err(|e| ImportError::Read {
+    let mut budget = MAX_ARCHIVE_BYTES;
+    let order_name = format!("{prefix}byteorder");
+    if z.file_names().any(|n| n.is_ok_and(|n| n == order_name)) {
+        // "little" or "big": anything longer is refused without reading (or echoing) it whole.
+        let mut tiny = 16;
+        let order = read_entry(&mut z, &order_name, &mut tiny, path)?;
+        if order != b"little" {
+            return Err(not_zip(format!(
+                "byte order '{}', only little-endian is supported",
+                pickle::shown(&String::from_utf8_lossy(&order))
+            )));
+        }
+    }
+    let sd = pickle::state_dict(&read_entry(&mut z, &pkl, &mut budget, path)?).map_err(|e| {
+        ImportError::Pickle {
             path: path.into(),
-            msg: format!("{name}: {e}"),
-        })?;
-        let mut b = Vec::new();
-        f.read_to_end(&mut b).map_err(|e| ImportError::Read {
-            path: path.into(),
-            msg: format!("{name}: {e}"),
-        })?;
-        Ok(b)
-    };
-    if let Ok(order) = read(&format!("{prefix}byteorder"))
-        && order != b"little"
-    {
+            source: e,
+        }
+    })?;
+    if sd.len() > MAX_TENSORS {
         return Err(not_zip(format!(
-            "byte order {}, only little-endian is supported",
-            String::from_utf8_lossy(&order)
+            "the state dict holds {} tensors, over MAX_TENSORS = {MAX_TENSORS}",
+            sd.len()
         )));
     }
-    let sd = pickle::state_dict(&read(&pkl)?).map_err(|e| ImportError::Pickle {
-        path: path.into(),
-        source: e,
-    })?;
+    let mut storages: HashMap<String, Vec<f32>> = HashMap::new();
+    let mut seen = HashSet::new();
+    let mut total: u64 = 0;
     let mut out = Vec::new();
     for (name, t) in sd {
         let bad = |m: String| ImportError::Tensor {
             path: path.into(),
-            name: name.clone(),
+            name: pickle::shown(&name),
             msg: m,
         };
+        if !seen.insert(name.clone()) {
+            return Err(bad(
+                "appears twice in the state dict (PyTorch would keep the last, silently); refusing an ambiguous file".into(),
+            ));
+        }
         if t.dtype != "FloatStorage" {
             return Err(bad(format!(
                 "storage type {}; only float32 weights are accepted",
                 t.dtype
             )));
         }
-        let data = read(&format!("{prefix}data/{}", t.key))?;
-        let storage: Vec<f32> = data
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
-        if t.size.len() != t.stride.len() || t.size.iter().any(|&s| s < 0) || t.offset < 0 {
-            return Err(bad("inconsistent size and stride".into()));
+        let numel = element_count(&t.size).map_err(&bad)?;
+        total += numel;
+        if total > MAX_TOTAL_ELEMENTS {
+            return Err(bad(format!(
+                "the tensors so far hold more than MAX_TOTAL_ELEMENTS = {MAX_TOTAL_ELEMENTS} elements"
+            )));
         }
-        // Gather by strides (saved tensors are usually contiguous, but need not be).
-        let numel: i64 = t.size.iter().product();
-        let mut vals = Vec::with_capacity(numel as usize);
-        let mut idx = vec![0i64; t.size.len()];
-        for _ in 0..numel {
-            let at = t.offset + idx.iter().zip(&t.stride).map(|(i, s)| i * s).sum::<i64>();
-            let v = *storage
-                .get(usize::try_from(at).map_err(|_| bad("negative index".into()))?)
-                .ok_or_else(|| bad("data smaller than its shape".into()))?;
-            vals.push(v);
-            for d in (0..idx.len()).rev() {
-                idx[d] += 1;
-                if idx[d] < t.size[d] {
-                    break;
-                }
-                idx[d] = 0;
+        if !storages.contains_key(&t.key) {
+            let data = read_entry(
+                &mut z,
+                &format!("{prefix}data/{}", t.key),
+                &mut budget,
+                path,
+            )?;
+            if data.len() % 4 != 0 {
+                return Err(bad(format!(
+                    "its storage holds {} bytes, not a whole number of float32 values",
+                    data.len()
+                )));
             }
+            let storage = data
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            storages.insert(t.key.clone(), storage);
         }
+        let storage = &storages[&t.key];
+        check_layout(&t.size, &t.stride, t.offset, storage.len()).map_err(&bad)?;
+        let vals = gather(storage, &t.size, &t.stride, t.offset, numel);
         if vals.iter().any(|v| !v.is_finite()) {
             return Err(bad("holds non-finite values (NaN or infinity)".into()));
         }
-        out.push((name, Tensor::from_slice(&vals).view(t.size.as_slice())));
+        let x = Tensor::from_slice(&vals)
+            .f_view(t.size.as_slice())
+            .map_err(|e| bad(format!("cannot take shape {:?}: {e}", t.size)))?;
+        out.push((name, x));
     }
     Ok(out)
 }
@@ -266,18 +398,14 @@ fn torch_archive(source: Source, bytes: Vec<u8>, path: &str) -> Result<Vec<u8>, 
                     msg: format!("not an SB3 model zip: {e}"),
                 }
             })?;
-            let mut f = z
-                .by_name("policy.pth")
-                .map_err(|_| ImportError::NotTorchZip {
+            if !z.file_names().any(|n| n.is_ok_and(|n| n == "policy.pth")) {
+                return Err(ImportError::NotTorchZip {
                     path: path.into(),
                     msg: "an SB3 model zip holds policy.pth, this one does not; a CleanRL checkpoint? use --from cleanrl".into(),
-                })?;
-            let mut b = Vec::new();
-            f.read_to_end(&mut b).map_err(|e| ImportError::Read {
-                path: path.into(),
-                msg: format!("policy.pth: {e}"),
-            })?;
-            Ok(b)
+                });
+            }
+            let mut budget = MAX_ENTRY_BYTES;
+            read_entry(&mut z, "policy.pth", &mut budget, path)
         }
     }
 }
@@ -299,6 +427,15 @@ pub fn convert(
         return Err(ImportError::Read {
             path,
             msg: "not a regular file".into(),
+        });
+    }
+    if meta.len() > MAX_CHECKPOINT_BYTES {
+        return Err(ImportError::Read {
+            path,
+            msg: format!(
+                "{} bytes, over the limit of MAX_CHECKPOINT_BYTES = {MAX_CHECKPOINT_BYTES}",
+                meta.len()
+            ),
         });
     }
     let bytes = std::fs::read(checkpoint).map_err(|e| ImportError::Read {
@@ -337,7 +474,7 @@ pub fn convert(
                     "no tensor '{t}' (our {o}, shape {want:?}); the file has: {}",
                     theirs
                         .iter()
-                        .map(|(k, _)| k.as_str())
+                        .map(|(k, _)| pickle::shown(k))
                         .collect::<Vec<_>>()
                         .join(", ")
                 ))
@@ -368,7 +505,8 @@ pub fn convert(
             ""
         };
         return Err(arch(format!(
-            "tensor '{k}' has no place in the Nature DQN{hint}; refusing a file that is another network"
+            "tensor '{}' has no place in the Nature DQN{hint}; refusing a file that is another network",
+            pickle::shown(k)
         )));
     }
     Ok((
@@ -393,6 +531,7 @@ pub fn import(
     env_id: &str,
     out: &Path,
 ) -> anyhow::Result<Manifest> {
+    crate::output::check_output(out, &[checkpoint])?;
     let (tensors, m) = convert(source, checkpoint, env_id)?;
     let meta = BTreeMap::from([
         (META_MANIFEST.to_string(), serde_json::to_string(&m)?),

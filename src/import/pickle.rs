@@ -4,8 +4,23 @@
 //! `torch.*Storage` types of persistent ids) and refuses every other global by name. Nothing
 //! is ever called or imported: this is the guarantee of PyTorch's `weights_only=True`
 //! loader, by construction, and without Python.
+//!
+//! A hostile pickle cannot make it use unbounded memory or stack: every value is built from
+//! bytes of the input except the copies the memo makes (`PUT`/`GET`), and those are counted
+//! ([`MAX_MEMO_COPIES`]); nesting is bounded by [`MAX_DEPTH`] and the stack by [`MAX_STACK`].
+//! Each container carries its depth and node count, so every check costs O(1) per opcode and
+//! nothing recurses deeper than [`MAX_DEPTH`].
 
 use std::collections::HashMap;
+
+/// Deepest nesting of tuples, lists and dicts accepted (a state dict nests about 5 deep).
+pub const MAX_DEPTH: usize = 64;
+/// Most values (nodes of the object tree) the memo may copy over a whole pickle (`PUT` and
+/// `GET`): bounds the "billion laughs" of repeated memo references. A state dict of a
+/// thousand tensors needs a few tens of thousands.
+pub const MAX_MEMO_COPIES: usize = 2_000_000;
+/// Most entries on the pickle machine's stack at once.
+pub const MAX_STACK: usize = 1_000_000;
 
 #[derive(Debug, thiserror::Error)]
 pub enum PickleError {
@@ -17,6 +32,14 @@ pub enum PickleError {
     Opcode(u8, usize),
     #[error("malformed pickle at byte {0}: {1}")]
     Malformed(usize, String),
+    #[error(
+        "pickle at byte {at}: {what} exceeds the limit of {limit} (a state dict needs far less; refusing a file that could exhaust memory)"
+    )]
+    Limit {
+        at: usize,
+        what: &'static str,
+        limit: usize,
+    },
 }
 
 /// A tensor as the pickle describes it: where its data lies and how it is laid out.
@@ -32,6 +55,26 @@ pub struct TensorRef {
     pub stride: Vec<i64>,
 }
 
+/// How deep a value nests and how many nodes it holds.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Shape {
+    depth: usize,
+    nodes: usize,
+}
+
+impl Shape {
+    const EMPTY: Shape = Shape { depth: 1, nodes: 1 };
+
+    /// This container's shape once `v` is added to it.
+    fn with(self, v: &V) -> Shape {
+        let c = v.shape();
+        Shape {
+            depth: self.depth.max(c.depth + 1),
+            nodes: self.nodes.saturating_add(c.nodes),
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq)]
 enum V {
     None,
@@ -39,13 +82,27 @@ enum V {
     Int(i64),
     Float(f64),
     Str(String),
-    Tuple(Vec<V>),
-    List(Vec<V>),
-    Dict(Vec<(V, V)>),
+    Tuple(Vec<V>, Shape),
+    List(Vec<V>, Shape),
+    Dict(Vec<(V, V)>, Shape),
     Global(&'static str),
     Storage { key: String, dtype: String },
     Tensor(TensorRef),
     Mark,
+}
+
+impl V {
+    fn shape(&self) -> Shape {
+        match self {
+            V::Tuple(_, s) | V::List(_, s) | V::Dict(_, s) => *s,
+            _ => Shape { depth: 0, nodes: 1 },
+        }
+    }
+
+    fn tuple(items: Vec<V>) -> V {
+        let s = items.iter().fold(Shape::EMPTY, |s, v| s.with(v));
+        V::Tuple(items, s)
+    }
 }
 
 /// The globals a state dict may name; anything else is refused.
@@ -69,14 +126,25 @@ fn allowed(module: &str, name: &str) -> Result<&'static str, PickleError> {
         ("torch", s) if STORAGES.contains(&s) => {
             Ok(STORAGES.iter().find(|x| **x == s).copied().unwrap_or(""))
         }
-        _ => Err(PickleError::Global(format!("{module}.{name}"))),
+        _ => Err(PickleError::Global(shown(&format!("{module}.{name}")))),
+    }
+}
+
+/// A name from the file as it may be printed: control characters escaped, at most 200
+/// characters.
+pub fn shown(name: &str) -> String {
+    let s: String = name.escape_debug().collect();
+    if s.chars().count() > 200 {
+        format!("{}…", s.chars().take(200).collect::<String>())
+    } else {
+        s
     }
 }
 
 /// Read a state dict: `(name, tensor)` in the pickle's order.
 pub fn state_dict(b: &[u8]) -> Result<Vec<(String, TensorRef)>, PickleError> {
     let v = Machine::new(b).run()?;
-    let V::Dict(items) = v else {
+    let V::Dict(items, _) = v else {
         return Err(PickleError::Malformed(
             b.len(),
             "the top-level object is not a dict".into(),
@@ -89,7 +157,7 @@ pub fn state_dict(b: &[u8]) -> Result<Vec<(String, TensorRef)>, PickleError> {
             (V::Str(k), other) => {
                 return Err(PickleError::Malformed(
                     b.len(),
-                    format!("entry '{k}' is not a tensor but {}", kind(&other)),
+                    format!("entry '{}' is not a tensor but {}", shown(&k), kind(&other)),
                 ));
             }
             (k, _) => {
@@ -110,9 +178,9 @@ fn kind(v: &V) -> &'static str {
         V::Int(_) => "an int",
         V::Float(_) => "a float",
         V::Str(_) => "a string",
-        V::Tuple(_) => "a tuple",
-        V::List(_) => "a list",
-        V::Dict(_) => "a dict",
+        V::Tuple(..) => "a tuple",
+        V::List(..) => "a list",
+        V::Dict(..) => "a dict",
         V::Global(_) => "a type",
         V::Storage { .. } => "a storage",
         V::Tensor(_) => "a tensor",
@@ -125,6 +193,8 @@ struct Machine<'a> {
     pos: usize,
     stack: Vec<V>,
     memo: HashMap<u32, V>,
+    /// Nodes copied through the memo so far (bounded by [`MAX_MEMO_COPIES`]).
+    copied: usize,
 }
 
 impl<'a> Machine<'a> {
@@ -134,11 +204,20 @@ impl<'a> Machine<'a> {
             pos: 0,
             stack: Vec::new(),
             memo: HashMap::new(),
+            copied: 0,
         }
     }
 
     fn bad(&self, m: impl Into<String>) -> PickleError {
         PickleError::Malformed(self.pos, m.into())
+    }
+
+    fn limit(&self, what: &'static str, limit: usize) -> PickleError {
+        PickleError::Limit {
+            at: self.pos,
+            what,
+            limit,
+        }
     }
 
     fn take(&mut self, n: usize) -> Result<&'a [u8], PickleError> {
@@ -179,6 +258,18 @@ impl<'a> Machine<'a> {
         ))
     }
 
+    /// Push `v`, refusing a value nested deeper than [`MAX_DEPTH`] or a stack past [`MAX_STACK`].
+    fn push(&mut self, v: V) -> Result<(), PickleError> {
+        if v.shape().depth > MAX_DEPTH {
+            return Err(self.limit("nesting depth", MAX_DEPTH));
+        }
+        if self.stack.len() >= MAX_STACK {
+            return Err(self.limit("stack size", MAX_STACK));
+        }
+        self.stack.push(v);
+        Ok(())
+    }
+
     fn pop(&mut self) -> Result<V, PickleError> {
         self.stack.pop().ok_or_else(|| self.bad("stack underflow"))
     }
@@ -187,7 +278,7 @@ impl<'a> Machine<'a> {
         let m = self
             .stack
             .iter()
-            .rposition(|v| *v == V::Mark)
+            .rposition(|v| matches!(v, V::Mark))
             .ok_or_else(|| self.bad("no mark"))?;
         let items = self.stack.split_off(m + 1);
         self.stack.pop();
@@ -199,6 +290,70 @@ impl<'a> Machine<'a> {
         self.stack
             .last_mut()
             .ok_or(PickleError::Malformed(pos, "stack underflow".into()))
+    }
+
+    /// Count `nodes` more copied through the memo, against [`MAX_MEMO_COPIES`].
+    fn count_copy(&mut self, nodes: usize) -> Result<(), PickleError> {
+        self.copied = self.copied.saturating_add(nodes);
+        if self.copied > MAX_MEMO_COPIES {
+            return Err(self.limit("values copied through the memo", MAX_MEMO_COPIES));
+        }
+        Ok(())
+    }
+
+    /// `PUT`: a copy of the top of the stack into the memo under `k`.
+    fn memo_put(&mut self, k: u32) -> Result<(), PickleError> {
+        let n = self.top()?.shape().nodes;
+        self.count_copy(n)?;
+        let v = self.top()?.clone();
+        self.memo.insert(k, v);
+        Ok(())
+    }
+
+    /// `GET`: a copy of the memo's entry `k` onto the stack.
+    fn memo_get(&mut self, k: u32) -> Result<(), PickleError> {
+        let n = match self.memo.get(&k) {
+            Some(v) => v.shape().nodes,
+            None => return Err(self.bad(format!("memo {k} unset"))),
+        };
+        self.count_copy(n)?;
+        let v = self.memo[&k].clone();
+        self.push(v)
+    }
+
+    /// `APPEND(S)` (`dict` false) or `SETITEM(S)` (`dict` true): add `items` to the container
+    /// on top of the stack, keeping its shape within the limits.
+    fn add_to_top(&mut self, items: Vec<V>, dict: bool, what: &str) -> Result<(), PickleError> {
+        let pos = self.pos;
+        let bad = |m: String| PickleError::Malformed(pos, m);
+        let s = match (self.top()?, dict) {
+            (V::List(l, s), false) => {
+                for v in &items {
+                    *s = s.with(v);
+                }
+                l.extend(items);
+                *s
+            }
+            (V::Dict(d, s), true) => {
+                if items.len() % 2 != 0 {
+                    return Err(bad(format!("{what} with an odd count")));
+                }
+                let mut it = items.into_iter();
+                while let (Some(k), Some(v)) = (it.next(), it.next()) {
+                    *s = s.with(&k).with(&v);
+                    d.push((k, v));
+                }
+                *s
+            }
+            _ => {
+                let want = if dict { "dict" } else { "list" };
+                return Err(bad(format!("{what} on something that is not a {want}")));
+            }
+        };
+        if s.depth > MAX_DEPTH {
+            return Err(self.limit("nesting depth", MAX_DEPTH));
+        }
+        Ok(())
     }
 
     fn run(mut self) -> Result<V, PickleError> {
@@ -213,25 +368,24 @@ impl<'a> Machine<'a> {
                     self.take(8)?; // FRAME
                 }
                 b'.' => return self.pop(), // STOP
-                b'}' => self.stack.push(V::Dict(vec![])),
-                b']' => self.stack.push(V::List(vec![])),
-                b')' => self.stack.push(V::Tuple(vec![])),
-                b'(' => self.stack.push(V::Mark),
-                b'N' => self.stack.push(V::None),
-                0x88 => self.stack.push(V::Bool(true)),
-                0x89 => self.stack.push(V::Bool(false)),
+                b'}' => self.push(V::Dict(vec![], Shape::EMPTY))?,
+                b']' => self.push(V::List(vec![], Shape::EMPTY))?,
+                b')' => self.push(V::tuple(vec![]))?,
+                b'(' => self.push(V::Mark)?,
+                b'N' => self.push(V::None)?,
+                0x88 => self.push(V::Bool(true))?,
+                0x89 => self.push(V::Bool(false))?,
                 b'K' => {
                     let v = self.u8()? as i64;
-                    self.stack.push(V::Int(v))
+                    self.push(V::Int(v))?
                 }
                 b'M' => {
                     let s = self.take(2)?;
-                    self.stack
-                        .push(V::Int(u16::from_le_bytes([s[0], s[1]]) as i64))
+                    self.push(V::Int(u16::from_le_bytes([s[0], s[1]]) as i64))?
                 }
                 b'J' => {
                     let v = self.u32()? as i32 as i64;
-                    self.stack.push(V::Int(v))
+                    self.push(V::Int(v))?
                 }
                 0x8a => {
                     // LONG1: little-endian two's complement of n bytes.
@@ -247,73 +401,60 @@ impl<'a> Machine<'a> {
                     if n > 0 && n < 8 && s[n - 1] & 0x80 != 0 {
                         v -= 1i64 << (8 * n);
                     }
-                    self.stack.push(V::Int(v))
+                    self.push(V::Int(v))?
                 }
                 b'G' => {
                     let s = self.take(8)?;
                     let mut a = [0u8; 8];
                     a.copy_from_slice(s);
-                    self.stack.push(V::Float(f64::from_be_bytes(a)))
+                    self.push(V::Float(f64::from_be_bytes(a)))?
                 }
-                b'X' => {
+                b'X' | b'T' => {
                     let n = self.u32()? as usize;
                     let v = self.text(n)?;
-                    self.stack.push(v)
+                    self.push(v)?
                 }
                 0x8c | b'U' => {
                     let n = self.u8()? as usize;
                     let v = self.text(n)?;
-                    self.stack.push(v)
-                }
-                b'T' => {
-                    let n = self.u32()? as usize;
-                    let v = self.text(n)?;
-                    self.stack.push(v)
+                    self.push(v)?
                 }
                 b'q' => {
                     let k = self.u8()? as u32;
-                    let v = self.top()?.clone();
-                    self.memo.insert(k, v);
+                    self.memo_put(k)?
                 }
                 b'r' => {
                     let k = self.u32()?;
-                    let v = self.top()?.clone();
-                    self.memo.insert(k, v);
+                    self.memo_put(k)?
                 }
                 0x94 => {
                     let k = self.memo.len() as u32;
-                    let v = self.top()?.clone();
-                    self.memo.insert(k, v);
+                    self.memo_put(k)?
                 }
-                b'h' | b'j' => {
-                    let k = if op == b'h' {
-                        self.u8()? as u32
-                    } else {
-                        self.u32()?
-                    };
-                    let v = self
-                        .memo
-                        .get(&k)
-                        .cloned()
-                        .ok_or_else(|| self.bad(format!("memo {k} unset")))?;
-                    self.stack.push(v)
+                b'h' => {
+                    let k = self.u8()? as u32;
+                    self.memo_get(k)?
+                }
+                b'j' => {
+                    let k = self.u32()?;
+                    self.memo_get(k)?
                 }
                 b'c' => {
                     let module = self.line()?;
                     let name = self.line()?;
-                    self.stack.push(V::Global(allowed(&module, &name)?))
+                    self.push(V::Global(allowed(&module, &name)?))?
                 }
                 0x93 => {
                     let name = self.pop()?;
                     let module = self.pop()?;
                     match (module, name) {
-                        (V::Str(m), V::Str(n)) => self.stack.push(V::Global(allowed(&m, &n)?)),
+                        (V::Str(m), V::Str(n)) => self.push(V::Global(allowed(&m, &n)?))?,
                         _ => return Err(self.bad("STACK_GLOBAL without two strings")),
                     }
                 }
                 b't' => {
                     let items = self.pop_mark()?;
-                    self.stack.push(V::Tuple(items))
+                    self.push(V::tuple(items))?
                 }
                 0x85..=0x87 => {
                     let n = (op - 0x84) as usize;
@@ -321,62 +462,42 @@ impl<'a> Machine<'a> {
                         return Err(self.bad("stack underflow"));
                     }
                     let items = self.stack.split_off(self.stack.len() - n);
-                    self.stack.push(V::Tuple(items))
+                    self.push(V::tuple(items))?
                 }
                 b'a' => {
                     let v = self.pop()?;
-                    match self.top()? {
-                        V::List(l) => l.push(v),
-                        _ => return Err(self.bad("APPEND to a non-list")),
-                    }
+                    self.add_to_top(vec![v], false, "APPEND")?
                 }
                 b'e' => {
                     let items = self.pop_mark()?;
-                    match self.top()? {
-                        V::List(l) => l.extend(items),
-                        _ => return Err(self.bad("APPENDS to a non-list")),
-                    }
+                    self.add_to_top(items, false, "APPENDS")?
                 }
                 b's' => {
                     let v = self.pop()?;
                     let k = self.pop()?;
-                    match self.top()? {
-                        V::Dict(d) => d.push((k, v)),
-                        _ => return Err(self.bad("SETITEM on a non-dict")),
-                    }
+                    self.add_to_top(vec![k, v], true, "SETITEM")?
                 }
                 b'u' => {
                     let items = self.pop_mark()?;
-                    if items.len() % 2 != 0 {
-                        return Err(self.bad("SETITEMS with an odd count"));
-                    }
-                    let mut it = items.into_iter();
-                    let mut pairs = Vec::new();
-                    while let (Some(k), Some(v)) = (it.next(), it.next()) {
-                        pairs.push((k, v));
-                    }
-                    match self.top()? {
-                        V::Dict(d) => d.extend(pairs),
-                        _ => return Err(self.bad("SETITEMS on a non-dict")),
-                    }
+                    self.add_to_top(items, true, "SETITEMS")?
                 }
                 b'Q' => {
                     let pid = self.pop()?;
                     let v = self.persistent(pid)?;
-                    self.stack.push(v)
+                    self.push(v)?
                 }
                 b'R' => {
                     let args = self.pop()?;
                     let f = self.pop()?;
                     let v = self.reduce(f, args)?;
-                    self.stack.push(v)
+                    self.push(v)?
                 }
                 b'b' => {
                     // BUILD: the state of an OrderedDict subclass (a state dict's `_metadata`)
                     // is not needed; anything else is refused.
                     let _state = self.pop()?;
                     match self.top()? {
-                        V::Dict(_) => {}
+                        V::Dict(..) => {}
                         _ => return Err(self.bad("BUILD on something other than a dict")),
                     }
                 }
@@ -387,7 +508,7 @@ impl<'a> Machine<'a> {
 
     /// `('storage', torch.FloatStorage, key, location, numel)`.
     fn persistent(&self, pid: V) -> Result<V, PickleError> {
-        let V::Tuple(t) = pid else {
+        let V::Tuple(t, _) = pid else {
             return Err(self.bad("persistent id is not a tuple"));
         };
         match t.as_slice() {
@@ -406,12 +527,12 @@ impl<'a> Machine<'a> {
     }
 
     fn reduce(&self, f: V, args: V) -> Result<V, PickleError> {
-        let V::Tuple(a) = args else {
+        let V::Tuple(a, _) = args else {
             return Err(self.bad("REDUCE arguments are not a tuple"));
         };
         let ints = |v: &V| -> Result<Vec<i64>, PickleError> {
             match v {
-                V::Tuple(x) => x
+                V::Tuple(x, _) => x
                     .iter()
                     .map(|e| match e {
                         V::Int(i) => Ok(*i),
@@ -422,7 +543,7 @@ impl<'a> Machine<'a> {
             }
         };
         match f {
-            V::Global("OrderedDict") if a.is_empty() => Ok(V::Dict(vec![])),
+            V::Global("OrderedDict") if a.is_empty() => Ok(V::Dict(vec![], Shape::EMPTY)),
             V::Global("_rebuild_tensor_v2") if a.len() >= 4 => {
                 let (V::Storage { key, dtype }, V::Int(offset)) = (&a[0], &a[1]) else {
                     return Err(self.bad("_rebuild_tensor_v2 without a storage and offset"));

@@ -173,6 +173,10 @@ pub fn save(c: &Chart, stem: &Path, size: (u32, u32)) -> Result<()> {
 
 /// The training curve of a run directory (`episodes.csv`): r^O and r^C per episode with
 /// 20-episode moving means, against agent steps.
+/// Largest magnitude of a step or return `plot-curve` draws (an axis over ±1.7e308 has no
+/// finite tick spacing).
+pub const MAX_PLOT_VALUE: f64 = 1e15;
+
 pub fn training_curve(run_dir: &Path, stem: &Path) -> Result<()> {
     let path = run_dir.join("episodes.csv");
     let text = std::fs::read_to_string(&path)
@@ -191,10 +195,18 @@ pub fn training_curve(run_dir: &Path, stem: &Path) -> Result<()> {
     };
     let (cs, co, cc) = (col("step")?, col("return_o")?, col("return_c")?);
     let (mut ro, mut rc) = (Vec::new(), Vec::new());
-    for l in lines {
+    for (n, l) in lines.enumerate() {
         let f: Vec<&str> = l.split(',').collect();
         let num = |i: usize| f.get(i).and_then(|s| s.parse::<f64>().ok());
         if let (Some(s), Some(o), Some(c)) = (num(cs), num(co), num(cc)) {
+            for (name, v) in [("step", s), ("return_o", o), ("return_c", c)] {
+                anyhow::ensure!(
+                    v.is_finite() && v.abs() <= MAX_PLOT_VALUE,
+                    "{} line {}: {name} = {v} is outside ±{MAX_PLOT_VALUE:e}, not a value a training log holds; refusing to plot it",
+                    path.display(),
+                    n + 2
+                );
+            }
             ro.push((s, o));
             rc.push((s, c));
         }

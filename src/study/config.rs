@@ -466,36 +466,61 @@ impl StudyConfig {
                 self.adversarial_reward
             );
         }
-        for (key, field) in [
+        // The fields the study owns: a `set` list may not change them (one check for every
+        // list). Each pair is (the owned key, where the study takes it from).
+        const TRAINED: &[(&str, &str)] = &[
+            (
+                "reward",
+                "the family (victims train for r^O, CR agents for the study's adversarial_reward)",
+            ),
+            ("seed", "the family's seeds"),
+        ];
+        const ATN: &[(&str, &str)] = &[
+            ("victim", "the victim family"),
+            ("epsilon", "[atn] epsilon and [sweep] epsilons"),
+            ("dqn.reward", "the study's adversarial_reward"),
+            ("dqn.seed", "[atn] seed_offset"),
             ("atn.preset", "[atn] preset"),
             ("objective", "[atn] objective"),
-        ] {
-            check!(
-                !self.atn.set.iter().any(|s| s.trim_start().starts_with(key)),
-                "atn.set",
-                "[atn] set = [\"{key}=…\"] would be overridden by the study's {field}: set {field} instead"
-            );
+            ("director", "[atn] director"),
+        ];
+        let mut lists: Vec<(String, &[String], &[(&str, &str)])> = Vec::new();
+        for f in &self.victims {
+            lists.push((format!("victims '{}' set", f.family), &f.set, TRAINED));
         }
+        lists.push(("cr.set".into(), &self.cr.set, TRAINED));
+        lists.push(("atn.set".into(), &self.atn.set, ATN));
         if let Some(p) = &self.atn.pretrain {
+            lists.push(("atn.pretrain.set".into(), &p.set, ATN));
+        }
+        for (field, sets, owned) in lists {
+            for s in sets {
+                if let Some((key, from)) = owned
+                    .iter()
+                    .find(|(k, _)| crate::config::override_touches(s, k))
+                {
+                    return Err(StudyError::Invalid {
+                        field: field.clone(),
+                        msg: format!(
+                            "{field} = [{s:?}] would change {key}, which the study sets from {from}; the job's id and directory would then describe another run. Change {from} instead"
+                        ),
+                    });
+                }
+            }
+        }
+        if self.atn.pretrain.is_some() {
             check!(
                 crate::attack::directed::is_supervised(self.atn.objective),
                 "atn.pretrain",
                 "[atn.pretrain] needs a director-guided [atn] objective (imitate or directed), not {}",
                 self.atn.objective
             );
-            for key in ["atn.preset", "objective", "director", "victim", "epsilon"] {
-                check!(
-                    !p.set.iter().any(|s| s.trim_start().starts_with(key)),
-                    "atn.pretrain.set",
-                    "[atn.pretrain] set = [\"{key}=…\"]: stage 1 takes its {key} from the study ([atn] and the victim)"
-                );
-            }
             check!(
                 !self
                     .atn
                     .set
                     .iter()
-                    .any(|s| s.trim_start().starts_with("dqn.init_from")),
+                    .any(|s| crate::config::override_touches(s, "dqn.init_from")),
                 "atn.set",
                 "[atn] set = [\"dqn.init_from=…\"] conflicts with [atn.pretrain]: the main stage starts from stage 1's weights"
             );
@@ -573,6 +598,12 @@ impl StudyConfig {
                 crate::eval::valid_name(&f.family) && f.family != "CR",
                 "victims.family",
                 "victim family '{}': use letters and digits, not CR",
+                f.family
+            );
+            check!(
+                !f.seeds.is_empty() || !f.weights.is_empty(),
+                "victims.seeds",
+                "victim family '{}' has no seeds and no weights: it would have no victims to train or attack; give seeds = [...] or weights = [...]",
                 f.family
             );
         }
@@ -824,6 +855,6 @@ mod tests {
         let bad: StudyConfig =
             toml::from_str(&text.replace("\"dqn.total_steps=40\"", "\"objective=\\\"td\\\"\""))
                 .unwrap();
-        assert!(format!("{:#}", bad.validate().unwrap_err()).contains("stage 1 takes its"));
+        assert!(format!("{:#}", bad.validate().unwrap_err()).contains("would change objective"));
     }
 }

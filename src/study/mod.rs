@@ -337,13 +337,20 @@ impl Plan {
                 self.jobs[d].id
             );
         }
-        if status == Status::Stale && job.dir.exists() {
+        // One writer per job directory (two `reproduce --job i` at once, or a job and a
+        // hand-started run there): held from here to the job's end.
+        let _lock = crate::runlock::RunLock::acquire(&job.dir)?;
+        let status = self.status(i)?; // again: another writer may have finished it meanwhile
+        if status == Status::Done {
+            println!("[{i}] {}: done, skipped", job.id);
+            return Ok(false);
+        }
+        if status == Status::Stale {
             println!(
                 "[{i}] {}: settings or inputs changed, starting over",
                 job.id
             );
-            std::fs::remove_dir_all(&job.dir)
-                .with_context(|| format!("cannot clear {}", job.dir.display()))?;
+            clear_except_lock(&job.dir)?;
         }
         let resume =
             status == Status::Partial && job.dir.join("checkpoints").join("latest").exists();
@@ -802,6 +809,27 @@ pub fn reproduce(cfg: StudyConfig, out: Option<PathBuf>, run: &Run) -> Result<()
                 out.join("report").join("report.md").display()
             );
         }
+    }
+    Ok(())
+}
+
+/// Empty `dir` but for its run lock, which the caller holds (deleting the lock file would let
+/// a second writer lock a new one).
+fn clear_except_lock(dir: &Path) -> Result<()> {
+    let entries =
+        std::fs::read_dir(dir).with_context(|| format!("cannot clear {}", dir.display()))?;
+    for e in entries {
+        let e = e.with_context(|| format!("cannot clear {}", dir.display()))?;
+        if e.file_name() == crate::runlock::LOCK_FILE {
+            continue;
+        }
+        let p = e.path();
+        let r = if e.file_type().is_ok_and(|t| t.is_dir()) {
+            std::fs::remove_dir_all(&p)
+        } else {
+            std::fs::remove_file(&p)
+        };
+        r.with_context(|| format!("cannot clear {}", p.display()))?;
     }
     Ok(())
 }

@@ -40,8 +40,48 @@ fn abs(p: &Path) -> Result<PathBuf> {
     Ok(std::env::current_dir()?.join(p))
 }
 
+/// `s` single-quoted for bash: nothing inside can end the word or the line.
 fn quote(s: &str) -> String {
     format!("'{}'", s.replace('\'', r"'\''"))
+}
+
+/// The script-quoting rule: a value written into an `#SBATCH` directive must stay on its
+/// line and be read by sbatch as one value. Control characters (a newline would end the
+/// directive and make the rest a shell command), `"` and `\\` are refused, and so is `%` where
+/// sbatch would expand it as a file-name pattern (`file_name`); a value with a space is
+/// double-quoted ([`wrap`]). `what` names the value in the error.
+fn directive(what: &str, s: &str, file_name: bool) -> Result<String> {
+    let bad = s
+        .chars()
+        .find(|&c| c.is_control() || c == '"' || c == '\\' || (file_name && c == '%'));
+    if let Some(c) = bad {
+        anyhow::bail!(
+            "{what} {:?} contains {:?}, which cannot be written safely into a Slurm #SBATCH line; use a path without control characters, quotes, backslashes{}",
+            s,
+            c,
+            if file_name { " or %" } else { "" }
+        );
+    }
+    Ok(s.to_string())
+}
+
+/// A checked directive value, double-quoted when it holds a space.
+fn wrap(s: &str) -> String {
+    if s.contains(' ') {
+        format!("\"{s}\"")
+    } else {
+        s.to_string()
+    }
+}
+
+/// A path as UTF-8, or an error naming it (a script cannot hold other bytes safely).
+fn utf8<'p>(what: &str, p: &'p Path) -> Result<&'p str> {
+    p.to_str().with_context(|| {
+        format!(
+            "{what} {} is not valid UTF-8; a Slurm script cannot hold it safely",
+            p.display()
+        )
+    })
 }
 
 /// Write `dir/NN-<stage>.sbatch` per stage and `dir/submit.sh`; `config` is the study config
@@ -56,14 +96,37 @@ pub fn write_scripts(
     anyhow::ensure!(opts.cpus >= 1, "--slurm-cpus must be at least 1");
     for x in &opts.extra {
         anyhow::ensure!(
-            x.starts_with("--") && !x.contains('\n'),
-            "--slurm-sbatch '{x}': give one sbatch option per flag, e.g. --slurm-sbatch=--time=24:00:00"
+            x.starts_with("--") && !x.chars().any(char::is_control),
+            "--slurm-sbatch {x:?}: give one sbatch option per flag, without control characters, e.g. --slurm-sbatch=--time=24:00:00"
+        );
+    }
+    let exe = std::env::current_exe().context("cannot find the seqattack binary")?;
+    let (config, out, dir) = (abs(config)?, abs(&plan.out)?, abs(dir)?);
+    // Every value that reaches a script is checked before anything is written.
+    let cwd = std::env::current_dir()?;
+    let cwd_line = directive(
+        "the working directory",
+        utf8("the working directory", &cwd)?,
+        false,
+    )?;
+    let logs_line = directive(
+        "the --slurm directory",
+        utf8("the --slurm directory", &dir.join("logs"))?,
+        true,
+    )?;
+    for (what, p) in [
+        ("the seqattack binary", exe.as_path()),
+        ("the study config", config.as_path()),
+        ("the study output", out.as_path()),
+    ] {
+        let v = utf8(what, p)?;
+        anyhow::ensure!(
+            !v.chars().any(char::is_control),
+            "{what} {v:?} contains a control character, which would start a new line in a Slurm script; use a path without one"
         );
     }
     std::fs::create_dir_all(dir.join("logs"))
         .with_context(|| format!("cannot create {}", dir.display()))?;
-    let exe = std::env::current_exe().context("cannot find the seqattack binary")?;
-    let (config, out, dir) = (abs(config)?, abs(&plan.out)?, abs(dir)?);
     // Stages in running order, with their jobs.
     let mut stages: Vec<(&'static str, Vec<usize>)> = Vec::new();
     for (i, j) in plan.jobs.iter().enumerate() {
@@ -90,15 +153,15 @@ pub fn write_scripts(
              #SBATCH --job-name=seqattack-{name}-{stage}\n\
              #SBATCH --array=0-{last}\n\
              #SBATCH --cpus-per-task={cpus}\n\
-             #SBATCH --output={logs}/{stage}-%A_%a.out\n\
+             #SBATCH --output={output}\n\
              #SBATCH --chdir={cwd}\n\
              #SBATCH --requeue\n",
             name = plan.cfg.name,
             ids = list.join(" "),
             last = jobs.len() - 1,
             cpus = opts.cpus,
-            logs = dir.join("logs").display(),
-            cwd = std::env::current_dir()?.display(),
+            output = wrap(&format!("{logs_line}/{stage}-%A_%a.out")),
+            cwd = wrap(&cwd_line),
         );
         for x in &opts.extra {
             s += &format!("#SBATCH {x}\n");

@@ -23,6 +23,8 @@ pub use crate::config::apply_overrides;
 /// checkpoints) keep their own typed errors as sources.
 #[derive(Debug, thiserror::Error)]
 pub enum TrainRunError {
+    #[error(transparent)]
+    Lock(#[from] crate::runlock::LockError),
     #[error("train-atn needs --victim WEIGHTS (a victim's safetensors)")]
     NoVictim,
     #[error(
@@ -134,6 +136,8 @@ pub fn train_atn_pong(
         );
         cfg.dqn.env.preprocess = pre;
     }
+    // One writer per run directory, from before its first file to the end of the run.
+    let _lock = crate::runlock::RunLock::acquire(run_dir)?;
     if crate::attack::directed::is_supervised(cfg.objective) {
         let director = crate::attack::directed::director_path(&cfg);
         record_sha256(&director, &mut cfg.director_sha256, resume, "director")?;
@@ -202,6 +206,7 @@ pub fn train_pong(
     let build = move |p: &tch::nn::Path| -> Box<dyn QFunction> {
         Box::new(QNet::new(p, &net_cfg, actions).with_compute(compute))
     };
+    let _lock = crate::runlock::RunLock::acquire(run_dir)?;
     let mut trainer = Trainer::new(cfg, run_dir, env, idx, &build, resume)?;
     trainer.stop_on(crate::interrupt::flag());
     Ok(trainer.run(None, progress)?)
