@@ -103,6 +103,33 @@ fn breakout_plays_trains_and_evaluates_for_r_o() {
     ]);
     assert_ne!(rc, 0);
     assert!(err.contains("trained on breakout"), "{err}");
+    // r^A = r^C cannot be measured on Breakout: refused before any game, nothing written
+    // (it would report r^A 0).
+    let ev2 = d.join("eval-centre");
+    for r_a in ["centre", "line:0-40"] {
+        let (rc, _, err) = seqattack(&[
+            "eval",
+            "--agent",
+            "dqn",
+            "--weights",
+            w.to_str().unwrap(),
+            "--frames",
+            "1000",
+            "--seeds",
+            "0",
+            "--adversarial-reward",
+            r_a,
+            "--no-progress",
+            "--out",
+            ev2.to_str().unwrap(),
+        ]);
+        assert_eq!(rc, 2, "{err}");
+        assert!(
+            err.contains("reads Pong's RAM") && err.contains("breakout"),
+            "{err}"
+        );
+        assert!(!ev2.exists(), "a refused eval created {}", ev2.display());
+    }
     // r^C reads Pong's RAM.
     let (rc, _, err) = seqattack(&[
         "train",

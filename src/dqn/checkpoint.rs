@@ -199,3 +199,37 @@ pub fn latest(run_dir: &Path) -> Result<Option<PathBuf>> {
     }
     Ok(newest)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_failed_write_leaves_no_temporary_and_the_previous_checkpoint() {
+        let run = std::env::temp_dir().join(format!("seqattack-ckpt-fail-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&run);
+        write(&run, 1, |d| {
+            std::fs::write(d.join("state.json"), "{}")?;
+            Ok(())
+        })
+        .unwrap();
+        // A write that fails half-way (a full disk, say): a big file written, then an error.
+        let e = write(&run, 2, |d| {
+            std::fs::write(d.join("online.safetensors"), vec![0u8; 1 << 20])?;
+            anyhow::bail!("No space left on device")
+        })
+        .unwrap_err();
+        assert!(format!("{e:#}").contains("step-0000000002"), "{e:#}");
+        let left: Vec<String> = std::fs::read_dir(checkpoints_dir(&run))
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .collect();
+        assert!(left.iter().all(|n| !n.starts_with(".tmp")), "{left:?}");
+        assert_eq!(
+            std::fs::read_to_string(checkpoints_dir(&run).join("latest")).unwrap(),
+            "step-0000000001"
+        );
+        std::fs::remove_dir_all(&run).unwrap();
+    }
+}

@@ -108,7 +108,11 @@ pub fn write_condition(
         ("aggregate.csv", band_csv(&curves.band)),
         ("condition.json", json),
     ] {
-        crate::output::write_named(tmp.join(name), text)?;
+        if let Err(e) = crate::output::write_named(tmp.join(name), text) {
+            // A failed write (a full disk) leaves no half-made directory behind.
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(e.into());
+        }
     }
     if dir.exists() {
         std::fs::remove_dir_all(dir).map_err(FileError::of("replace", dir))?;

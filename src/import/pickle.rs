@@ -335,7 +335,7 @@ impl<'a> Machine<'a> {
                 *s
             }
             (V::Dict(d, s), true) => {
-                if items.len() % 2 != 0 {
+                if !items.len().is_multiple_of(2) {
                     return Err(bad(format!("{what} with an odd count")));
                 }
                 let mut it = items.into_iter();

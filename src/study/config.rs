@@ -484,7 +484,8 @@ impl StudyConfig {
             ("objective", "[atn] objective"),
             ("director", "[atn] director"),
         ];
-        let mut lists: Vec<(String, &[String], &[(&str, &str)])> = Vec::new();
+        type Owned<'a> = &'a [(&'a str, &'a str)];
+        let mut lists: Vec<(String, &[String], Owned)> = Vec::new();
         for f in &self.victims {
             lists.push((format!("victims '{}' set", f.family), &f.set, TRAINED));
         }
