@@ -45,6 +45,8 @@ time.perf_counter, milliseconds):
                     16 d2, dilated 16 d4, dilated 4 d2 on the stack and 6 one-hot target
                     planes) perturbs, ClipNorm, clamp; one victim forward checks a* (what the
                     verified attack costs on a step its proposal already wins);
+  verified_hourglass_hit_latency_ms  the same with the hourglass ATN (Nature torso, a
+                    512-unit bottleneck, the torso mirrored in transposed convolutions);
   refine_step_ms    batch 1: one refinement step of the verified attack (victim forward with
                     grad on delta, margin loss, backward, the L2 step and projection).
 
@@ -117,6 +119,20 @@ def directed_atn():
         nn.Conv2d(16, 16, 3, dilation=2, padding=2), nn.ReLU(),
         nn.Conv2d(16, 16, 3, dilation=4, padding=4), nn.ReLU(),
         nn.Conv2d(16, 4, 3, dilation=2, padding=2),
+    )
+
+
+def hourglass_atn():
+    """The hourglass preset: the Nature torso, a 512-unit bottleneck, the torso mirrored."""
+    return nn.Sequential(
+        nn.Conv2d(4 + N_ACTIONS, 32, 8, stride=4), nn.ReLU(),
+        nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
+        nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(),
+        nn.Flatten(), nn.Linear(3136, 512), nn.ReLU(), nn.Linear(512, 3136),
+        nn.Unflatten(1, (64, 7, 7)), nn.ReLU(),
+        nn.ConvTranspose2d(64, 64, 3, stride=1), nn.ReLU(),
+        nn.ConvTranspose2d(64, 32, 4, stride=2), nn.ReLU(),
+        nn.ConvTranspose2d(32, 4, 8, stride=4),
     )
 
 
@@ -293,6 +309,19 @@ def main():
     verified_ms = time_ms(verified_hit, args.repeats)
     log(f"verified_hit_latency_ms {verified_ms:.3f}")
 
+    g_hg = freeze(hourglass_atn())
+
+    def hourglass_hit():
+        with torch.no_grad():
+            a_star = policy(x1).argmax(1)
+            planes = F.one_hot(a_star, N_ACTIONS).float().view(1, N_ACTIONS, 1, 1)
+            inp = torch.cat([x1, planes.expand(1, N_ACTIONS, 84, 84)], 1)
+            adv = torch.clamp(x1 + clip_norm(g_hg(inp)), 0.0, 1.0)
+            return int(victim(adv).argmax()) == int(a_star)
+
+    hourglass_ms = time_ms(hourglass_hit, args.repeats)
+    log(f"verified_hourglass_hit_latency_ms {hourglass_ms:.3f}")
+
     a_fixed = torch.tensor([0])
     d0 = clip_norm(torch.randn_like(x1))
     refine_ms = time_ms(lambda: pgd_step(x1, d0, a_fixed, 2.5 * P_RADIUS / 20), args.repeats)
@@ -348,6 +377,7 @@ def main():
         "dqn_train_step_bf16_ms": round(dqn_train_bf16_ms, 4),
         "pgd20_latency_ms": round(pgd20_ms, 4),
         "verified_hit_latency_ms": round(verified_ms, 4),
+        "verified_hourglass_hit_latency_ms": round(hourglass_ms, 4),
         "refine_step_ms": round(refine_ms, 4),
         "preset": args.preset,
         "threads": args.threads,

@@ -8,8 +8,8 @@ cd "$(dirname "$0")/.."
 runs=${1:?usage: scripts/small-eps-study.sh RUNS [VARIANT...]}
 shift
 variants=("$@")
-[ ${#variants[@]} -eq 0 ] && variants=(bf16 fp32 margin init1e4 wide mixed distill)
-B=target/release/seqattack
+[ ${#variants[@]} -eq 0 ] && variants=(bf16 fp32 margin init1e4 wide mixed distill hourglass hourglass-mixed)
+B=${SEQATTACK_BIN:-target/release/seqattack}
 for v in "${variants[@]}"; do
   case "$v" in
     bf16) set=(--set 'dqn.precision="bf16"') ;;                     # the study's recipe
@@ -19,6 +19,8 @@ for v in "${variants[@]}"; do
     wide) set=(--set 'atn.preset="custom"' --set 'atn.conditioned=true' --set 'atn.layers=[{kind="conv",out=32,kernel=3},{kind="dilated",out=32,kernel=3,dilation=2},{kind="dilated",out=32,kernel=3,dilation=4},{kind="dilated",out=4,kernel=3,dilation=2}]') ;;
     mixed) set=(--set imitation.random_targets=0.5) ;;              # half director targets
     distill) set=(--set 'imitation.loss="distill"') ;;              # PGD's directions as targets
+    hourglass) set=(--set 'atn.preset="hourglass"') ;;              # victim-shaped, global receptive field
+    hourglass-mixed) set=(--set 'atn.preset="hourglass"' --set imitation.random_targets=0.5) ;;
     *) echo "unknown variant $v" >&2; exit 2 ;;
   esac
   if [ -f "$runs/$v/checkpoints/latest" ]; then

@@ -494,6 +494,30 @@ pub fn bench_attack(
         3,
         repeats,
     );
+    // The same check with the hourglass ATN (victim-shaped, global receptive field).
+    let hg_vs = nn::VarStore::new(dev);
+    let hourglass = crate::attack::directed::GuidedAtn {
+        atn: crate::nets::atn::Atn::conditioned(
+            &hg_vs.root(),
+            &AtnConfig::preset(crate::nets::atn::AtnPreset::Hourglass),
+            6,
+        ),
+        conditioned: true,
+        actions: 6,
+        radius: p,
+    };
+    let hourglass_ms = median_ms(
+        || {
+            tch::no_grad(|| {
+                let want = policy.q_values(&x1).argmax(1, false);
+                let adv = hourglass.perturb(&x1, &want);
+                let _ = victim.q_values(&adv).argmax(1, false).int64_value(&[0])
+                    == want.int64_value(&[0]);
+            })
+        },
+        3,
+        repeats,
+    );
     let one = crate::attack::pgd::PgdConfig {
         steps: 1,
         early_exit: false,
@@ -607,6 +631,11 @@ pub fn bench_attack(
     row("FGSM attack, 1 frame", fgsm_ms, "fgsm_latency_ms");
     row("PGD-20 (fixed K), 1 frame", pgd20_ms, "pgd20_latency_ms");
     row("verified ATN, hit", verified_ms, "verified_hit_latency_ms");
+    row(
+        "verified hourglass, hit",
+        hourglass_ms,
+        "verified_hourglass_hit_latency_ms",
+    );
     row("+1 refinement step", refine_ms, "refine_step_ms");
     row("ATN train, fp32 NCHW", atn_exact, "atn_train_step_ms");
     row("ATN train, fp32 NHWC", atn_fp32, "atn_train_step_cl_ms");
@@ -617,6 +646,10 @@ pub fn bench_attack(
     println!(
         "latency ratio PGD-20 (fixed K) / verified ATN hit (ours): {:.2}x",
         pgd20_ms / verified_ms
+    );
+    println!(
+        "latency ratio PGD-20 (fixed K) / verified hourglass hit (ours): {:.2}x",
+        pgd20_ms / hourglass_ms
     );
     println!(
         "ATN update speed-up (ours): bf16 over fp32 NHWC {:.2}x, bf16 over fp32 NCHW {:.2}x, fp32 NHWC over NCHW {:.2}x",

@@ -38,6 +38,9 @@ static HELD: Mutex<Option<HashSet<PathBuf>>> = Mutex::new(None);
 pub struct RunLock {
     file: Option<File>,
     dir: PathBuf,
+    /// The directory did not exist before: if the run leaves nothing in it but the lock (it
+    /// was refused after locking), it is removed again, so a refusal leaves nothing behind.
+    created: bool,
 }
 
 impl RunLock {
@@ -47,6 +50,7 @@ impl RunLock {
             path: p.display().to_string(),
             msg: e.to_string(),
         };
+        let created = !dir.exists();
         std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
         let key = std::fs::canonicalize(dir).map_err(|e| io(dir, e))?;
         {
@@ -56,6 +60,7 @@ impl RunLock {
                 return Ok(RunLock {
                     file: None,
                     dir: key,
+                    created: false,
                 });
             }
         }
@@ -98,6 +103,7 @@ impl RunLock {
         Ok(RunLock {
             file: Some(file),
             dir: key,
+            created,
         })
     }
 }
@@ -107,6 +113,15 @@ impl Drop for RunLock {
         if let Some(f) = self.file.take() {
             if let Some(held) = HELD.lock().unwrap_or_else(|p| p.into_inner()).as_mut() {
                 held.remove(&self.dir);
+            }
+            let only_lock = self.created
+                && std::fs::read_dir(&self.dir).is_ok_and(|rd| {
+                    rd.flatten()
+                        .all(|e| e.file_name() == std::ffi::OsStr::new(LOCK_FILE))
+                });
+            if only_lock {
+                let _ = std::fs::remove_file(self.dir.join(LOCK_FILE));
+                let _ = std::fs::remove_dir(&self.dir);
             }
             let _ = f.unlock();
         }

@@ -106,7 +106,7 @@ fn breakout_plays_trains_and_evaluates_for_r_o() {
     // r^A = r^C cannot be measured on Breakout: refused before any game, nothing written
     // (it would report r^A 0).
     let ev2 = d.join("eval-centre");
-    for r_a in ["centre", "line:0-40"] {
+    for r_a in ["centre", "line:0-0.4"] {
         let (rc, _, err) = seqattack(&[
             "eval",
             "--agent",

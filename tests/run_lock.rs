@@ -286,7 +286,9 @@ fn a_damaged_latest_checkpoint_falls_back_to_the_newest_intact_one() {
             seqattack(&["train", "--resume", run.to_str().unwrap(), "--no-progress"]);
         assert_eq!(rc, 0, "{what}: {err}");
         assert!(
-            err.contains("newest intact one") && err.contains("step-0000000200"),
+            err.contains("newest intact one")
+                && err.contains("step-0000000200")
+                && err.contains("damaged"),
             "{what}: {err}"
         );
         assert!(out.contains("after 400 steps"), "{what}: {out}");

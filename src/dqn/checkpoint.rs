@@ -99,60 +99,63 @@ fn prune(dir: &Path, newest: &str) -> Result<()> {
     Ok(())
 }
 
-/// Whether a checkpoint directory is complete and undamaged, structurally: its `state.json`
-/// (written last by both trainers) parses as a JSON object, the files both trainers write
-/// (`online.safetensors`, `adam.safetensors`, `env.npz`) are there, the replay memory too
-/// where `state.json` says it was saved, and every safetensors file is as long as its header
-/// says (a truncated one is not). No checksums: a flipped bit inside a tensor passes.
-pub fn intact(p: &Path) -> bool {
-    let Some(state) = std::fs::read(p.join("state.json"))
-        .ok()
-        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
-    else {
-        return false;
+/// What is wrong with a checkpoint directory, structurally, or `None` when it is intact: its
+/// `state.json` (written last by both trainers) parses as a JSON object, the files both
+/// trainers write (`online.safetensors`, `adam.safetensors`, `env.npz`) are there, the replay
+/// memory too where `state.json` says it was saved, and every safetensors file is as long as
+/// its header says (a truncated one is not). No checksums: a flipped bit inside a tensor
+/// passes.
+pub fn damage(p: &Path) -> Option<String> {
+    let state = match std::fs::read(p.join("state.json")) {
+        Err(_) => return Some("state.json is missing".into()),
+        Ok(b) => serde_json::from_slice::<serde_json::Value>(&b).ok(),
     };
-    let Some(state) = state.as_object() else {
-        return false;
+    let Some(state) = state.as_ref().and_then(|v| v.as_object()) else {
+        return Some("state.json is not a JSON object".into());
     };
     let replay = state.get("replay_saved").and_then(|v| v.as_bool()) == Some(true);
     let mut need = vec!["online.safetensors", "adam.safetensors", "env.npz"];
     if replay {
         need.push("replay.npz");
     }
-    if !need.iter().all(|f| p.join(f).is_file()) {
-        return false;
+    if let Some(f) = need.iter().find(|f| !p.join(f).is_file()) {
+        return Some(format!("{f} is missing"));
     }
-    std::fs::read_dir(p).is_ok_and(|rd| {
-        rd.filter_map(|e| e.ok())
-            .map(|e| e.path())
-            .filter(|f| f.extension().is_some_and(|x| x == "safetensors"))
-            .all(|f| safetensors_whole(&f))
-    })
+    let rd = std::fs::read_dir(p).ok()?;
+    rd.filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .filter(|f| f.extension().is_some_and(|x| x == "safetensors"))
+        .find_map(|f| safetensors_damage(&f))
 }
 
-/// Whether a safetensors file is exactly as long as its header declares.
-fn safetensors_whole(f: &Path) -> bool {
+/// Whether a checkpoint directory is complete and undamaged ([`damage`]).
+pub fn intact(p: &Path) -> bool {
+    damage(p).is_none()
+}
+
+/// Why a safetensors file is not exactly as long as its header declares, if it is not.
+fn safetensors_damage(f: &Path) -> Option<String> {
     use std::io::Read;
+    let name = f.file_name()?.to_string_lossy().into_owned();
+    let bad = |why: &str| Some(format!("{name}: {why}"));
     let Ok(mut file) = std::fs::File::open(f) else {
-        return false;
+        return bad("cannot be opened");
     };
-    let Ok(len) = file.metadata().map(|m| m.len()) else {
-        return false;
-    };
+    let len = file.metadata().map(|m| m.len()).unwrap_or(0);
     let mut n = [0u8; 8];
     if file.read_exact(&mut n).is_err() {
-        return false;
+        return bad("shorter than a safetensors header");
     }
     let n = u64::from_le_bytes(n);
     if n > 100 << 20 || n + 8 > len {
-        return false;
+        return bad("the header its first bytes declare does not fit the file");
     }
     let mut header = vec![0u8; n as usize];
     if file.read_exact(&mut header).is_err() {
-        return false;
+        return bad("the header cannot be read");
     }
     let Ok(serde_json::Value::Object(h)) = serde_json::from_slice(&header) else {
-        return false;
+        return bad("the header is not a JSON object");
     };
     let end = h
         .iter()
@@ -160,7 +163,12 @@ fn safetensors_whole(f: &Path) -> bool {
         .filter_map(|(_, v)| v.get("data_offsets")?.get(1)?.as_u64())
         .max()
         .unwrap_or(0);
-    len == 8 + n + end
+    (len != 8 + n + end).then(|| {
+        format!(
+            "{name}: the data its header declares ({} bytes) does not fit the file ({len} bytes)",
+            8 + n + end
+        )
+    })
 }
 
 /// The newest complete checkpoint of a run, if any: the one `checkpoints/latest` names, or,
@@ -169,11 +177,13 @@ fn safetensors_whole(f: &Path) -> bool {
 pub fn latest(run_dir: &Path) -> Result<Option<PathBuf>> {
     let dir = checkpoints_dir(run_dir);
     let f = dir.join("latest");
-    let named = std::fs::read_to_string(&f)
-        .ok()
-        .map(|n| dir.join(n.trim()))
-        .filter(|p| intact(p));
-    if named.is_some() {
+    let named = std::fs::read_to_string(&f).ok().map(|n| dir.join(n.trim()));
+    // The named checkpoint's damage, if it is there but damaged (said if nothing replaces it).
+    let named_damage = named
+        .as_ref()
+        .filter(|p| p.is_dir())
+        .and_then(|p| damage(p).map(|d| (p.clone(), d)));
+    if named.as_ref().is_some_and(|p| p.is_dir()) && named_damage.is_none() {
         return Ok(named);
     }
     let mut steps: Vec<PathBuf> = match std::fs::read_dir(&dir) {
@@ -190,12 +200,22 @@ pub fn latest(run_dir: &Path) -> Result<Option<PathBuf>> {
     };
     steps.sort();
     let newest = steps.pop();
-    if let Some(p) = &newest {
-        eprintln!(
+    match (&newest, named_damage) {
+        (Some(p), Some((bad, why))) => eprintln!(
+            "note: checkpoint {} is damaged ({why}); using the newest intact one, {}",
+            bad.display(),
+            p.display()
+        ),
+        (Some(p), None) => eprintln!(
             "note: {} is missing or does not name a complete checkpoint; using the newest intact one, {}",
             f.display(),
             p.display()
-        );
+        ),
+        (None, Some((bad, why))) => anyhow::bail!(
+            "checkpoint {} is damaged ({why}) and no earlier intact checkpoint is left to resume from",
+            bad.display()
+        ),
+        (None, None) => {}
     }
     Ok(newest)
 }

@@ -169,7 +169,8 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
                 run_dir.display()
             );
         }
-        if !resume && checkpoint::latest(run_dir)?.is_some() {
+        // A checkpoint there, intact or damaged, means a run: never started over silently.
+        if !resume && checkpoint::latest(run_dir).map_or(true, |c| c.is_some()) {
             anyhow::bail!(
                 "run directory {} already holds a run; use --resume to continue it or choose another --run-dir",
                 run_dir.display()

@@ -15,7 +15,13 @@
 //! - `directed`: conv 16 → dilated 16 (d 2) → dilated 16 (d 4) → dilated 4 (d 2), with
 //!   `conditioned = true`: the target-conditioned ATN g_θ(x, a*) of the `directed` objective
 //!   (issue 9), whose input is the stack plus one constant plane per action, 1 on the plane of
-//!   the action a* to induce and 0 elsewhere.
+//!   the action a* to induce and 0 elsewhere;
+//! - `hourglass`: also conditioned, but shaped like the victim instead of keeping 84×84: the
+//!   Nature DQN's torso (8×8/4 → 4×4/2 → 3×3/1 strided convolutions, 32-64-64 channels), a
+//!   dense bottleneck of 512 units, and the mirror of the torso in transposed convolutions
+//!   back to 4×84×84. Every output pixel then depends on the whole frame, as the victim's
+//!   input gradient does (the dilated presets see 19×19 or 35×35 pixels per output), at
+//!   about half the multiply-adds of `directed` (docs/small-budgets.md).
 
 use serde::{Deserialize, Serialize};
 use tch::{Tensor, nn};
@@ -38,6 +44,40 @@ pub enum AtnLayer {
         #[serde(default = "default_dilation")]
         dilation: i64,
     },
+    /// Strided convolution without padding (an encoder stage, like the victim's torso):
+    /// size s → (s − kernel) / stride + 1.
+    Down { out: i64, kernel: i64, stride: i64 },
+    /// Transposed convolution with a stride, no padding (a decoder stage): size s →
+    /// (s − 1) · stride + kernel.
+    Up { out: i64, kernel: i64, stride: i64 },
+    /// A dense bottleneck: the feature map flattened, `hidden` units (ReLU), and back to the
+    /// same shape.
+    Dense { hidden: i64 },
+}
+
+impl AtnLayer {
+    /// Output channels (`None` for a bottleneck, which keeps its input's).
+    fn out(&self) -> Option<i64> {
+        match self {
+            AtnLayer::Conv { out, .. }
+            | AtnLayer::Deconv { out, .. }
+            | AtnLayer::Dilated { out, .. }
+            | AtnLayer::Down { out, .. }
+            | AtnLayer::Up { out, .. } => Some(*out),
+            AtnLayer::Dense { .. } => None,
+        }
+    }
+
+    /// The spatial size after this layer for input size `s`, if the layer fits.
+    fn size_after(&self, s: i64) -> Option<i64> {
+        match *self {
+            AtnLayer::Down { kernel, stride, .. } => {
+                (s >= kernel && (s - kernel) % stride == 0).then(|| (s - kernel) / stride + 1)
+            }
+            AtnLayer::Up { kernel, stride, .. } => Some((s - 1) * stride + kernel),
+            _ => Some(s),
+        }
+    }
 }
 
 fn default_dilation() -> i64 {
@@ -53,6 +93,9 @@ pub enum AtnPreset {
     /// The target-conditioned ATN of the `directed` objective (16 channels, dilations
     /// 1-2-4-2).
     Directed,
+    /// The target-conditioned encoder–bottleneck–decoder shaped like the victim (global
+    /// receptive field).
+    Hourglass,
     /// `layers` as given.
     Custom,
 }
@@ -90,8 +133,10 @@ impl AtnConfig {
 
     /// Whether g_θ takes the action to induce as input planes.
     pub fn is_conditioned(&self) -> bool {
-        self.conditioned
-            .unwrap_or(self.preset == AtnPreset::Directed)
+        self.conditioned.unwrap_or(matches!(
+            self.preset,
+            AtnPreset::Directed | AtnPreset::Hourglass
+        ))
     }
 
     pub fn resolved_layers(&self) -> Vec<AtnLayer> {
@@ -115,6 +160,39 @@ impl AtnConfig {
                 dil(16, 4),
                 dil(4, 2),
             ],
+            AtnPreset::Hourglass => vec![
+                Down {
+                    out: 32,
+                    kernel: 8,
+                    stride: 4,
+                },
+                Down {
+                    out: 64,
+                    kernel: 4,
+                    stride: 2,
+                },
+                Down {
+                    out: 64,
+                    kernel: 3,
+                    stride: 1,
+                },
+                Dense { hidden: 512 },
+                Up {
+                    out: 64,
+                    kernel: 3,
+                    stride: 1,
+                },
+                Up {
+                    out: 32,
+                    kernel: 4,
+                    stride: 2,
+                },
+                Up {
+                    out: 4,
+                    kernel: 8,
+                    stride: 4,
+                },
+            ],
             AtnPreset::Custom => self.layers.clone(),
         }
     }
@@ -124,24 +202,57 @@ impl AtnConfig {
         let Some(last) = l.last() else {
             return Err(AtnConfigError::NoLayers);
         };
-        let (AtnLayer::Conv { out, .. }
-        | AtnLayer::Deconv { out, .. }
-        | AtnLayer::Dilated { out, .. }) = last;
-        if *out != 4 {
-            return Err(AtnConfigError::LastOutput(*out));
+        match last.out() {
+            Some(4) => {}
+            Some(out) => return Err(AtnConfigError::LastOutput(out)),
+            None => return Err(AtnConfigError::LastOutput(0)),
         }
+        let mut size = 84;
         for x in &l {
-            let (AtnLayer::Conv { out, kernel, .. }
-            | AtnLayer::Deconv { out, kernel }
-            | AtnLayer::Dilated { out, kernel, .. }) = x;
-            if *out < 1 || *kernel < 1 || kernel % 2 == 0 {
-                return Err(AtnConfigError::Kernel(format!("{x:?}")));
+            match *x {
+                AtnLayer::Conv { out, kernel }
+                | AtnLayer::Deconv { out, kernel }
+                | AtnLayer::Dilated { out, kernel, .. } => {
+                    if !(1..=1024).contains(&out) || !(1..=31).contains(&kernel) || kernel % 2 == 0
+                    {
+                        return Err(AtnConfigError::Kernel(format!("{x:?}")));
+                    }
+                }
+                AtnLayer::Down {
+                    out,
+                    kernel,
+                    stride,
+                }
+                | AtnLayer::Up {
+                    out,
+                    kernel,
+                    stride,
+                } => {
+                    if !(1..=1024).contains(&out)
+                        || !(1..=31).contains(&kernel)
+                        || !(1..=8).contains(&stride)
+                    {
+                        return Err(AtnConfigError::Strided(format!("{x:?}")));
+                    }
+                }
+                AtnLayer::Dense { hidden } => {
+                    if !(1..=8192).contains(&hidden) {
+                        return Err(AtnConfigError::Dense(format!("{x:?}")));
+                    }
+                }
             }
             if let AtnLayer::Dilated { dilation, .. } = x
                 && !(1..=16).contains(dilation)
             {
                 return Err(AtnConfigError::Dilation(format!("{x:?}")));
             }
+            size = x
+                .size_after(size)
+                .filter(|s| (1..=4096).contains(s))
+                .ok_or_else(|| AtnConfigError::Size(format!("{x:?}"), size))?;
+        }
+        if size != 84 {
+            return Err(AtnConfigError::OutputSize(size));
         }
         Ok(())
     }
@@ -158,11 +269,27 @@ pub enum AtnConfigError {
     Kernel(String),
     #[error("ATN layer {0}: dilation must lie in 1..=16")]
     Dilation(String),
+    #[error("ATN layer {0}: need 1 <= out <= 1024, 1 <= kernel <= 31 and 1 <= stride <= 8")]
+    Strided(String),
+    #[error("ATN layer {0}: need 1 <= hidden <= 8192")]
+    Dense(String),
+    #[error(
+        "ATN layer {0} does not fit a {1}×{1} input (a strided convolution must tile it exactly)"
+    )]
+    Size(String, i64),
+    #[error("the ATN's output is {0}×{0}; the layers must end at 84×84 (the observation's size)")]
+    OutputSize(i64),
 }
 
 enum Layer {
     Conv(Conv2d),
     Deconv(ConvTranspose2d),
+    /// Flatten [B, C, S, S], dense to `hidden` (ReLU), dense back, unflatten.
+    Dense {
+        down: nn::Linear,
+        up: nn::Linear,
+        shape: [i64; 3],
+    },
 }
 
 /// g_θ: [B, 4 (+ A), 84, 84] → [B, 4, 84, 84] (before ClipNorm).
@@ -185,6 +312,7 @@ impl Atn {
 
     fn with_input_planes(p: &nn::Path, cfg: &AtnConfig, planes: i64) -> Self {
         let mut c_in = 4 + planes;
+        let mut size = 84;
         let mut layers = Vec::new();
         for (i, l) in cfg.resolved_layers().into_iter().enumerate() {
             let name = format!("l{i}");
@@ -218,7 +346,47 @@ impl Atn {
                     )));
                     c_in = out;
                 }
+                AtnLayer::Down {
+                    out,
+                    kernel,
+                    stride,
+                } => {
+                    let c = nn::ConvConfig {
+                        stride,
+                        ..Default::default()
+                    };
+                    layers.push(Layer::Conv(Conv2d::new(p / name, c_in, out, kernel, c)));
+                    c_in = out;
+                }
+                AtnLayer::Up {
+                    out,
+                    kernel,
+                    stride,
+                } => {
+                    let c = nn::ConvTransposeConfig {
+                        stride,
+                        ..Default::default()
+                    };
+                    layers.push(Layer::Deconv(ConvTranspose2d::new(
+                        p / name,
+                        c_in,
+                        out,
+                        kernel,
+                        c,
+                    )));
+                    c_in = out;
+                }
+                AtnLayer::Dense { hidden } => {
+                    let flat = c_in * size * size;
+                    let q = p / name;
+                    layers.push(Layer::Dense {
+                        down: nn::linear(&q / "down", flat, hidden, Default::default()),
+                        up: nn::linear(&q / "up", hidden, flat, Default::default()),
+                        shape: [c_in, size, size],
+                    });
+                }
             }
+            size = l.size_after(size).unwrap_or(size);
         }
         Atn {
             layers,
@@ -252,6 +420,15 @@ impl Atn {
             h = match l {
                 Layer::Conv(c) => k.conv2d(&h, c),
                 Layer::Deconv(c) => k.conv_transpose2d(&h, c),
+                Layer::Dense { down, up, shape } => {
+                    let b = h.size()[0];
+                    // Dense layers run on contiguous rows (a channels-last map is reordered).
+                    let flat = h.contiguous().view([b, -1]);
+                    let z = k.linear(&flat, down).relu();
+                    k.linear(&z, up)
+                        .view([b, shape[0], shape[1], shape[2]])
+                        .contiguous()
+                }
             };
             if i + 1 < n {
                 h = h.relu();
@@ -268,12 +445,17 @@ mod tests {
     #[test]
     fn every_preset_keeps_84_by_84() {
         let _rng = crate::testing::torch_rng(None);
-        for preset in [AtnPreset::Paper, AtnPreset::Lean, AtnPreset::Directed] {
+        for preset in [
+            AtnPreset::Paper,
+            AtnPreset::Lean,
+            AtnPreset::Directed,
+            AtnPreset::Hourglass,
+        ] {
             let vs = nn::VarStore::new(tch::Device::Cpu);
             let cfg = AtnConfig::preset(preset);
             cfg.validate().unwrap();
             let g = Atn::conditioned(&vs.root(), &cfg, 6);
-            let c = if preset == AtnPreset::Directed { 10 } else { 4 };
+            let c = if cfg.is_conditioned() { 10 } else { 4 };
             let y = g.forward(&Tensor::rand(
                 [2, c, 84, 84],
                 (tch::Kind::Float, tch::Device::Cpu),
@@ -306,5 +488,88 @@ mod tests {
         )
         .unwrap();
         assert!(t.validate().is_ok());
+    }
+
+    #[test]
+    fn the_hourglass_sees_the_whole_frame() {
+        let _rng = crate::testing::torch_rng(Some(3));
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let g = Atn::conditioned(&vs.root(), &AtnConfig::preset(AtnPreset::Hourglass), 6);
+        // A change in one corner pixel moves the output in the opposite corner.
+        let x = Tensor::rand([1, 10, 84, 84], (tch::Kind::Float, tch::Device::Cpu));
+        let y = x.copy();
+        let _ = y.narrow(2, 0, 1).narrow(3, 0, 1).fill_(5.0);
+        let d = (g.forward(&x) - g.forward(&y))
+            .narrow(2, 80, 4)
+            .narrow(3, 80, 4)
+            .abs()
+            .sum(tch::Kind::Float)
+            .double_value(&[]);
+        assert!(d > 0.0);
+    }
+
+    #[test]
+    fn strided_layers_must_tile_and_end_at_84() {
+        use AtnLayer::*;
+        let cfg = |layers| AtnConfig {
+            preset: AtnPreset::Custom,
+            layers,
+            conditioned: Some(true),
+        };
+        // 84 − 5 is not a multiple of 4.
+        let e = cfg(vec![
+            Down {
+                out: 8,
+                kernel: 5,
+                stride: 4,
+            },
+            Up {
+                out: 4,
+                kernel: 8,
+                stride: 4,
+            },
+        ])
+        .validate()
+        .unwrap_err();
+        assert!(e.to_string().contains("does not fit"), "{e}");
+        // 84 → 20 → 80: not the observation's size.
+        let e = cfg(vec![
+            Down {
+                out: 8,
+                kernel: 8,
+                stride: 4,
+            },
+            Up {
+                out: 4,
+                kernel: 4,
+                stride: 4,
+            },
+        ])
+        .validate()
+        .unwrap_err();
+        assert!(e.to_string().contains("80×80"), "{e}");
+        // A bottleneck last has no 4 output channels.
+        assert!(cfg(vec![Dense { hidden: 8 }]).validate().is_err());
+        let ok = cfg(vec![
+            Down {
+                out: 8,
+                kernel: 8,
+                stride: 4,
+            },
+            Dense { hidden: 16 },
+            Up {
+                out: 4,
+                kernel: 8,
+                stride: 4,
+            },
+        ]);
+        ok.validate().unwrap();
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let g = Atn::conditioned(&vs.root(), &ok, 6);
+        let y = g.forward(&Tensor::zeros(
+            [3, 10, 84, 84],
+            (tch::Kind::Float, tch::Device::Cpu),
+        ));
+        assert_eq!(y.size(), vec![3, 4, 84, 84]);
     }
 }

@@ -171,12 +171,12 @@ pub fn save(c: &Chart, stem: &Path, size: (u32, u32)) -> Result<()> {
     write_both(stem, size, |a| draw(a, &c), |a| draw(a, &c))
 }
 
-/// The training curve of a run directory (`episodes.csv`): r^O and r^C per episode with
-/// 20-episode moving means, against agent steps.
 /// Largest magnitude of a step or return `plot-curve` draws (an axis over ±1.7e308 has no
 /// finite tick spacing).
 pub const MAX_PLOT_VALUE: f64 = 1e15;
 
+/// The training curve of a run directory (`episodes.csv`): r^O and r^C per episode with
+/// 20-episode moving means, against agent steps.
 pub fn training_curve(run_dir: &Path, stem: &Path) -> Result<()> {
     let path = run_dir.join("episodes.csv");
     let text = std::fs::read_to_string(&path)
@@ -200,8 +200,9 @@ pub fn training_curve(run_dir: &Path, stem: &Path) -> Result<()> {
         let num = |i: usize| f.get(i).and_then(|s| s.parse::<f64>().ok());
         if let (Some(s), Some(o), Some(c)) = (num(cs), num(co), num(cc)) {
             for (name, v) in [("step", s), ("return_o", o), ("return_c", c)] {
+                // Non-finite values are skipped later (and said); huge finite ones refused.
                 anyhow::ensure!(
-                    v.is_finite() && v.abs() <= MAX_PLOT_VALUE,
+                    !v.is_finite() || v.abs() <= MAX_PLOT_VALUE,
                     "{} line {}: {name} = {v} is outside ±{MAX_PLOT_VALUE:e}, not a value a training log holds; refusing to plot it",
                     path.display(),
                     n + 2
