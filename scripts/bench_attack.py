@@ -296,30 +296,21 @@ def main():
     pgd20_ms = time_ms(pgd20, args.repeats)
     log(f"pgd20_latency_ms  {pgd20_ms:.3f}")
 
-    g_dir = freeze(directed_atn())
+    def verified_hit(g):
+        """The verified attack on a step its ATN g's proposal wins."""
+        def run():
+            with torch.no_grad():
+                a_star = policy(x1).argmax(1)
+                planes = F.one_hot(a_star, N_ACTIONS).float().view(1, N_ACTIONS, 1, 1)
+                inp = torch.cat([x1, planes.expand(1, N_ACTIONS, 84, 84)], 1)
+                adv = torch.clamp(x1 + clip_norm(g(inp)), 0.0, 1.0)
+                return int(victim(adv).argmax()) == int(a_star)
+        return run
 
-    def verified_hit():
-        with torch.no_grad():
-            a_star = policy(x1).argmax(1)
-            planes = F.one_hot(a_star, N_ACTIONS).float().view(1, N_ACTIONS, 1, 1)
-            inp = torch.cat([x1, planes.expand(1, N_ACTIONS, 84, 84)], 1)
-            adv = torch.clamp(x1 + clip_norm(g_dir(inp)), 0.0, 1.0)
-            return int(victim(adv).argmax()) == int(a_star)
-
-    verified_ms = time_ms(verified_hit, args.repeats)
+    verified_ms = time_ms(verified_hit(freeze(directed_atn())), args.repeats)
     log(f"verified_hit_latency_ms {verified_ms:.3f}")
 
-    g_hg = freeze(hourglass_atn())
-
-    def hourglass_hit():
-        with torch.no_grad():
-            a_star = policy(x1).argmax(1)
-            planes = F.one_hot(a_star, N_ACTIONS).float().view(1, N_ACTIONS, 1, 1)
-            inp = torch.cat([x1, planes.expand(1, N_ACTIONS, 84, 84)], 1)
-            adv = torch.clamp(x1 + clip_norm(g_hg(inp)), 0.0, 1.0)
-            return int(victim(adv).argmax()) == int(a_star)
-
-    hourglass_ms = time_ms(hourglass_hit, args.repeats)
+    hourglass_ms = time_ms(verified_hit(freeze(hourglass_atn())), args.repeats)
     log(f"verified_hourglass_hit_latency_ms {hourglass_ms:.3f}")
 
     a_fixed = torch.tensor([0])

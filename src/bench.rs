@@ -471,53 +471,31 @@ pub fn bench_attack(
         3,
         repeats,
     );
-    let dir_vs = nn::VarStore::new(dev);
-    let guided = crate::attack::directed::GuidedAtn {
-        atn: crate::nets::atn::Atn::conditioned(
-            &dir_vs.root(),
-            &AtnConfig::preset(crate::nets::atn::AtnPreset::Directed),
-            6,
-        ),
+    // The verified attack's check on a step its ATN's proposal wins, for the directed ATN and
+    // for the hourglass (victim-shaped, global receptive field).
+    let guided = |preset, vs: &nn::VarStore| crate::attack::directed::GuidedAtn {
+        atn: crate::nets::atn::Atn::conditioned(&vs.root(), &AtnConfig::preset(preset), 6),
         conditioned: true,
         actions: 6,
         radius: p,
     };
-    let verified_ms = median_ms(
-        || {
-            tch::no_grad(|| {
-                let want = policy.q_values(&x1).argmax(1, false);
-                let adv = guided.perturb(&x1, &want);
-                let _ = victim.q_values(&adv).argmax(1, false).int64_value(&[0])
-                    == want.int64_value(&[0]);
-            })
-        },
-        3,
-        repeats,
-    );
-    // The same check with the hourglass ATN (victim-shaped, global receptive field).
-    let hg_vs = nn::VarStore::new(dev);
-    let hourglass = crate::attack::directed::GuidedAtn {
-        atn: crate::nets::atn::Atn::conditioned(
-            &hg_vs.root(),
-            &AtnConfig::preset(crate::nets::atn::AtnPreset::Hourglass),
-            6,
-        ),
-        conditioned: true,
-        actions: 6,
-        radius: p,
+    let hit_ms = |g: &crate::attack::directed::GuidedAtn| {
+        median_ms(
+            || {
+                tch::no_grad(|| {
+                    let want = policy.q_values(&x1).argmax(1, false);
+                    let adv = g.perturb(&x1, &want);
+                    let _ = victim.q_values(&adv).argmax(1, false).int64_value(&[0])
+                        == want.int64_value(&[0]);
+                })
+            },
+            3,
+            repeats,
+        )
     };
-    let hourglass_ms = median_ms(
-        || {
-            tch::no_grad(|| {
-                let want = policy.q_values(&x1).argmax(1, false);
-                let adv = hourglass.perturb(&x1, &want);
-                let _ = victim.q_values(&adv).argmax(1, false).int64_value(&[0])
-                    == want.int64_value(&[0]);
-            })
-        },
-        3,
-        repeats,
-    );
+    let (dir_vs, hg_vs) = (nn::VarStore::new(dev), nn::VarStore::new(dev));
+    let verified_ms = hit_ms(&guided(crate::nets::atn::AtnPreset::Directed, &dir_vs));
+    let hourglass_ms = hit_ms(&guided(crate::nets::atn::AtnPreset::Hourglass, &hg_vs));
     let one = crate::attack::pgd::PgdConfig {
         steps: 1,
         early_exit: false,

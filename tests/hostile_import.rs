@@ -134,6 +134,17 @@ fn floats(n: usize) -> Vec<u8> {
 
 // ---- running import ------------------------------------------------------------------------
 
+/// The binary under a 1 GiB address-space limit (`ulimit -v`): an unbounded allocation fails
+/// instead of swapping the machine.
+fn limited() -> Command {
+    let mut c = Command::new("bash");
+    c.arg("-c")
+        .arg("ulimit -v 1048576; exec \"$@\"")
+        .arg("bash")
+        .arg(env!("CARGO_BIN_EXE_seqattack"));
+    c
+}
+
 /// `seqattack import` of `bytes` (as `--from cleanrl`, or `sb3` when `sb3`), under a 1 GiB
 /// address-space limit: (exit code, stderr, seconds, the output path).
 fn import(dir: &Path, name: &str, bytes: &[u8], sb3: bool) -> (i32, String, f64, PathBuf) {
@@ -141,11 +152,7 @@ fn import(dir: &Path, name: &str, bytes: &[u8], sb3: bool) -> (i32, String, f64,
     std::fs::write(&input, bytes).unwrap();
     let out = dir.join(format!("{name}.safetensors"));
     let t = Instant::now();
-    let o = Command::new("bash")
-        .arg("-c")
-        .arg("ulimit -v 1048576; exec \"$@\"")
-        .arg("bash")
-        .arg(env!("CARGO_BIN_EXE_seqattack"))
+    let o = limited()
         .args([
             "import",
             "--from",
@@ -380,11 +387,7 @@ fn special_and_oversized_files_are_refused_before_reading() {
     assert!(err.contains("not a regular file"), "{err}");
     // A config that never ends is refused at MAX_CONFIG_BYTES, not read until memory runs out.
     let t = Instant::now();
-    let o = Command::new("bash")
-        .arg("-c")
-        .arg("ulimit -v 1048576; exec \"$@\"")
-        .arg("bash")
-        .arg(env!("CARGO_BIN_EXE_seqattack"))
+    let o = limited()
         .args(["reproduce", "--config", "/dev/zero", "--list"])
         .output()
         .unwrap();

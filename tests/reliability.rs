@@ -14,16 +14,7 @@ use common_temp::TempDir;
 
 /// Run the binary in `cwd`: (exit code, stdout, stderr).
 fn run_in(cwd: &Path, args: &[&str]) -> (i32, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_seqattack"))
-        .current_dir(cwd)
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        o.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&o.stdout).into(),
-        String::from_utf8_lossy(&o.stderr).into(),
-    )
+    common_py::seqattack_in(cwd, args)
 }
 
 /// The quick study without given weights (so it validates from any directory), with `edit`

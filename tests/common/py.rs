@@ -36,8 +36,13 @@ pub fn tmp(name: &str) -> PathBuf {
 
 /// Run the `seqattack` binary from the repository root: (exit code, stdout, stderr).
 pub fn seqattack_at_root(args: &[&str]) -> (i32, String, String) {
+    seqattack_in(&repo(), args)
+}
+
+/// Run the `seqattack` binary in `cwd`: (exit code, stdout, stderr).
+pub fn seqattack_in(cwd: &std::path::Path, args: &[&str]) -> (i32, String, String) {
     let o = Command::new(env!("CARGO_BIN_EXE_seqattack"))
-        .current_dir(repo())
+        .current_dir(cwd)
         .args(args)
         .output()
         .unwrap();
