@@ -316,76 +316,80 @@ impl Atn {
         let mut layers = Vec::new();
         for (i, l) in cfg.resolved_layers().into_iter().enumerate() {
             let name = format!("l{i}");
-            match l {
-                AtnLayer::Conv { out, kernel } | AtnLayer::Dilated { out, kernel, .. } => {
-                    // "Same" padding for an odd kernel: dilation · (kernel − 1) / 2.
-                    let dilation = match l {
-                        AtnLayer::Dilated { dilation, .. } => dilation,
-                        _ => 1,
-                    };
-                    let c = nn::ConvConfig {
+            let conv = |c: nn::ConvConfig, out, kernel| {
+                Layer::Conv(Conv2d::new(p / &name, c_in, out, kernel, c))
+            };
+            let deconv = |c: nn::ConvTransposeConfig, out, kernel| {
+                Layer::Deconv(ConvTranspose2d::new(p / &name, c_in, out, kernel, c))
+            };
+            let layer = match l {
+                // "Same" padding for an odd kernel: dilation · (kernel − 1) / 2.
+                AtnLayer::Conv { out, kernel } => conv(
+                    nn::ConvConfig {
+                        padding: (kernel - 1) / 2,
+                        ..Default::default()
+                    },
+                    out,
+                    kernel,
+                ),
+                AtnLayer::Dilated {
+                    out,
+                    kernel,
+                    dilation,
+                } => conv(
+                    nn::ConvConfig {
                         padding: dilation * (kernel - 1) / 2,
                         dilation,
                         ..Default::default()
-                    };
-                    layers.push(Layer::Conv(Conv2d::new(p / name, c_in, out, kernel, c)));
-                    c_in = out;
-                }
-                AtnLayer::Deconv { out, kernel } => {
-                    let c = nn::ConvTransposeConfig {
+                    },
+                    out,
+                    kernel,
+                ),
+                AtnLayer::Deconv { out, kernel } => deconv(
+                    nn::ConvTransposeConfig {
                         padding: kernel - 1,
                         dilation: 2,
                         ..Default::default()
-                    };
-                    layers.push(Layer::Deconv(ConvTranspose2d::new(
-                        p / name,
-                        c_in,
-                        out,
-                        kernel,
-                        c,
-                    )));
-                    c_in = out;
-                }
+                    },
+                    out,
+                    kernel,
+                ),
                 AtnLayer::Down {
                     out,
                     kernel,
                     stride,
-                } => {
-                    let c = nn::ConvConfig {
+                } => conv(
+                    nn::ConvConfig {
                         stride,
                         ..Default::default()
-                    };
-                    layers.push(Layer::Conv(Conv2d::new(p / name, c_in, out, kernel, c)));
-                    c_in = out;
-                }
+                    },
+                    out,
+                    kernel,
+                ),
                 AtnLayer::Up {
                     out,
                     kernel,
                     stride,
-                } => {
-                    let c = nn::ConvTransposeConfig {
+                } => deconv(
+                    nn::ConvTransposeConfig {
                         stride,
                         ..Default::default()
-                    };
-                    layers.push(Layer::Deconv(ConvTranspose2d::new(
-                        p / name,
-                        c_in,
-                        out,
-                        kernel,
-                        c,
-                    )));
-                    c_in = out;
-                }
+                    },
+                    out,
+                    kernel,
+                ),
                 AtnLayer::Dense { hidden } => {
                     let flat = c_in * size * size;
-                    let q = p / name;
-                    layers.push(Layer::Dense {
+                    let q = p / &name;
+                    Layer::Dense {
                         down: nn::linear(&q / "down", flat, hidden, Default::default()),
                         up: nn::linear(&q / "up", hidden, flat, Default::default()),
                         shape: [c_in, size, size],
-                    });
+                    }
                 }
-            }
+            };
+            layers.push(layer);
+            c_in = l.out().unwrap_or(c_in);
             size = l.size_after(size).unwrap_or(size);
         }
         Atn {
