@@ -277,9 +277,9 @@ pub fn run_spec(
     for c in &spec.conditions {
         check_adversarial_reward(c, &spec.protocol)?;
     }
-    crate::output::create_dir_named(dir)?;
-    // One writer per output directory, held until every file is written; taking it also
-    // finds a read-only location before any game is played.
+    // One writer per output directory, held until every file is written; taking it creates
+    // the directory (removed again if nothing is written) and finds a read-only location
+    // before any game is played.
     let _lock = crate::runlock::RunLock::acquire(dir)?;
     for c in &spec.conditions {
         let cdir = dir.join(&c.name);
