@@ -40,11 +40,14 @@ fn tiny_train(run: &Path, steps: u64, extra: &[&str]) -> Vec<String> {
     a
 }
 
+/// The names in `dir`, without the temporaries of files being written (`.NAME.partial-…`),
+/// which a live run renames at any moment.
 fn names(dir: &Path) -> Vec<String> {
     let mut v: Vec<String> = std::fs::read_dir(dir)
         .map(|rd| {
             rd.flatten()
                 .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| !n.contains(".partial-"))
                 .collect()
         })
         .unwrap_or_default();
