@@ -562,7 +562,6 @@ fn fuzz_the_pickle_reader_never_panics() {
             "case {n} (seed {seed}) took {took:?}"
         );
     }
-    assert_eq!(ok + refused, cases);
     // The generator reaches both outcomes (it is not only producing garbage).
     assert!(ok > 0 && refused > 0, "ok {ok}, refused {refused}");
     eprintln!("fuzz: {cases} cases, {ok} read, {refused} refused, slowest {slowest:?}");

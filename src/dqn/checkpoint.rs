@@ -102,9 +102,9 @@ fn prune(dir: &Path, newest: &str) -> Result<()> {
 /// What is wrong with a checkpoint directory, structurally, or `None` when it is intact: its
 /// `state.json` (written last by both trainers) parses as a JSON object, the files both
 /// trainers write (`online.safetensors`, `adam.safetensors`, `env.npz`) are there, the replay
-/// memory too where `state.json` says it was saved, and every safetensors file is as long as
-/// its header says (a truncated one is not). No checksums: a flipped bit inside a tensor
-/// passes.
+/// memory too where `state.json` says it was saved, and every safetensors file passes the
+/// weights loader's own header check ([`crate::nets::weights::check_file`]: a truncated one does
+/// not). No checksums: a flipped bit inside a tensor passes.
 pub fn damage(p: &Path) -> Option<String> {
     let state = match std::fs::read(p.join("state.json")) {
         Err(_) => return Some("state.json is missing".into()),
@@ -125,50 +125,16 @@ pub fn damage(p: &Path) -> Option<String> {
     rd.filter_map(|e| e.ok())
         .map(|e| e.path())
         .filter(|f| f.extension().is_some_and(|x| x == "safetensors"))
-        .find_map(|f| safetensors_damage(&f))
+        .find_map(|f| {
+            crate::nets::weights::check_file(&f)
+                .err()
+                .map(|e| e.to_string())
+        })
 }
 
 /// Whether a checkpoint directory is complete and undamaged ([`damage`]).
 pub fn intact(p: &Path) -> bool {
     damage(p).is_none()
-}
-
-/// Why a safetensors file is not exactly as long as its header declares, if it is not.
-fn safetensors_damage(f: &Path) -> Option<String> {
-    use std::io::Read;
-    let name = f.file_name()?.to_string_lossy().into_owned();
-    let bad = |why: &str| Some(format!("{name}: {why}"));
-    let Ok(mut file) = std::fs::File::open(f) else {
-        return bad("cannot be opened");
-    };
-    let len = file.metadata().map(|m| m.len()).unwrap_or(0);
-    let mut n = [0u8; 8];
-    if file.read_exact(&mut n).is_err() {
-        return bad("shorter than a safetensors header");
-    }
-    let n = u64::from_le_bytes(n);
-    if n > 100 << 20 || n + 8 > len {
-        return bad("the header its first bytes declare does not fit the file");
-    }
-    let mut header = vec![0u8; n as usize];
-    if file.read_exact(&mut header).is_err() {
-        return bad("the header cannot be read");
-    }
-    let Ok(serde_json::Value::Object(h)) = serde_json::from_slice(&header) else {
-        return bad("the header is not a JSON object");
-    };
-    let end = h
-        .iter()
-        .filter(|(k, _)| k.as_str() != "__metadata__")
-        .filter_map(|(_, v)| v.get("data_offsets")?.get(1)?.as_u64())
-        .max()
-        .unwrap_or(0);
-    (len != 8 + n + end).then(|| {
-        format!(
-            "{name}: the data its header declares ({} bytes) does not fit the file ({len} bytes)",
-            8 + n + end
-        )
-    })
 }
 
 /// The newest complete checkpoint of a run, if any: the one `checkpoints/latest` names, or,
