@@ -82,7 +82,7 @@ pub fn run(d: &DemoOptions) -> Result<()> {
             budget,
         })
     });
-    let mut attacked_agent = attacked.as_ref().map(|a| a.build()).transpose()?;
+    let attacked_agent = attacked.as_ref().map(|a| a.build()).transpose()?;
     let mut agent = player.build(0)?;
     let opts = PlayOptions {
         frames: d.frames,
@@ -109,7 +109,7 @@ pub fn run(d: &DemoOptions) -> Result<()> {
         "gif {}  (centre band magenta at the left edge, yellow flash = centre hit)",
         d.gif.display()
     );
-    let (Some(attacked), Some(mut agent)) = (attacked, attacked_agent.take()) else {
+    let (Some(attacked), Some(mut agent)) = (attacked, attacked_agent) else {
         return Ok(());
     };
     let out = play(
