@@ -13,6 +13,23 @@ fn main() {
     };
     let torch = PathBuf::from(&libtorch);
     let torch = torch.canonicalize().unwrap_or(torch);
+    // The libtorch version, for `bench` and run logs (a wheel's version.py, a libtorch
+    // archive's build-version).
+    for (file, key) in [("version.py", "__version__ = '"), ("build-version", "")] {
+        let path = torch.join(file);
+        println!("cargo:rerun-if-changed={}", path.display());
+        let Ok(text) = std::fs::read_to_string(&path) else {
+            continue;
+        };
+        let version = text
+            .lines()
+            .find_map(|l| l.strip_prefix(key))
+            .map(|v| v.trim().trim_end_matches('\'').to_string());
+        if let Some(v) = version.filter(|v| !v.is_empty()) {
+            println!("cargo:rustc-env=SEQATTACK_LIBTORCH_VERSION={v}");
+            break;
+        }
+    }
     let mut dirs = vec![torch.join("lib")];
     if let Some(site) = torch.parent() {
         // Switching between the lean and the full wheel adds or removes CUDA libraries here.

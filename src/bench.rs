@@ -144,29 +144,32 @@ pub fn bench_env(frames: u64, peer: bool) -> Result<()> {
 
 /// `seqattack bench dqn`: end-to-end DQN training steps/s on real Pong (acting, env, replay,
 /// updates), ours and the CleanRL-style PyTorch script `scripts/bench_dqn.py`, same
-/// hyperparameters, one after the other.
+/// hyperparameters, one after the other. Every row is printed even when the peer fails or the
+/// run is interrupted; a failed peer then makes the command fail, after the rows.
 pub fn bench_dqn(
     steps: u64,
     learning_starts: u64,
     dueling: bool,
     threads: i64,
-    precision: Option<crate::nets::Precision>,
+    precision: Option<crate::nets::PrecisionSetting>,
     peer: bool,
 ) -> Result<()> {
     use crate::dqn::DqnConfig;
     use crate::dqn::schedule::{Exploration, SchedulePreset};
-    use crate::nets::Precision;
+    use crate::nets::{Precision, PrecisionSetting};
     anyhow::ensure!(
         learning_starts < steps,
         "--learning-starts must be below --steps"
     );
-    let precisions = match precision {
+    let settings = match precision {
         Some(p) => vec![p],
-        None => vec![Precision::Fp32, Precision::Bf16],
+        None => vec![PrecisionSetting::Fp32, PrecisionSetting::Bf16],
     };
     let updates = (steps - learning_starts) / 4;
-    let mut rows = Vec::new();
-    for &precision in &precisions {
+    let interrupted = || crate::interrupt::flag().load(std::sync::atomic::Ordering::Relaxed);
+    let mut rows: Vec<(String, Precision, f64)> = Vec::new();
+    for &setting in &settings {
+        let precision = crate::hardware::resolve(setting, tch::Device::Cpu).precision;
         let cfg = DqnConfig {
             total_steps: steps,
             learning_starts,
@@ -174,7 +177,7 @@ pub fn bench_dqn(
             log_every: steps,
             threads,
             device: "cpu".into(),
-            precision,
+            precision: setting,
             net: crate::nets::QNetConfig {
                 dueling,
                 ..Default::default()
@@ -190,53 +193,89 @@ pub fn bench_dqn(
         let dir = std::env::temp_dir().join(format!("seqattack-bench-dqn-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let t = Instant::now();
-        let out = crate::train::train_pong(cfg, &dir, false, true)?;
-        let ours = out.steps as f64 / t.elapsed().as_secs_f64();
+        let out = crate::train::train_pong(cfg, &dir, false, true);
         let _ = std::fs::remove_dir_all(&dir);
+        let out = out?;
+        let ours = out.steps as f64 / t.elapsed().as_secs_f64();
+        let label = setting_label(setting, precision);
         println!(
-            "seqattack (tch) {precision}   : {ours:>7.1} steps/s  ({steps} steps, {updates} updates, {threads} threads)"
+            "seqattack (tch) {label:<10}: {ours:>7.1} steps/s  ({} steps, {updates} updates, {threads} threads){}",
+            out.steps,
+            if out.interrupted {
+                " (interrupted)"
+            } else {
+                ""
+            }
         );
-        rows.push((precision, ours));
-    }
-    if !peer {
-        return Ok(());
-    }
-    let mut peers = Vec::new();
-    for &precision in &precisions {
-        let mut args: Vec<String> = vec![
-            "--steps".into(),
-            steps.to_string(),
-            "--learning-starts".into(),
-            learning_starts.to_string(),
-            "--threads".into(),
-            threads.to_string(),
-        ];
-        if dueling {
-            args.push("--dueling".into());
+        rows.push((label, precision, ours));
+        if out.interrupted {
+            break;
         }
-        if precision == Precision::Bf16 {
-            args.push("--bf16".into());
+    }
+    let mut peers: Vec<(Precision, std::result::Result<f64, String>)> = Vec::new();
+    if peer && !interrupted() {
+        let mut wanted: Vec<Precision> = rows.iter().map(|r| r.1).collect();
+        wanted.dedup();
+        for precision in wanted {
+            let mut args: Vec<String> = vec![
+                "--steps".into(),
+                steps.to_string(),
+                "--learning-starts".into(),
+                learning_starts.to_string(),
+                "--threads".into(),
+                threads.to_string(),
+            ];
+            if dueling {
+                args.push("--dueling".into());
+            }
+            if precision == Precision::Bf16 {
+                args.push("--bf16".into());
+            }
+            let got = run_peer("bench_dqn.py", &args)
+                .context(
+                    "the PyTorch peer needs the full torch wheel: SEQATTACK_TORCH=full ./scripts/bootstrap.sh, or SEQATTACK_PYTHON=<python with torch>",
+                )
+                .and_then(|v| {
+                    v["steps_per_s"]
+                        .as_f64()
+                        .with_context(|| format!("peer JSON lacks steps_per_s: {v}"))
+                })
+                .map_err(|e| format!("{e:#}"));
+            match &got {
+                Ok(theirs) => println!("pytorch {precision:<18}: {theirs:>7.1} steps/s"),
+                Err(e) => println!("pytorch {precision:<18}: failed ({})", first_line(e)),
+            }
+            peers.push((precision, got));
+            if interrupted() {
+                break;
+            }
         }
-        let v = run_peer("bench_dqn.py", &args).context(
-            "the PyTorch peer needs the full torch wheel: SEQATTACK_TORCH=full ./scripts/bootstrap.sh, or SEQATTACK_PYTHON=<python with torch>",
-        )?;
-        let theirs = v["steps_per_s"]
-            .as_f64()
-            .with_context(|| format!("peer JSON lacks steps_per_s: {v}"))?;
-        let name = v["impl"].as_str().unwrap_or("peer");
-        println!("{name} {precision:<9}: {theirs:>7.1} steps/s");
-        peers.push((precision, theirs));
     }
-    for ((p, ours), (_, theirs)) in rows.iter().zip(&peers) {
-        println!("ratio (ours/peer) {p}     : {:.2}x", ours / theirs);
+    let peer_rate = |p: Precision| {
+        peers
+            .iter()
+            .find(|r| r.0 == p)
+            .and_then(|r| r.1.as_ref().ok().copied())
+    };
+    for (label, precision, ours) in &rows {
+        if let Some(theirs) = peer_rate(*precision) {
+            println!("ratio (ours/peer) {label:<8}: {:.2}x", ours / theirs);
+        }
     }
-    if let (Some(bf16), Some((_, fp32_peer))) = (
-        rows.iter().find(|r| r.0 == Precision::Bf16),
-        peers.iter().find(|r| r.0 == Precision::Fp32),
+    if let (Some(bf16), Some(fp32_peer)) = (
+        rows.iter().find(|r| r.1 == Precision::Bf16),
+        peer_rate(Precision::Fp32),
     ) {
-        println!("ratio (ours bf16 / peer fp32): {:.2}x", bf16.1 / fp32_peer);
+        println!("ratio (ours bf16 / peer fp32): {:.2}x", bf16.2 / fp32_peer);
+    }
+    if let Some((p, Err(e))) = peers.iter().find(|r| r.1.is_err()) {
+        anyhow::bail!("the PyTorch peer failed for {p}: {e}");
     }
     Ok(())
+}
+
+fn first_line(s: &str) -> &str {
+    s.lines().next().unwrap_or(s)
 }
 
 /// `seqattack bench atn-train`: `train-atn` end to end (acting through the attacked victim,
@@ -247,16 +286,19 @@ pub fn bench_atn_train(
     preset: crate::nets::atn::AtnPreset,
     objective: crate::attack::atn::Objective,
     threads: i64,
+    precisions: &[crate::nets::PrecisionSetting],
 ) -> Result<()> {
     use crate::attack::atn::{AtnRunConfig, Objective};
-    use crate::nets::Precision;
+    use crate::nets::PrecisionSetting;
     anyhow::ensure!(
         learning_starts < steps,
         "--learning-starts must be below --steps"
     );
+    anyhow::ensure!(!precisions.is_empty(), "--precisions names none");
     let victim = repo_root().join("models/pong-dqn-seed1/online.safetensors");
-    let mut rates = Vec::new();
-    for precision in [Precision::Fp32, Precision::Bf16] {
+    let mut rates: Vec<(PrecisionSetting, crate::nets::Precision, f64)> = Vec::new();
+    for &precision in precisions {
+        let resolved = crate::hardware::resolve(precision, tch::Device::Cpu).precision;
         let mut cfg = AtnRunConfig {
             victim: victim.display().to_string(),
             ..Default::default()
@@ -295,13 +337,36 @@ pub fn bench_atn_train(
         let rate = out.steps as f64 / t.elapsed().as_secs_f64();
         let _ = std::fs::remove_dir_all(&dir);
         println!(
-            "train-atn {objective} {precision}: {rate:>7.1} agent steps/s  ({steps} steps, {updates} updates, {threads} threads, preset {:?})",
+            "train-atn {objective} {:<12}: {rate:>7.1} agent steps/s  ({steps} steps, {updates} updates, {threads} threads, preset {:?})",
+            setting_label(precision, resolved),
             cfg_preset(objective, preset)
         );
-        rates.push(rate);
+        rates.push((precision, resolved, rate));
+        if out.interrupted {
+            println!("(interrupted after {} steps)", out.steps);
+            break;
+        }
     }
-    println!("ratio bf16/fp32: {:.2}x", rates[1] / rates[0]);
+    let rate = |p: PrecisionSetting| rates.iter().find(|r| r.0 == p).map(|r| r.2);
+    if let (Some(fp32), Some(bf16)) = (rate(PrecisionSetting::Fp32), rate(PrecisionSetting::Bf16)) {
+        println!("ratio bf16/fp32: {:.2}x", bf16 / fp32);
+    }
+    if let (Some(fp32), Some(auto)) = (rate(PrecisionSetting::Fp32), rate(PrecisionSetting::Auto)) {
+        println!("ratio auto/fp32: {:.2}x", auto / fp32);
+    }
     Ok(())
+}
+
+/// `auto → bf16`, or the setting itself.
+fn setting_label(
+    setting: crate::nets::PrecisionSetting,
+    resolved: crate::nets::Precision,
+) -> String {
+    if setting == crate::nets::PrecisionSetting::Auto {
+        format!("auto→{resolved}")
+    } else {
+        setting.to_string()
+    }
 }
 
 fn cfg_preset(

@@ -328,10 +328,11 @@ pub struct RunArgs {
     /// fine-tune a victim for r^C; recorded as `init_from` in the run's config.
     #[arg(long, value_name = "WEIGHTS.safetensors")]
     pub init_from: Option<PathBuf>,
-    /// Arithmetic of training: fp32, or bf16 compute with f32 master weights and Adam
+    /// Arithmetic of training: auto (bf16 where the CPU has AMX-BF16 or AVX512-BF16 units, or
+    /// on CUDA; fp32 elsewhere), fp32, or bf16 compute with f32 master weights and Adam
     /// (`precision` in the config; for train-atn the victim's and the ATN's passes).
     #[arg(long, value_enum)]
-    pub precision: Option<crate::nets::Precision>,
+    pub precision: Option<crate::nets::PrecisionSetting>,
     /// Override any config field: --set replay.capacity=50000; for train-atn the DQN fields
     /// sit under dqn., e.g. --set dqn.learning_starts=1000 (repeatable).
     #[arg(long = "set", value_name = "FIELD=VALUE")]
@@ -673,7 +674,13 @@ pub enum BenchCmd {
         /// libtorch threads.
         #[arg(long, default_value_t = 2)]
         threads: i64,
+        /// The precisions measured, in order (auto: what training picks on this machine).
+        #[arg(long, value_enum, value_delimiter = ',', default_value = "fp32,bf16")]
+        precisions: Vec<crate::nets::PrecisionSetting>,
     },
+    /// This machine as the benchmarks record it (CPU, flags, threads, libtorch) and the
+    /// precision `auto` trains in here.
+    Machine,
     /// `eval` of the shipped attack with --jobs 1 and --jobs N: wall time and agreement.
     Eval {
         /// Emulator frames per seed.
@@ -701,9 +708,9 @@ pub enum BenchCmd {
         #[arg(long, default_value_t = 2)]
         threads: i64,
         /// Measure this precision only (default: fp32, then bf16; the peer likewise, bf16
-        /// under torch.autocast).
+        /// under torch.autocast; auto: what training picks on this machine).
         #[arg(long, value_enum)]
-        precision: Option<crate::nets::Precision>,
+        precision: Option<crate::nets::PrecisionSetting>,
         /// Skip the Python peer.
         #[arg(long)]
         no_peer: bool,
@@ -845,7 +852,28 @@ fn side_by_side_cmd(
 
 /// `seqattack bench …`.
 fn bench_cmd(b: BenchCmd) -> Result<()> {
+    // Every benchmark names the machine its numbers were measured on.
+    let threads = match &b {
+        BenchCmd::Attack { threads, .. }
+        | BenchCmd::AtnTrain { threads, .. }
+        | BenchCmd::Dqn { threads, .. } => *threads,
+        BenchCmd::Env { .. } | BenchCmd::Eval { .. } | BenchCmd::Machine => {
+            tch::get_num_threads() as i64
+        }
+    };
+    println!("machine: {}", crate::hardware::describe(threads));
     match b {
+        BenchCmd::Machine => {
+            for (device, cuda) in [("cpu", false), ("cuda", true)] {
+                let r = crate::hardware::resolve_on(
+                    crate::nets::PrecisionSetting::Auto,
+                    cuda,
+                    crate::hardware::Cpu::here(),
+                );
+                println!("precision auto on {device}: {} ({})", r.precision, r.reason);
+            }
+            Ok(())
+        }
         BenchCmd::Attack {
             preset,
             repeats,
@@ -865,7 +893,15 @@ fn bench_cmd(b: BenchCmd) -> Result<()> {
             preset,
             objective,
             threads,
-        } => crate::bench::bench_atn_train(steps, learning_starts, preset, objective, threads),
+            precisions,
+        } => crate::bench::bench_atn_train(
+            steps,
+            learning_starts,
+            preset,
+            objective,
+            threads,
+            &precisions,
+        ),
         BenchCmd::Dqn {
             steps,
             learning_starts,

@@ -69,7 +69,7 @@ fn dqn_learns_in_bf16_mixed_precision() {
     let t = learns(
         &build,
         DqnConfig {
-            precision: Precision::Bf16,
+            precision: Precision::Bf16.into(),
             ..config(2500)
         },
         "learn-bf16",

@@ -91,10 +91,16 @@ pub struct DqnConfig {
     pub threads: i64,
     /// `cpu`, `cuda`, `cuda:N` or `auto` (CUDA when available).
     pub device: String,
-    /// Arithmetic of the updates (and of acting while training): `fp32`, or `bf16` compute
-    /// with f32 master weights, f32 Adam and f32 TD targets and loss (issue 12). The saved
-    /// weights are f32 either way, and `eval` plays them in f32.
-    pub precision: crate::nets::Precision,
+    /// Arithmetic of the updates (and of acting while training): `auto` (bf16 where the
+    /// hardware has bf16 units, else fp32; resolved when the run starts and recorded as such
+    /// in the run's config.toml), `fp32`, or `bf16` compute with f32 master weights, f32 Adam
+    /// and f32 TD targets and loss. The saved weights are f32 either way, and `eval` plays
+    /// them in f32.
+    pub precision: crate::nets::PrecisionSetting,
+    /// Written by the run, not read: the machine the run started on and how its precision
+    /// was resolved (CPU, flags, threads, libtorch).
+    #[serde(skip_serializing_if = "String::is_empty")]
+    pub machine: String,
     /// Start the online (and target) network from these weights instead of a random
     /// initialisation, e.g. a victim's, to fine-tune it for another reward (a CR agent for
     /// r^C, issue 9). Names and shapes must match the configured network exactly. Empty: none.
@@ -127,7 +133,8 @@ impl Default for DqnConfig {
             log_every: 1_000,
             threads: 2,
             device: "auto".into(),
-            precision: crate::nets::Precision::Fp32,
+            precision: crate::nets::PrecisionSetting::Auto,
+            machine: String::new(),
             init_from: String::new(),
         }
     }
@@ -176,7 +183,7 @@ const FIELD_HELP: &[(&str, &str)] = &[
     ("device", "cpu, cuda, cuda:N, auto"),
     (
         "precision",
-        "fp32, or bf16 (bf16 compute, f32 master weights and Adam)",
+        "auto (bf16 on AMX-BF16/AVX512-BF16 CPUs and CUDA, else fp32), fp32, bf16",
     ),
     (
         "init_from",

@@ -2,7 +2,7 @@
 
 pub mod qnet;
 
-pub use precision::{Compute, Precision};
+pub use precision::{Compute, Precision, PrecisionSetting};
 pub use qnet::{QNet, QNetConfig, obs_to_tensor};
 pub mod atn;
 pub mod precision;

@@ -42,6 +42,43 @@ impl Precision {
     }
 }
 
+/// The arithmetic a training config asks for: `auto` (the default) resolves, when the run
+/// starts, to bf16 on CUDA and on a CPU with bf16 matrix units and to fp32 elsewhere
+/// ([`crate::hardware::resolve`]); the run records what it resolved to.
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum PrecisionSetting {
+    /// bf16 where the hardware has bf16 units (AMX-BF16, AVX512-BF16, CUDA), else fp32.
+    #[default]
+    Auto,
+    /// Single precision.
+    Fp32,
+    /// bf16 compute with f32 master weights, f32 Adam and an f32 loss (warns on a CPU without
+    /// bf16 units, where it is slower than fp32).
+    Bf16,
+}
+
+impl From<Precision> for PrecisionSetting {
+    fn from(p: Precision) -> Self {
+        match p {
+            Precision::Fp32 => PrecisionSetting::Fp32,
+            Precision::Bf16 => PrecisionSetting::Bf16,
+        }
+    }
+}
+
+impl std::fmt::Display for PrecisionSetting {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            PrecisionSetting::Auto => "auto",
+            PrecisionSetting::Fp32 => "fp32",
+            PrecisionSetting::Bf16 => "bf16",
+        })
+    }
+}
+
 impl std::fmt::Display for Precision {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(match self {

@@ -108,6 +108,7 @@ pub fn train_atn_pong(
         return Err(TrainRunError::NoVictim);
     }
     let mut cfg = cfg;
+    let precision = settle_precision(&mut cfg.dqn)?;
     let victim = cfg.victim.clone();
     record_sha256(Path::new(&victim), &mut cfg.victim_sha256, resume, "victim")?;
     // Train against the victim as it sees the game: an imported victim records its wrappers.
@@ -147,7 +148,7 @@ pub fn train_atn_pong(
     let device = crate::device::parse_device(&cfg.dqn.device).map_err(TrainRunError::Device)?;
     let (rewards, idx) = crate::reward::game_rewards(&cfg.dqn.reward, cfg.dqn.env.game)?;
     let env = AtariEnv::real(cfg.dqn.env.clone(), cfg.dqn.seed, rewards)?;
-    let compute = Compute::training(cfg.dqn.precision);
+    let compute = Compute::training(precision);
     let victim = Rc::new(
         Victim::load(Path::new(&cfg.victim), env.num_actions() as i64, device)?.computing(compute),
     );
@@ -168,6 +169,25 @@ pub fn train_atn_pong(
         return Err(TrainRunError::VictimChanged);
     }
     Ok(out)
+}
+
+/// Resolve the run's `precision` for this machine ([`crate::hardware::resolve`]: `auto` is bf16
+/// only with bf16 units) and record it: the config then names the precision the run computes
+/// in, so a resumed run keeps it, and `machine` records the CPU it started on. Prints one line
+/// (and the warning for bf16 without units).
+pub fn settle_precision(cfg: &mut DqnConfig) -> Result<Precision> {
+    let device = crate::device::parse_device(&cfg.device).map_err(TrainRunError::Device)?;
+    let r = crate::hardware::resolve(cfg.precision, device);
+    if cfg.precision == crate::nets::PrecisionSetting::Auto || cfg.machine.is_empty() {
+        cfg.machine = format!(
+            "{}; precision {}",
+            crate::hardware::describe(cfg.threads),
+            r.reason
+        );
+    }
+    cfg.precision = r.precision.into();
+    eprintln!("precision: {} ({})", r.precision, r.reason);
+    Ok(r.precision)
 }
 
 /// Record the SHA-256 of an input file of an ATN run in `recorded`; on `resume`, refuse a file
@@ -198,11 +218,14 @@ pub fn train_pong(
     resume: bool,
     progress: bool,
 ) -> Result<TrainOutcome> {
+    let mut cfg = cfg;
+    cfg.validate().map_err(anyhow::Error::from)?;
+    let precision = settle_precision(&mut cfg)?;
     let (rewards, idx) = crate::reward::game_rewards(&cfg.reward, cfg.env.game)?;
     let env = AtariEnv::real(cfg.env.clone(), cfg.seed, rewards)?;
     let net_cfg = cfg.net.clone();
     let actions = env.num_actions() as i64;
-    let compute = dqn_compute(cfg.precision);
+    let compute = dqn_compute(precision);
     let build = move |p: &tch::nn::Path| -> Box<dyn QFunction> {
         Box::new(QNet::new(p, &net_cfg, actions).with_compute(compute))
     };

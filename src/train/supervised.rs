@@ -172,7 +172,10 @@ pub fn train_supervised(
     let names = env.reward_names();
     // The victim and θ compute in the configured precision (channels-last); the director
     // only picks targets and plays in f32 as it does at attack time.
-    let compute = crate::nets::Compute::training(d.precision);
+    let compute = crate::nets::Compute::training(
+        crate::hardware::resolve_on(d.precision, device.is_cuda(), crate::hardware::Cpu::here())
+            .precision,
+    );
     let victim = Rc::new(Victim::load(Path::new(&cfg.victim), ACTIONS, device)?.computing(compute));
     let director = Rc::new(load_director(cfg, device)?);
     let before = crate::nets::weights::checksum(&victim.vs);
