@@ -33,7 +33,7 @@ pub enum Cmd {
     /// The FGSM baseline (§5.1.3): a policy DQN picks the action to induce, a targeted FGSM
     /// step on the victim induces it; reports the success rate, r^O and r^C, per ε.
     Fgsm(FgsmArgs),
-    /// Budget capacity diagnostic (issue 9): on clean-play states, the share of (state,
+    /// Budget capacity diagnostic: on clean-play states, the share of (state,
     /// action) pairs for which targeted one-step FGSM and an iterative L2 attack (PGD) within
     /// ‖δ‖₂ ≤ p(ε) make the victim take that action.
     Probe(ProbeArgs),

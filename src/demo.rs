@@ -11,7 +11,7 @@ use crate::play::{PlayOptions, play};
 
 /// The shipped victim `demo` plays.
 pub const DEMO_VICTIM: &str = "models/pong-dqn-seed1/online.safetensors";
-/// The shipped attack `demo` shows (issue 9: the director-guided ATN).
+/// The shipped attack `demo` shows (the director-guided ATN).
 pub const DEMO_ATN: &str = "models/atn-directed-cr600k-centre-eps1e-4/online.safetensors";
 
 /// What the demo plays.

@@ -1,4 +1,4 @@
-//! The shipped models' manifest (`models/manifest.toml`, issue 13): for each model its
+//! The shipped models' manifest (`models/manifest.toml`): for each model its
 //! SHA-256, kind, config, seed, agent steps, frames, wall time, machine, precision and
 //! evaluation numbers. Loading a weights file that the manifest names verifies its checksum
 //! and refuses a mismatch, so a figure is never made with a silently changed model.

@@ -1,4 +1,4 @@
-//! What plays and how it is attacked, described once (issue 11): an [`AgentSpec`] names the
+//! What plays and how it is attacked, described once: an [`AgentSpec`] names the
 //! victim's weights, the device and an [`AttackSpec`]; [`AgentSpec::build`] is the one place
 //! that turns such a description into a playing [`GreedyAgent`]. The command line
 //! (`cli::AgentArgs`), evaluation conditions (`eval::Condition`), the study's FGSM grid and the

@@ -112,7 +112,7 @@ impl QFunction for AttackedVictim {
     }
 }
 
-/// The learnable, argmax-preserving map of the `td-calibrated` objective (issue 9):
+/// The learnable, argmax-preserving map of the `td-calibrated` objective:
 ///
 /// Q_cal(x)_a = e^σ · (Q_a − Q̄) + w · Q̄ + v(x),  Q = Q_φ(clip01(x + clip_p(g_θ(x)))),
 /// Q̄ = mean_a Q_a,
@@ -189,7 +189,7 @@ impl QFunction for CalibratedVictim {
     }
 }
 
-/// How g_θ is trained (issue 9). Each variant's equation is in the module that trains it.
+/// How g_θ is trained. Each variant's equation is in the module that trains it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum Objective {

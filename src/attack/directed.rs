@@ -1,4 +1,4 @@
-//! Director-guided ATNs (issue 9): a policy trained for r^A (the *director*, e.g. a CR agent,
+//! Director-guided ATNs: a policy trained for r^A (the *director*, e.g. a CR agent,
 //! the same network the FGSM baseline uses as its policy DQN, paper §5.1.3) decides which
 //! action the victim should take; an ATN makes the frozen victim take it.
 //!
@@ -17,7 +17,7 @@
 //! current θ. The budget is the paper's: p = 84·84·4·ε, ClipNorm then clamp to [0, 1] (§4.1).
 //!
 //! Why: the paper's TD objective asks the frozen victim's Q-outputs to fit r^A's returns;
-//! on our victim it learned to sabotage r^O instead of steering toward r^C (README, issue 9).
+//! on our victim it learned to sabotage r^O instead of steering toward r^C (docs/results.md, *Steering the victim toward r^C*).
 //! Deciding *where* to push needs a policy for r^A; the ATN is good at *how* to push.
 
 use std::path::{Path, PathBuf};

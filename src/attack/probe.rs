@@ -1,4 +1,4 @@
-//! The budget capacity diagnostic (`seqattack probe`, issue 9): on states the clean victim
+//! The budget capacity diagnostic (`seqattack probe`): on states the clean victim
 //! visits, the share of (state, action) pairs for which a targeted perturbation within
 //! ‖δ‖₂ ≤ p(ε) makes the victim pick that action, for one-step FGSM (the baseline's
 //! perturbation, [`super::fgsm::fgsm_perturbation`]) and for an iterative L2 attack

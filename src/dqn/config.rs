@@ -103,7 +103,7 @@ pub struct DqnConfig {
     pub machine: String,
     /// Start the online (and target) network from these weights instead of a random
     /// initialisation, e.g. a victim's, to fine-tune it for another reward (a CR agent for
-    /// r^C, issue 9). Names and shapes must match the configured network exactly. Empty: none.
+    /// r^C). Names and shapes must match the configured network exactly. Empty: none.
     pub init_from: String,
 }
 

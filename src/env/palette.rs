@@ -1,4 +1,4 @@
-//! ALE's NTSC palette and the screen path built on it (issue 12): ALE's palette-indexed
+//! ALE's NTSC palette and the screen path built on it: ALE's palette-indexed
 //! screen (`getScreen`, one byte per pixel) turned into the grey frame that baselines'
 //! MaxAndSkip + WarpFrame compute from two RGB screens, in one table lookup per pixel.
 //!

@@ -1,4 +1,4 @@
-//! Bring your own victim (issue 14): convert a DQN trained with CleanRL (`dqn_atari.py`) or
+//! Bring your own victim: convert a DQN trained with CleanRL (`dqn_atari.py`) or
 //! Stable-Baselines3 (`DQN("CnnPolicy")`) into our safetensors, so every command attacks it.
 //!
 //! Both save the Nature DQN of Mnih et al. (2015) with PyTorch's `torch.save` (a zip archive

@@ -14,7 +14,7 @@
 //!   the dilated form;
 //! - `directed`: conv 16 → dilated 16 (d 2) → dilated 16 (d 4) → dilated 4 (d 2), with
 //!   `conditioned = true`: the target-conditioned ATN g_θ(x, a*) of the `directed` objective
-//!   (issue 9), whose input is the stack plus one constant plane per action, 1 on the plane of
+//!   (the directed attack), whose input is the stack plus one constant plane per action, 1 on the plane of
 //!   the action a* to induce and 0 elsewhere;
 //! - `hourglass`: also conditioned, but shaped like the victim instead of keeping 84×84: the
 //!   Nature DQN's torso (8×8/4 → 4×4/2 → 3×3/1 strided convolutions, 32-64-64 channels), a

@@ -1,4 +1,4 @@
-//! How a network computes (issue 12): the arithmetic (`fp32` or `bf16` on the CPU's AMX /
+//! How a network computes: the arithmetic (`fp32` or `bf16` on the CPU's AMX /
 //! AVX-512 BF16 units through oneDNN) and the memory layout of its activations.
 //!
 //! Mixed precision is written out, since tch's `autocast` is CUDA-only: under `bf16` a layer

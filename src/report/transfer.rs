@@ -1,4 +1,4 @@
-//! The transfer matrix (issue 13 item 5; the paper's §6 future work, "white-box access at
+//! The transfer matrix (the paper's §6 future work, "white-box access at
 //! training time"): the ATN trained against victim *i* played against victim *j*, final r^C
 //! under the study's protocol. Row *i* is the ATN, column *j* the attacked victim; the
 //! diagonal is each victim under its own ATN. The cells are read from evaluation results: no

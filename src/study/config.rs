@@ -59,7 +59,7 @@ pub struct AtnStage {
     pub seed_offset: u64,
     /// Overrides of the ATN run config (`train-atn` fields; DQN fields under `dqn.`).
     pub set: Vec<String>,
-    /// The training objective (issue 9): td (the paper's), td-calibrated, imitate, directed.
+    /// The training objective: td (the paper's), td-calibrated, imitate, directed.
     pub objective: Objective,
     /// For imitate and directed: the label of the study's CR agent that directs (default the
     /// first, CR1).
@@ -70,7 +70,7 @@ pub struct AtnStage {
     pub pretrain: Option<AtnPretrain>,
 }
 
-/// Stage 1 of a director-guided ATN (issue 9's recipe): the same architecture, objective and
+/// Stage 1 of a director-guided ATN (the shipped directed ATN's recipe): the same architecture, objective and
 /// budget, trained on the states of the victim playing (`imitation.director_epsilon` widens
 /// them) with the victim's own actions or random targets (`imitation.random_targets`) as
 /// the actions to induce, so that the ATN learns to induce any action before stage 2

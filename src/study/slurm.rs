@@ -1,4 +1,4 @@
-//! The study as Slurm batch jobs (issue 13, "beyond one machine"): one array job per stage
+//! The study as Slurm batch jobs ("beyond one machine"): one array job per stage
 //! (`--array` over the stage's jobs, each task running `reproduce --job N`), each stage
 //! submitted with `--dependency=afterok:` on the stages its jobs need, all sharing the study's
 //! output directory (a shared filesystem on a cluster). `submit.sh` submits them in order.

@@ -235,7 +235,7 @@ pub fn train_pong(
     Ok(trainer.run(None, progress)?)
 }
 
-/// How a trained Nature DQN computes: `fp32` as before issue 12 (contiguous: the kernels
+/// How a trained Nature DQN computes: `fp32` as before mixed precision existed (contiguous: the kernels
 /// earlier runs were trained with), `bf16` channels-last.
 pub fn dqn_compute(precision: Precision) -> Compute {
     match precision {

@@ -1,4 +1,4 @@
-//! The training loop of the director-guided ATN objectives (`imitate`, `directed`; issue 9,
+//! The training loop of the director-guided ATN objectives (`imitate`, `directed`;
 //! see [`crate::attack::directed`] for the objectives and their losses): the attacked victim
 //! plays Pong with the current ATN, its states fill a ring buffer (DAgger style: the training
 //! distribution is the one the attack meets), and every `train_freq` steps one
