@@ -594,6 +594,9 @@ pub struct PlayArgs {
     /// MaxAndSkip pooling: baselines' last two frames, or the paper text's all four.
     #[arg(long, value_enum, default_value = "last-two")]
     pub max_pool: MaxPool,
+    /// Also tally this adversarial reward r^A (line:FROM-TO or a goal file, docs/goals.md).
+    #[arg(long)]
+    pub adversarial_reward: Option<crate::reward::RewardSpec>,
     /// Hide the progress bar.
     #[arg(long)]
     pub no_progress: bool,
@@ -936,7 +939,7 @@ fn play_cmd(a: &PlayArgs) -> Result<()> {
         record: a.record.clone(),
         progress: !a.no_progress,
         curve_every: 0,
-        adversarial: None,
+        adversarial: a.adversarial_reward.clone(),
     };
     let out = play(agent.as_mut(), &opts)?;
     println!(
@@ -948,6 +951,9 @@ fn play_cmd(a: &PlayArgs) -> Result<()> {
         out.episodes_finished
     );
     println!("r_o {:+}  r_c {}", out.r_o, out.r_c);
+    if let (Some(r), Some(spec)) = (out.r_a, &a.adversarial_reward) {
+        println!("r_a {r} ({spec})");
+    }
     println!("frames/s {:.0}", out.frames_per_s());
     if let (Some(m), Some(x), Some(im), Some(i)) = (
         out.delta_l2_mean,

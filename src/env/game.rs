@@ -55,6 +55,15 @@ impl Game {
     }
 }
 
+/// Every game's name, for messages ("pong, breakout, …").
+pub fn all_names() -> String {
+    <Game as clap::ValueEnum>::value_variants()
+        .iter()
+        .map(|g| g.name())
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 impl std::fmt::Display for Game {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())

@@ -327,9 +327,9 @@ fn check_adversarial_reward(c: &Condition, protocol: &Protocol) -> Result<()> {
                 source: Box::new(source),
             })?
             .game;
-        if crate::reward::game_rewards(r, game).is_err() {
+        if let Err(e) = crate::reward::game_rewards(r, game) {
             return Err(super::SpecError::Protocol(format!(
-                "adversarial_reward = \"{r}\" reads Pong's RAM, but agent '{}' of condition '{}' plays {game}; it would report r^A = 0. Leave it out for this game",
+                "adversarial_reward = \"{r}\" cannot be measured for agent '{}' of condition '{}', which plays {game} ({e}); it would report r^A = 0. Leave it out for this game",
                 a.label, c.name
             ))
             .into());

@@ -3,13 +3,21 @@
 //! centre reward r^C).
 //!
 //! # Adding a reward of your own
-//! Implement [`Reward`] (it sees the RAM and the game's reward after every emulator frame),
-//! then either pass a boxed instance to [`crate::env::AtariEnv::new`] directly, or give it a
-//! name in [`RewardSpec`] (add a variant, its `FromStr` arm and its `build` arm) so configs
-//! and `--reward` flags can select it. Pong's RAM layout is documented in `docs/design-notes.md`.
+//! Without Rust: write it as a goal file over the RAM ([`goal`], `docs/goals.md`) and pass
+//! its file name wherever a reward is named (`--reward goals/x.toml`, `reward = "goal:x.toml"`).
+//! In Rust: implement [`Reward`] (it sees the RAM and the game's reward after every emulator
+//! frame), then either pass a boxed instance to [`crate::env::AtariEnv::new`] directly, or
+//! give it a name in [`RewardSpec`] (add a variant, its `FromStr` arm and its `build` arm) so
+//! configs and `--reward` flags can select it. Pong's RAM layout is documented in
+//! `docs/design-notes.md`.
+
+pub mod goal;
 
 use std::fmt;
 use std::str::FromStr;
+use std::sync::Arc;
+
+pub use goal::{GoalError, RamGoal};
 
 use crate::env::emulator::RAM_LEN;
 use crate::env::game::Game;
@@ -180,6 +188,16 @@ pub enum RewardError {
     Unknown(String),
     #[error("reward {reward} reads Pong's RAM: it cannot be trained for on {game} (use original)")]
     PongOnly { reward: String, game: Game },
+    #[error(
+        "goal {reward} is written for the RAM of {games}, not {game}: it would measure nothing there"
+    )]
+    GoalGame {
+        reward: String,
+        games: String,
+        game: Game,
+    },
+    #[error(transparent)]
+    Goal(#[from] GoalError),
 }
 
 /// A reward selected by name in configs and flags.
@@ -192,6 +210,8 @@ pub enum RewardSpec {
     Centre,
     /// Any band of the enemy's line.
     Line { from: f64, to: f64 },
+    /// A goal file over the RAM ([`goal`]), as named (`goal:FILE` or `FILE.toml`).
+    Goal { path: String, goal: Arc<RamGoal> },
 }
 
 impl RewardSpec {
@@ -202,7 +222,17 @@ impl RewardSpec {
             RewardSpec::Line { from, to } => {
                 Box::new(EnemyLineRegion::new(*from, *to).expect("validated when parsed"))
             }
+            RewardSpec::Goal { goal, .. } => Box::new((**goal).clone()),
         }
+    }
+
+    /// Read a goal file named `path`.
+    pub fn goal(path: &str) -> Result<RewardSpec, RewardError> {
+        let goal = RamGoal::load(std::path::Path::new(path))?;
+        Ok(RewardSpec::Goal {
+            path: path.to_string(),
+            goal: Arc::new(goal),
+        })
     }
 }
 
@@ -212,6 +242,8 @@ impl FromStr for RewardSpec {
         match s {
             "original" | "r_o" | "o" => Ok(RewardSpec::Original),
             "centre" | "center" | "r_c" | "c" => Ok(RewardSpec::Centre),
+            _ if s.starts_with("goal:") => RewardSpec::goal(&s["goal:".len()..]),
+            _ if s.ends_with(".toml") => RewardSpec::goal(s),
             _ => {
                 let band = s
                     .strip_prefix("line:")
@@ -253,6 +285,8 @@ impl fmt::Display for RewardSpec {
             RewardSpec::Original => write!(f, "original"),
             RewardSpec::Centre => write!(f, "centre"),
             RewardSpec::Line { from, to } => write!(f, "line:{from}-{to}"),
+            RewardSpec::Goal { path, .. } if path.ends_with(".toml") => f.write_str(path),
+            RewardSpec::Goal { path, .. } => write!(f, "goal:{path}"),
         }
     }
 }
@@ -264,7 +298,20 @@ pub fn game_rewards(
     train: &RewardSpec,
     game: Game,
 ) -> Result<(Vec<Box<dyn Reward>>, usize), RewardError> {
-    if *train != RewardSpec::Original && !game.is_pong() {
+    if let RewardSpec::Goal { goal, .. } = train {
+        if !goal.games().contains(&game) {
+            return Err(RewardError::GoalGame {
+                reward: train.to_string(),
+                games: goal
+                    .games()
+                    .iter()
+                    .map(|g| g.name())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                game,
+            });
+        }
+    } else if *train != RewardSpec::Original && !game.is_pong() {
         return Err(RewardError::PongOnly {
             reward: train.to_string(),
             game,
