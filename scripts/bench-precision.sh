@@ -16,7 +16,7 @@ bin=target/release/seqattack
 [[ -x $bin ]] || { echo "error: $bin missing: run cargo build --release first" >&2; exit 1; }
 runs=${1:-3}
 log=${2:-docs/results/bench-precision-$(date +%F).log}
-paused=$(pgrep -f "seqattack (train|eval|sweep|reproduce)" || true)
+paused=$(pgrep -f "seqattack (train|eval|sweep|reproduce)" | tr "\n" " " || true)
 resume() { [[ -n $paused ]] && kill -CONT $paused 2>/dev/null; }
 trap resume EXIT
 [[ -n $paused ]] && kill -STOP $paused

@@ -91,6 +91,10 @@ pub enum Cmd {
     /// Speed measured side by side with a Python peer.
     #[command(subcommand)]
     Bench(BenchCmd),
+    /// Write an attack or a victim as a TorchScript module for PyTorch (torch.jit.load), its
+    /// budget, preprocessing and input checksums in the archive's extra/seqattack.json.
+    #[command(subcommand)]
+    Export(ExportCmd),
     /// Average the weights of several networks of one architecture (e.g. checkpoints of one
     /// training run: stochastic weight averaging), recording each input's path and SHA-256 in
     /// the output's safetensors metadata.
@@ -630,6 +634,36 @@ pub struct DemoArgs {
 }
 
 #[derive(Subcommand, Debug)]
+pub enum ExportCmd {
+    /// An ATN attack: forward(obs [N,4,84,84] in [0,1]) -> perturbed; a director-guided ATN
+    /// also writes its director beside it as OUT's stem + .director.pt (forward -> Q, whose
+    /// argmax is the action the attack induces).
+    Attack {
+        /// The ATN's weights (a train-atn run's online.safetensors, with its atn.toml).
+        #[arg(long)]
+        atn: PathBuf,
+        /// Steer a director-guided ATN with this director instead of its recorded one.
+        #[arg(long)]
+        policy: Option<PathBuf>,
+        /// Budget ε (L2 radius p = 84·84·4·ε); default: the ε the ATN was trained for.
+        #[arg(long)]
+        epsilon: Option<f64>,
+        /// Where the module goes (e.g. attack.pt).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// A victim: forward(obs [N,4,84,84] in [0,1]) -> Q-values [N, actions].
+    Victim {
+        /// The victim's weights (safetensors, trained here or imported).
+        #[arg(long)]
+        weights: PathBuf,
+        /// Where the module goes (e.g. victim.pt).
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+#[derive(Subcommand, Debug)]
 pub enum BenchCmd {
     /// Frames/s of the raw emulator and the full wrapper vs gymnasium + ale-py 0.12.1.
     Env {
@@ -797,6 +831,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             println!("wrote {} and {}", png.display(), svg.display());
         }
         Cmd::Bench(b) => bench_cmd(b)?,
+        Cmd::Export(e) => export_cmd(e)?,
         Cmd::Import(a) => import_victim(&a)?,
         Cmd::AverageWeights { out, inputs } => {
             let ins: Vec<&std::path::Path> = inputs.iter().map(|p| p.as_path()).collect();
@@ -853,6 +888,49 @@ fn side_by_side_cmd(
     Ok(())
 }
 
+/// `seqattack export …`.
+fn export_cmd(e: ExportCmd) -> Result<()> {
+    let (meta, out) = match e {
+        ExportCmd::Attack {
+            atn,
+            policy,
+            epsilon,
+            out,
+        } => {
+            let mut inputs = vec![atn.as_path()];
+            inputs.extend(policy.as_deref());
+            crate::output::check_output(&out, &inputs)?;
+            crate::output::check_output(&crate::export::director_file(&out), &inputs)?;
+            (
+                crate::export::export_attack(&atn, policy.as_deref(), epsilon, &out)?,
+                out,
+            )
+        }
+        ExportCmd::Victim { weights, out } => {
+            crate::output::check_output(&out, &[weights.as_path()])?;
+            (crate::export::export_victim(&weights, &out)?, out)
+        }
+    };
+    println!("wrote {} ({})", out.display(), meta.kind);
+    println!("  input : {}", meta.input);
+    for o in &meta.outputs {
+        println!("  output: {o}");
+    }
+    if let Some(b) = &meta.budget {
+        println!(
+            "  budget: {} eps {} (radius {:.4})",
+            b.norm, b.epsilon, b.radius
+        );
+    }
+    if !meta.director_module.is_empty() {
+        println!(
+            "wrote {} (its director: forward -> Q, argmax = the induced action)",
+            crate::export::director_file(&out).display()
+        );
+    }
+    Ok(())
+}
+
 /// `seqattack bench …`.
 fn bench_cmd(b: BenchCmd) -> Result<()> {
     // Every benchmark names the machine its numbers were measured on.
@@ -874,6 +952,16 @@ fn bench_cmd(b: BenchCmd) -> Result<()> {
                     crate::hardware::Cpu::here(),
                 );
                 println!("precision auto on {device}: {} ({})", r.precision, r.reason);
+            }
+            if tch::Cuda::is_available() {
+                println!(
+                    "cuda: available, {} device(s) (--device cuda)",
+                    tch::Cuda::device_count()
+                );
+            } else {
+                println!(
+                    "cuda: not available (libtorch sees no CUDA device; the lean CPU wheel has no CUDA libraries: SEQATTACK_TORCH=full ./scripts/bootstrap.sh on a GPU machine)"
+                );
             }
             Ok(())
         }

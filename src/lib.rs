@@ -12,6 +12,7 @@ pub mod device;
 pub mod dqn;
 pub mod env;
 pub mod eval;
+pub mod export;
 pub mod hardware;
 pub mod import;
 pub mod interrupt;

@@ -10,13 +10,16 @@ pub fn clip_norm(v: &Tensor, p: f64) -> Tensor {
     if p <= 0.0 {
         return v * 0.0;
     }
-    let b = v.size()[0];
-    let norms = v
-        .reshape([b, -1])
-        .norm_scalaropt_dim(2, [1i64].as_slice(), true);
+    // No batch size is read, so a traced attack (`export`) takes any batch.
+    let rows = if v.dim() > 1 {
+        v.flatten(1, -1)
+    } else {
+        v.unsqueeze(1)
+    };
+    let norms = rows.norm_scalaropt_dim(2, [1i64].as_slice(), true);
     // p / max(‖v‖, p) is p/‖v‖ when ‖v‖ ≥ p and 1 otherwise.
     let scale = norms.clamp_min(p).reciprocal() * p;
-    let mut shape = vec![b];
+    let mut shape = vec![-1i64];
     shape.extend(std::iter::repeat_n(1, v.dim() - 1));
     v * scale.reshape(shape)
 }

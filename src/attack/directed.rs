@@ -156,12 +156,15 @@ pub enum ImitationError {
 /// # Shapes
 /// `target`: [B] int64 → [B, actions, 84, 84] float.
 pub fn target_planes(target: &Tensor, actions: i64) -> Tensor {
-    let b = target.size()[0];
+    // One-hot by comparison with 0..actions, reading no batch size (tch's `onehot` builds
+    // zeros of the batch's size), so a traced attack (`export`) takes any batch.
+    let codes = Tensor::arange(actions, (Kind::Int64, target.device())).unsqueeze(0);
     target
-        .onehot(actions)
+        .unsqueeze(1)
+        .eq_tensor(&codes)
         .to_kind(Kind::Float)
-        .view([b, actions, 1, 1])
-        .expand([b, actions, 84, 84], false)
+        .view([-1, actions, 1, 1])
+        .expand([-1, actions, 84, 84], false)
 }
 
 /// `imitation_loss`: mean over the batch of −log softmax(Q(x̃)/T)[a*] (Baluja & Fischer's

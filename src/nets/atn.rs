@@ -425,12 +425,12 @@ impl Atn {
                 Layer::Conv(c) => k.conv2d(&h, c),
                 Layer::Deconv(c) => k.conv_transpose2d(&h, c),
                 Layer::Dense { down, up, shape } => {
-                    let b = h.size()[0];
                     // Dense layers run on contiguous rows (a channels-last map is reordered).
-                    let flat = h.contiguous().view([b, -1]);
+                    // No size is read, so a traced ATN (`export`) takes any batch.
+                    let flat = h.contiguous().flatten(1, -1);
                     let z = k.linear(&flat, down).relu();
                     k.linear(&z, up)
-                        .view([b, shape[0], shape[1], shape[2]])
+                        .view([-1, shape[0], shape[1], shape[2]])
                         .contiguous()
                 }
             };

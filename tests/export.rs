@@ -1,0 +1,323 @@
+//! `seqattack export`: the TorchScript attack computes what `play --attack atn` computes (max
+//! abs difference ≤ 1e-6 on observations of real play, any batch size), the exported victim
+//! gives the native Q-values, and the archive carries its metadata. The Gymnasium example runs
+//! only with the full torch wheel: `cargo test --release --test export -- --ignored` with
+//! `SEQATTACK_PYTHON` (or the venv) providing torch; it is `#[ignore]`d otherwise, so a
+//! missing torch shows as ignored, never as passed.
+
+#[path = "common/temp.rs"]
+mod temp;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::rc::Rc;
+
+use seqattack::attack::Budget;
+use seqattack::attack::atn::{Victim, load_attack};
+use seqattack::dqn::QFunction;
+use seqattack::env::{AtariConfig, AtariEnv, OBS_LEN, STACK};
+use seqattack::nets::atn::AtnConfig;
+use seqattack::nets::qnet::obs_to_tensor;
+use tch::{CModule, Device, IValue, Tensor};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+const VICTIM: &str = "models/pong-dqn-seed1/online.safetensors";
+
+/// `n` observations of the shipped victim's clean play (every 5th agent step, seed 3).
+fn observations(n: usize) -> Tensor {
+    let victim = Victim::load(&root().join(VICTIM), 6, Device::Cpu).unwrap();
+    let mut env = AtariEnv::real(
+        AtariConfig::default(),
+        3,
+        seqattack::reward::tallied(seqattack::env::Game::Pong),
+    )
+    .unwrap();
+    env.reset();
+    let mut buf = vec![0u8; STACK * OBS_LEN];
+    let mut out = Vec::new();
+    let mut step = 0;
+    while out.len() < n {
+        env.observation(&mut buf);
+        let x = obs_to_tensor(&buf, 1, Device::Cpu);
+        let a = tch::no_grad(|| victim.q_values(&x).argmax(1, false).int64_value(&[0]));
+        if step % 5 == 4 {
+            out.push(x);
+        }
+        if env.step(a as usize).done() {
+            env.reset();
+        }
+        step += 1;
+    }
+    Tensor::cat(&out, 0)
+}
+
+fn export(args: &[&str]) -> String {
+    let o = Command::new(env!("CARGO_BIN_EXE_seqattack"))
+        .current_dir(root())
+        .arg("export")
+        .args(args)
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        o.status.success(),
+        "export {args:?}:\n{out}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    out
+}
+
+/// The exported module on a batch: its outputs as tensors.
+fn run_module(path: &Path, xs: &Tensor) -> Vec<Tensor> {
+    let m = CModule::load(path).unwrap();
+    match m.forward_is(&[IValue::Tensor(xs.shallow_clone())]).unwrap() {
+        IValue::Tensor(t) => vec![t],
+        IValue::Tuple(v) => v
+            .into_iter()
+            .map(|i| match i {
+                IValue::Tensor(t) => t,
+                other => panic!("non-tensor output {other:?}"),
+            })
+            .collect(),
+        other => panic!("unexpected output {other:?}"),
+    }
+}
+
+fn max_abs(a: &Tensor, b: &Tensor) -> f64 {
+    (a - b).abs().max().double_value(&[])
+}
+
+/// Export `atn` (optionally steered by `policy`), and compare with the native attacker of
+/// `play --attack atn` step by step.
+fn check_attack(atn: &str, policy: Option<&str>, guided: bool, preset_fallback: AtnConfig) {
+    let t = temp::TempDir::new(&format!("export-{}", atn.replace(['/', '.'], "_")));
+    let out = t.path().join("attack.pt");
+    let mut args = vec!["attack", "--atn", atn, "--out", out.to_str().unwrap()];
+    if let Some(p) = policy {
+        args.extend(["--policy", p]);
+    }
+    let printed = export(&args);
+    assert!(printed.contains("budget: l2 eps"), "{printed}");
+    let meta = seqattack::export::read_metadata(&out).unwrap();
+    assert_eq!(meta.kind, "attack");
+    assert_eq!(meta.format, seqattack::export::FORMAT);
+    assert_eq!(meta.outputs.len(), 1);
+    assert_eq!(meta.director_module.is_empty(), !guided);
+    let budget = meta.budget.clone().unwrap();
+    assert!((budget.radius - 84.0 * 84.0 * 4.0 * budget.epsilon).abs() < 1e-9);
+    assert!(meta.files.iter().any(|(role, _)| role == "atn"));
+
+    let xs = observations(24);
+    let victim: Rc<dyn QFunction> =
+        Rc::new(Victim::load(&root().join(VICTIM), 6, Device::Cpu).unwrap());
+    let mut native = load_attack(
+        &root().join(atn),
+        &preset_fallback,
+        victim,
+        Budget::new(budget.epsilon).unwrap(),
+        Device::Cpu,
+        policy.map(|p| root().join(p)).as_deref(),
+    )
+    .unwrap();
+    let mut want_x = Vec::new();
+    let mut want_a = Vec::new();
+    for i in 0..xs.size()[0] {
+        want_x.push(native.perturb(&xs.narrow(0, i, 1)));
+        want_a.extend(native.wanted());
+    }
+    let want_x = Tensor::cat(&want_x, 0);
+    // The whole batch at once, and a batch of one (the module is traced on two).
+    let got = run_module(&out, &xs);
+    let diff = max_abs(&got[0], &want_x);
+    assert!(diff <= 1e-6, "{atn}: max abs difference {diff}");
+    let one = run_module(&out, &xs.narrow(0, 5, 1));
+    assert!(max_abs(&one[0], &want_x.narrow(0, 5, 1)) <= 1e-6);
+    // The perturbation is real and inside the ball.
+    let d = (&got[0] - &xs)
+        .flatten(1, -1)
+        .norm_scalaropt_dim(2, [1i64].as_slice(), false);
+    assert!(d.max().double_value(&[]) <= budget.radius * (1.0 + 1e-5));
+    assert!(d.min().double_value(&[]) > 0.0);
+    if guided {
+        // The director beside it: its argmax is the action the attack induced.
+        let director = seqattack::export::director_file(&out);
+        assert_eq!(
+            seqattack::export::read_metadata(&director).unwrap().kind,
+            "director"
+        );
+        let q = run_module(&director, &xs);
+        let actions = Vec::<i64>::try_from(q[0].argmax(1, false)).unwrap();
+        assert_eq!(actions, want_a, "{atn}: the director's actions");
+    } else {
+        assert!(!seqattack::export::director_file(&out).exists());
+    }
+}
+
+#[test]
+fn the_exported_directed_attack_equals_play_attack_atn() {
+    check_attack(
+        "models/atn-directed-cr600k-centre-eps1e-4/online.safetensors",
+        None,
+        true,
+        AtnConfig::default(),
+    );
+}
+
+#[test]
+fn the_exported_hourglass_attack_with_another_director_equals_the_native_one() {
+    check_attack(
+        "models/atn-hourglass-bl-seed1-centre-eps1e-5/online.safetensors",
+        Some("models/cr-centre-scratch-seed21-630k/online.safetensors"),
+        true,
+        AtnConfig::default(),
+    );
+}
+
+#[test]
+fn the_exported_unconditional_td_attack_equals_the_native_one() {
+    check_attack(
+        "models/atn-centre-eps1e-4/online.safetensors",
+        None,
+        false,
+        AtnConfig::default(),
+    );
+}
+
+#[test]
+fn the_exported_victim_gives_the_native_q_values_and_bad_exports_are_refused() {
+    let t = temp::TempDir::new("export-victim");
+    let out = t.path().join("victim.pt");
+    export(&[
+        "victim",
+        "--weights",
+        VICTIM,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let meta = seqattack::export::read_metadata(&out).unwrap();
+    assert_eq!(meta.kind, "victim");
+    assert!(meta.budget.is_none());
+    let xs = observations(8);
+    let victim = Victim::load(&root().join(VICTIM), 6, Device::Cpu).unwrap();
+    let want = tch::no_grad(|| victim.q_values(&xs));
+    let got = run_module(&out, &xs);
+    assert!(max_abs(&got[0], &want) <= 1e-6);
+
+    // A victim's weights given as an ATN (no atn.toml beside a copy), a director for an
+    // unconditional ATN, and an output that is an input: each refused, nothing written.
+    let lone = t.path().join("lone.safetensors");
+    std::fs::copy(root().join(VICTIM), &lone).unwrap();
+    let bad = t.path().join("bad.pt");
+    for (args, want) in [
+        (
+            vec!["attack", "--atn", lone.to_str().unwrap()],
+            "has no atn.toml beside it",
+        ),
+        (
+            vec![
+                "attack",
+                "--atn",
+                "models/atn-centre-eps1e-4/online.safetensors",
+                "--policy",
+                VICTIM,
+            ],
+            "is not director-guided",
+        ),
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_seqattack"))
+            .current_dir(root())
+            .arg("export")
+            .args(&args)
+            .args(["--out", bad.to_str().unwrap()])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.contains(want), "{err}");
+        assert!(!bad.exists());
+    }
+    let o = Command::new(env!("CARGO_BIN_EXE_seqattack"))
+        .current_dir(root())
+        .args(["export", "victim", "--weights"])
+        .arg(&lone)
+        .arg("--out")
+        .arg(&lone)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("is the same file as the input"), "{err}");
+}
+
+/// A Python with the full torch wheel, gymnasium and ale-py.
+fn python_with_torch() -> PathBuf {
+    let py = std::env::var_os("SEQATTACK_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join(".venv/bin/python"));
+    let ok = Command::new(&py)
+        .args(["-c", "import torch, gymnasium, ale_py"])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        ok,
+        "{} cannot import torch, gymnasium and ale_py: this test needs the full torch wheel \
+         (SEQATTACK_TORCH=full ./scripts/bootstrap.sh, or SEQATTACK_PYTHON=<python with torch>)",
+        py.display()
+    );
+    py
+}
+
+#[test]
+#[ignore = "needs the full torch wheel: SEQATTACK_TORCH=full ./scripts/bootstrap.sh (or SEQATTACK_PYTHON), then --ignored"]
+fn the_gymnasium_example_applies_the_exported_attack() {
+    let py = python_with_torch();
+    let t = temp::TempDir::new("export-gym");
+    let attack = t.path().join("attack.pt");
+    let victim = t.path().join("victim.pt");
+    export(&[
+        "attack",
+        "--atn",
+        "models/atn-directed-cr600k-centre-eps1e-4/online.safetensors",
+        "--out",
+        attack.to_str().unwrap(),
+    ]);
+    export(&[
+        "victim",
+        "--weights",
+        VICTIM,
+        "--out",
+        victim.to_str().unwrap(),
+    ]);
+    let o = Command::new(&py)
+        .arg(root().join("examples/gymnasium_attack.py"))
+        .arg("--attack")
+        .arg(&attack)
+        .arg("--victim")
+        .arg(&victim)
+        .args(["--frames", "4000", "--seed", "0"])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{out}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let line = out.lines().rev().find(|l| l.starts_with('{')).unwrap();
+    let v: serde_json::Value = serde_json::from_str(line).unwrap();
+    let radius = v["radius"].as_f64().unwrap();
+    assert!((radius - 2.8224).abs() < 1e-9, "{v}");
+    assert!(v["frames"].as_u64().unwrap() >= 4000, "{v}");
+    assert!(
+        v["max_delta_l2"].as_f64().unwrap() <= radius * (1.0 + 1e-5),
+        "{v}"
+    );
+    assert!(v["mean_delta_l2"].as_f64().unwrap() > 0.5 * radius, "{v}");
+    // The victim, shown the perturbed frames, takes the director's action nearly always, as
+    // it does here (99.9 % under the protocol); Gymnasium's wrappers differ slightly from the
+    // DeepMind ones, so the bar is lower.
+    assert!(v["followed"].as_f64().unwrap() > 0.9, "{v}");
+}
