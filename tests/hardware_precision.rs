@@ -183,3 +183,22 @@ fn train_atn_records_the_resolved_precision() {
             .contains("precision auto: fp32")
     );
 }
+
+#[test]
+fn bench_dqn_prints_every_row_when_the_peer_fails() {
+    // A "Python" that fails at once: our row is printed, the peer's says it failed, and the
+    // command exits non-zero after the rows, naming the failure.
+    let o = bin()
+        .args(["bench", "dqn", "--steps", "240", "--learning-starts", "200"])
+        .args(["--threads", "1", "--precision", "fp32"])
+        .env("SEQATTACK_PYTHON", "/bin/false")
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{out}\n{err}");
+    assert!(out.starts_with("machine: CPU "), "{out}");
+    assert!(out.contains("seqattack (tch) fp32"), "{out}");
+    assert!(out.contains("pytorch fp32") && out.contains("failed ("), "{out}");
+    assert!(err.contains("the PyTorch peer failed for fp32"), "{err}");
+}
