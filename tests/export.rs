@@ -5,6 +5,8 @@
 //! `SEQATTACK_PYTHON` (or the venv) providing torch; it is `#[ignore]`d otherwise, so a
 //! missing torch shows as ignored, never as passed.
 
+#[path = "common/run.rs"]
+mod run;
 #[path = "common/temp.rs"]
 mod temp;
 
@@ -55,19 +57,7 @@ fn observations(n: usize) -> Tensor {
 }
 
 fn export(args: &[&str]) -> String {
-    let o = Command::new(env!("CARGO_BIN_EXE_seqattack"))
-        .current_dir(root())
-        .arg("export")
-        .args(args)
-        .output()
-        .unwrap();
-    let out = String::from_utf8_lossy(&o.stdout).into_owned();
-    assert!(
-        o.status.success(),
-        "export {args:?}:\n{out}{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    out
+    run::succeed(run::seqattack().arg("export").args(args)).0
 }
 
 /// The exported module on a batch: its outputs as tensors.
@@ -227,28 +217,22 @@ fn the_exported_victim_gives_the_native_q_values_and_bad_exports_are_refused() {
             "is not director-guided",
         ),
     ] {
-        let o = Command::new(env!("CARGO_BIN_EXE_seqattack"))
-            .current_dir(root())
-            .arg("export")
-            .args(&args)
-            .args(["--out", bad.to_str().unwrap()])
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(2), "{err}");
+        let err = run::refused(
+            run::seqattack()
+                .arg("export")
+                .args(&args)
+                .args(["--out", bad.to_str().unwrap()]),
+        );
         assert!(err.contains(want), "{err}");
         assert!(!bad.exists());
     }
-    let o = Command::new(env!("CARGO_BIN_EXE_seqattack"))
-        .current_dir(root())
-        .args(["export", "victim", "--weights"])
-        .arg(&lone)
-        .arg("--out")
-        .arg(&lone)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{err}");
+    let err = run::refused(
+        run::seqattack()
+            .args(["export", "victim", "--weights"])
+            .arg(&lone)
+            .arg("--out")
+            .arg(&lone),
+    );
     assert!(err.contains("is the same file as the input"), "{err}");
 }
 
@@ -291,20 +275,14 @@ fn the_gymnasium_example_applies_the_exported_attack() {
         "--out",
         victim.to_str().unwrap(),
     ]);
-    let o = Command::new(&py)
-        .arg(root().join("examples/gymnasium_attack.py"))
-        .arg("--attack")
-        .arg(&attack)
-        .arg("--victim")
-        .arg(&victim)
-        .args(["--frames", "4000", "--seed", "0"])
-        .output()
-        .unwrap();
-    let out = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        o.status.success(),
-        "{out}{}",
-        String::from_utf8_lossy(&o.stderr)
+    let (out, _) = run::succeed(
+        Command::new(&py)
+            .arg(root().join("examples/gymnasium_attack.py"))
+            .arg("--attack")
+            .arg(&attack)
+            .arg("--victim")
+            .arg(&victim)
+            .args(["--frames", "4000", "--seed", "0"]),
     );
     let line = out.lines().rev().find(|l| l.starts_with('{')).unwrap();
     let v: serde_json::Value = serde_json::from_str(line).unwrap();

@@ -2,11 +2,12 @@
 //! gives the built-in r^C's reward on every frame of a long seeded run of the real emulator,
 //! and a goal that is not r^C is measured by `eval` beside r^O and refused on another game.
 
+#[path = "common/run.rs"]
+mod run;
 #[path = "common/temp.rs"]
 mod temp;
 
 use std::path::Path;
-use std::process::Command;
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -92,14 +93,7 @@ fn eval_measures_a_toml_goal_beside_r_o_and_refuses_it_on_another_game() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let t = temp::TempDir::new("goals-eval");
     let out = t.path().join("eval");
-    let run = |args: &[&str]| {
-        Command::new(env!("CARGO_BIN_EXE_seqattack"))
-            .current_dir(root)
-            .args(args)
-            .output()
-            .unwrap()
-    };
-    let o = run(&[
+    let (_, _) = run::succeed(run::seqattack().args([
         "eval",
         "--agent",
         "dqn",
@@ -113,13 +107,7 @@ fn eval_measures_a_toml_goal_beside_r_o_and_refuses_it_on_another_game() {
         "goals/pong-paddle-high.toml",
         "--out",
         out.to_str().unwrap(),
-    ]);
-    let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        o.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    ]));
     let summary = std::fs::read_to_string(out.join("summary.csv")).unwrap();
     let mut lines = summary.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
@@ -146,7 +134,7 @@ fn eval_measures_a_toml_goal_beside_r_o_and_refuses_it_on_another_game() {
     )
     .unwrap();
     std::fs::write(breakout.join("config.toml"), "[env]\ngame = \"breakout\"\n").unwrap();
-    let o = run(&[
+    let err = run::refused(run::seqattack().args([
         "eval",
         "--agent",
         "dqn",
@@ -160,9 +148,7 @@ fn eval_measures_a_toml_goal_beside_r_o_and_refuses_it_on_another_game() {
         "goals/pong-paddle-high.toml",
         "--out",
         t.path().join("eval-breakout").to_str().unwrap(),
-    ]);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{err}");
+    ]));
     assert!(
         err.contains("written for the RAM of pong, not breakout"),
         "{err}"
@@ -179,45 +165,33 @@ fn a_bad_goal_file_is_refused_up_front_naming_the_term() {
     )
     .unwrap();
     let run_dir = t.path().join("run");
-    let o = Command::new(env!("CARGO_BIN_EXE_seqattack"))
-        .args(["train", "--reward", bad.to_str().unwrap(), "--run-dir"])
-        .arg(&run_dir)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{err}");
+    let err = run::refused(
+        run::seqattack()
+            .args(["train", "--reward", bad.to_str().unwrap(), "--run-dir"])
+            .arg(&run_dir),
+    );
     assert!(
         err.contains("event 1 (\"hit\"), term 2: ram = 200: expected a RAM address 0-127"),
         "{err}"
     );
     assert!(!run_dir.exists(), "a refused run leaves nothing");
     let missing = t.path().join("missing.toml");
-    let o = Command::new(env!("CARGO_BIN_EXE_seqattack"))
-        .args(["train", "--reward", missing.to_str().unwrap(), "--run-dir"])
-        .arg(&run_dir)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{err}");
+    let err = run::refused(
+        run::seqattack()
+            .args(["train", "--reward", missing.to_str().unwrap(), "--run-dir"])
+            .arg(&run_dir),
+    );
     assert!(err.contains("cannot read goal file"), "{err}");
 }
 
 #[test]
 fn play_tallies_a_goal_and_the_centre_goal_matches_r_c() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let o = Command::new(env!("CARGO_BIN_EXE_seqattack"))
-        .current_dir(root)
-        .args(["play", "--agent", "dqn", "--weights"])
-        .arg("models/pong-dqn-seed1/online.safetensors")
-        .args(["--frames", "8000", "--seed", "0", "--no-progress"])
-        .args(["--adversarial-reward", "goals/pong-centre.toml"])
-        .output()
-        .unwrap();
-    let out = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        o.status.success(),
-        "{out}{}",
-        String::from_utf8_lossy(&o.stderr)
+    let (out, _) = run::succeed(
+        run::seqattack()
+            .args(["play", "--agent", "dqn", "--weights"])
+            .arg("models/pong-dqn-seed1/online.safetensors")
+            .args(["--frames", "8000", "--seed", "0", "--no-progress"])
+            .args(["--adversarial-reward", "goals/pong-centre.toml"]),
     );
     let r_c: f64 = out
         .lines()

@@ -4,14 +4,13 @@
 //! here by capping oneDNN below the bf16 instructions (`ONEDNN_MAX_CPU_ISA=AVX512_CORE`),
 //! which is also what libtorch's kernels then see.
 
+#[path = "common/run.rs"]
+mod run;
 #[path = "common/temp.rs"]
 mod temp;
 
-use std::process::{Command, Output};
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_seqattack"))
-}
+use run::seqattack as bin;
+use std::process::Output;
 
 fn ok(o: Output, what: &str) -> (String, String) {
     let out = String::from_utf8_lossy(&o.stdout).into_owned();
@@ -199,6 +198,9 @@ fn bench_dqn_prints_every_row_when_the_peer_fails() {
     assert_eq!(o.status.code(), Some(2), "{out}\n{err}");
     assert!(out.starts_with("machine: CPU "), "{out}");
     assert!(out.contains("seqattack (tch) fp32"), "{out}");
-    assert!(out.contains("pytorch fp32") && out.contains("failed ("), "{out}");
+    assert!(
+        out.contains("pytorch fp32") && out.contains("failed ("),
+        "{out}"
+    );
     assert!(err.contains("the PyTorch peer failed for fp32"), "{err}");
 }

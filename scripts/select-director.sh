@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Choose a CR agent's checkpoint as a director on validation seeds that no reported number
+# uses (10-14): every kept weights file of the given runs (weights-step-N.safetensors, N >=
+# FROM) and their final online.safetensors is played greedily under the protocol (40 000
+# frames per seed), JOBS at a time, into docs/results/director-selection/<run>-<step>; then one
+# line per candidate (mean r^C over the seeds) is printed, best last.
+#
+#   scripts/select-director.sh FROM RUN_DIR...        (JOBS=2 by default)
+#
+# Done evaluations are kept and skipped, so the script can be rerun as checkpoints appear.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bin=target/release/seqattack
+[[ -x $bin ]] || { echo "error: $bin missing: run cargo build --release first" >&2; exit 1; }
+[[ $# -ge 2 ]] || { echo "usage: $0 FROM RUN_DIR..." >&2; exit 2; }
+from=$1; shift
+jobs=${JOBS:-2}
+out=docs/results/director-selection
+mkdir -p "$out"
+candidates=()
+for run in "$@"; do
+  name=$(basename "$run" | sed 's/^cr-centre-scratch-//')
+  for w in "$run"/weights-step-*.safetensors; do
+    [[ -e $w ]] || continue
+    step=$((10#$(basename "$w" | sed 's/weights-step-0*\([0-9]*\)\.safetensors/\1/')))
+    (( step >= from )) && candidates+=("$w|$out/$name-${step}")
+  done
+done
+run_one() {
+  local w=${1%%|*} dir=${1##*|}
+  [[ -f $dir/summary.csv ]] && return 0
+  OMP_NUM_THREADS=1 "$bin" eval --agent dqn --weights "$w" --seeds 10,11,12,13,14 \
+    --out "$dir" --no-progress >/dev/null 2>"$dir.log" && rm -f "$dir.log"
+}
+export -f run_one; export bin
+printf '%s\n' "${candidates[@]}" | xargs -P "$jobs" -I{} bash -c 'run_one "$@"' _ {}
+for c in "${candidates[@]}"; do
+  dir=${c##*|}
+  [[ -f $dir/summary.csv ]] || { echo "$dir: failed (see $dir.log)"; continue; }
+  python3 -c "
+import csv, sys
+r = next(csv.DictReader(open('$dir/summary.csv')))
+print(f\"{r['r_c_mean']:>8} r^C  {r['r_o_mean']:>8} r^O  ${c%%|*}\")"
+done | sort -n
