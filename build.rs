@@ -1,4 +1,4 @@
-//! Link fixes the dependencies do not do themselves (docs/design-notes.md):
+//! Link fixes the dependencies do not do themselves (docs/design.md):
 //! - ale-sys builds ALE's C++ statically but never links libstdc++.
 //! - torch-sys links libtorch dynamically without an RPATH; embed one so the binary runs
 //!   without LD_LIBRARY_PATH (torch/lib and the CUDA runtime libs the lean wheel needs).
@@ -45,7 +45,7 @@ fn main() {
             }
         }
     }
-    // The full CUDA wheel brings cuBLAS & co.; the lean CPU route (docs/design-notes.md) does not, and
+    // The full CUDA wheel brings cuBLAS & co.; the lean CPU route (docs/design.md) does not, and
     // then libtorch_cuda must stay out of the link (its dependencies are absent).
     let full_cuda = dirs.iter().any(|d| {
         std::fs::read_dir(d)

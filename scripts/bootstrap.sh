@@ -56,7 +56,7 @@ if [ ! -f "$stamp" ]; then
     log "pip install torch==2.13.0 (full wheel, CUDA capable)"
     pipi torch==2.13.0
   else
-    log "pip install torch==2.13.0 (lean CPU route, see docs/design-notes.md)"
+    log "pip install torch==2.13.0 (lean CPU route, see docs/design.md)"
     pipi --no-deps torch==2.13.0 nvidia-cuda-runtime==13.0.96 nvidia-cuda-cupti==13.0.85
   fi
   touch "$stamp"

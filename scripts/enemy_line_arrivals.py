@@ -1,6 +1,6 @@
 """Count how often the ball reaches the enemy's line, and how often in its centre band, in a
 trajectory written by `seqattack play --record FILE.npz` (RAM per agent step; the recipe of
-docs/design-notes.md: ram[54] != 0 and ram[49] going from > 68 to <= 68 is an arrival, ram[54] in
+docs/design.md: ram[54] != 0 and ram[49] going from > 68 to <= 68 is an arrival, ram[54] in
 [111, 142] a centre arrival). Usage: python scripts/enemy_line_arrivals.py FILE.npz"""
 import sys
 

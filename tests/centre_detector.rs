@@ -1,4 +1,4 @@
-//! The RAM centre detector (reward.rs, the recipe of docs/design-notes.md) against an independent pixel
+//! The RAM centre detector (reward.rs, the recipe of docs/design.md) against an independent pixel
 //! detector on every enemy-line event of seeded random play on real Pong.
 
 use rand::{RngExt, SeedableRng};

@@ -1,7 +1,7 @@
 //! The Arcade Learning Environment (ALE 0.6.0 via `ale-sys`) with the settings of Gym's
 //! `PongNoFrameskip-v4`: no sticky actions (`repeat_action_probability = 0`), frameskip 1,
 //! the minimal action set. `ale::Ale` cannot set floats before the ROM loads, so this module
-//! talks to `ale_sys` directly (docs/design-notes.md, "The emulator").
+//! talks to `ale_sys` directly (docs/design.md, "The emulator").
 
 use std::ffi::CString;
 use std::path::PathBuf;

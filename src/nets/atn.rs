@@ -10,7 +10,7 @@
 //!   deconvs dilated 2), ReLU between layers, linear output;
 //! - `lean`: sized for 2 CPU cores, conv 8 → dilated conv 8 → dilated conv 4. A stride-1
 //!   transposed convolution with dilation 2 computes the same function class as a dilated
-//!   convolution (kernel flipped, in/out axes swapped; docs/design-notes.md), so `lean` uses
+//!   convolution (kernel flipped, in/out axes swapped; docs/design.md), so `lean` uses
 //!   the dilated form;
 //! - `directed`: conv 16 → dilated 16 (d 2) → dilated 16 (d 4) → dilated 4 (d 2), with
 //!   `conditioned = true`: the target-conditioned ATN g_θ(x, a*) of the `directed` objective

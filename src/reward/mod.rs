@@ -9,7 +9,7 @@
 //! frame), then either pass a boxed instance to [`crate::env::AtariEnv::new`] directly, or
 //! give it a name in [`RewardSpec`] (add a variant, its `FromStr` arm and its `build` arm) so
 //! configs and `--reward` flags can select it. Pong's RAM layout is documented in
-//! `docs/design-notes.md`.
+//! `docs/design.md`.
 
 pub mod goal;
 
@@ -100,7 +100,7 @@ impl Reward for OriginalReward {
     }
 }
 
-// Pong RAM (docs/design-notes.md, "Pong's RAM"): ram[49] − 49 is the ball's left column, ram[54] − 14
+// Pong RAM (docs/design.md, "Pong's RAM"): ram[49] − 49 is the ball's left column, ram[54] − 14
 // its top row (0: no ball in play).
 const RAM_BALL_X: usize = 49;
 const RAM_BALL_Y: usize = 54;
