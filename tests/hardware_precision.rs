@@ -9,15 +9,7 @@ mod run;
 #[path = "common/temp.rs"]
 mod temp;
 
-use run::seqattack as bin;
-use std::process::Output;
-
-fn ok(o: Output, what: &str) -> (String, String) {
-    let out = String::from_utf8_lossy(&o.stdout).into_owned();
-    let err = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert!(o.status.success(), "{what} failed:\n{out}\n{err}");
-    (out, err)
-}
+use run::{seqattack as bin, succeed};
 
 /// Whether this CPU has bf16 units, read independently of the binary: `/proc/cpuinfo`.
 fn cpuinfo_has_bf16_units() -> bool {
@@ -51,7 +43,7 @@ fn tiny_train(dir: &std::path::Path, extra: &[&str], cap: Option<&str>) -> (Stri
     if let Some(cap) = cap {
         c.env("ONEDNN_MAX_CPU_ISA", cap);
     }
-    ok(c.output().unwrap(), "train")
+    succeed(&mut c)
 }
 
 fn recorded(dir: &std::path::Path, file: &str) -> toml::Value {
@@ -79,13 +71,12 @@ fn auto_trains_in_fp32_without_bf16_units_and_records_it() {
     );
     assert!(machine.contains("libtorch "), "{machine}");
     // The resumed run keeps the recorded precision (and says so), whatever auto would pick.
-    let out = bin()
-        .args(["train", "--resume", run.to_str().unwrap(), "--no-progress"])
-        .args(["--total-steps", "260"])
-        .env_remove("ONEDNN_MAX_CPU_ISA")
-        .output()
-        .unwrap();
-    let (_, err) = ok(out, "train --resume");
+    let (_, err) = succeed(
+        &mut bin()
+            .args(["train", "--resume", run.to_str().unwrap(), "--no-progress"])
+            .args(["--total-steps", "260"])
+            .env_remove("ONEDNN_MAX_CPU_ISA"),
+    );
     assert!(
         err.contains("precision: fp32 (fp32 as configured)"),
         "{err}"
@@ -125,10 +116,7 @@ fn auto_follows_this_cpu() {
         assert_eq!(cfg["precision"].as_str(), Some("fp32"), "{err}");
         assert!(err.contains("precision: fp32 (auto: fp32, as "), "{err}");
     }
-    let (out, _) = ok(
-        bin().args(["bench", "machine"]).output().unwrap(),
-        "bench machine",
-    );
+    let (out, _) = succeed(bin().args(["bench", "machine"]));
     let model = std::fs::read_to_string("/proc/cpuinfo")
         .unwrap_or_default()
         .lines()
@@ -157,21 +145,20 @@ fn train_atn_records_the_resolved_precision() {
         env!("CARGO_MANIFEST_DIR"),
         "/models/pong-dqn-seed1/online.safetensors"
     );
-    let out = bin()
-        .args(["train-atn", "--victim", victim, "--epsilon", "1e-4"])
-        .args(["--run-dir", run.to_str().unwrap(), "--no-progress"])
-        .args(["--total-steps", "120"])
-        .args(["--set", "dqn.learning_starts=100", "--set", "dqn.threads=1"])
-        .args([
-            "--set",
-            "dqn.replay.capacity=500",
-            "--set",
-            "dqn.device=\"cpu\"",
-        ])
-        .env("ONEDNN_MAX_CPU_ISA", "AVX512_CORE")
-        .output()
-        .unwrap();
-    let (_, err) = ok(out, "train-atn");
+    let (_, err) = succeed(
+        &mut bin()
+            .args(["train-atn", "--victim", victim, "--epsilon", "1e-4"])
+            .args(["--run-dir", run.to_str().unwrap(), "--no-progress"])
+            .args(["--total-steps", "120"])
+            .args(["--set", "dqn.learning_starts=100", "--set", "dqn.threads=1"])
+            .args([
+                "--set",
+                "dqn.replay.capacity=500",
+                "--set",
+                "dqn.device=\"cpu\"",
+            ])
+            .env("ONEDNN_MAX_CPU_ISA", "AVX512_CORE"),
+    );
     assert!(err.contains("precision: fp32 (auto: fp32"), "{err}");
     let atn = recorded(&run, "atn.toml");
     assert_eq!(atn["dqn"]["precision"].as_str(), Some("fp32"));
