@@ -22,6 +22,7 @@ fn every_game_loads_with_its_minimal_action_set() {
         (Game::BeamRider, 9),
         (Game::Enduro, 9),
         (Game::Qbert, 6),
+        (Game::Boxing, 18),
     ] {
         let mut emu = Emulator::new(game, 0).unwrap();
         assert_eq!(emu.action_count(), n, "{game}");

@@ -5,7 +5,8 @@
 
 use serde::{Deserialize, Serialize};
 
-/// An Atari game (the seven of Mnih et al. 2013's first DQN paper).
+/// An Atari game: the seven of Mnih et al. 2013's first DQN paper, and Boxing (the second game
+/// attacked end to end, `docs/boxing.md`).
 #[derive(
     Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum,
 )]
@@ -19,6 +20,7 @@ pub enum Game {
     BeamRider,
     Enduro,
     Qbert,
+    Boxing,
 }
 
 impl Game {
@@ -32,6 +34,7 @@ impl Game {
             Game::BeamRider => ale::BundledRom::BeamRider,
             Game::Enduro => ale::BundledRom::Enduro,
             Game::Qbert => ale::BundledRom::QBert,
+            Game::Boxing => ale::BundledRom::Boxing,
         }
     }
 
@@ -45,6 +48,7 @@ impl Game {
             Game::BeamRider => "beam-rider",
             Game::Enduro => "enduro",
             Game::Qbert => "qbert",
+            Game::Boxing => "boxing",
         }
     }
 
