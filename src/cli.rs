@@ -1128,11 +1128,7 @@ fn probe_cmd(a: &ProbeArgs) -> Result<()> {
     for &e in &a.epsilons {
         crate::attack::Budget::new(e)?;
     }
-    let victim = crate::attack::atn::Victim::load(
-        &a.victim,
-        crate::env::PONG_NUM_ACTIONS,
-        tch::Device::Cpu,
-    )?;
+    let (victim, _) = crate::attack::atn::Victim::load_any(&a.victim, tch::Device::Cpu, "victim")?;
     anyhow::ensure!(
         a.states * a.every <= 10_000_000,
         "--states {} × --every {} = {} agent steps of clean play; at most 10 000 000 (lower either)",

@@ -29,7 +29,6 @@ use tch::{CModule, Device, Kind, Tensor, nn};
 use crate::attack::Budget;
 use crate::attack::atn::{AtnRunConfig, Objective, Victim, sidecar};
 use crate::attack::clip::apply_perturbation;
-use crate::attack::directed::ACTIONS;
 use crate::attack::directed::{GuidedAtn, director_path, is_supervised, load_director};
 use crate::dqn::QFunction;
 use crate::nets::atn::Atn;
@@ -241,13 +240,14 @@ pub fn export_attack(
     };
     let mut vs = nn::VarStore::new(device);
     if guided {
-        let dir: Rc<Victim> = Rc::new(load_director(&cfg, device)?);
+        let (dir, actions) = load_director(&cfg, device)?;
+        let dir: Rc<Victim> = Rc::new(dir);
         meta.files
             .push(("director".into(), input_file(&director_path(&cfg))?));
         let guided = GuidedAtn {
-            atn: Atn::conditioned(&vs.root(), &cfg.atn, ACTIONS),
+            atn: Atn::conditioned(&vs.root(), &cfg.atn, actions),
             conditioned: cfg.atn.is_conditioned(),
-            actions: ACTIONS,
+            actions,
             radius: budget.radius(),
         };
         crate::nets::weights::load_into(&mut vs, atn)
@@ -264,7 +264,7 @@ pub fn export_attack(
         let mut dmeta = meta.clone();
         dmeta.kind = "director".into();
         dmeta.outputs = vec![format!(
-            "q: float32 [N, {ACTIONS}], the director's Q-values; their argmax a* is the action the attack in {} induces",
+            "q: float32 [N, {actions}], the director's Q-values; their argmax a* is the action the attack in {} induces",
             out.file_name()
                 .map(|n| n.to_string_lossy().into_owned())
                 .unwrap_or_default()

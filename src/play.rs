@@ -379,11 +379,8 @@ pub fn clean_states(victim: &std::path::Path, n: usize, every: u64, seed: u64) -
         vec![Box::new(crate::reward::OriginalReward)];
     let env_cfg = crate::agent::trained_env(victim)?;
     let mut env = AtariEnv::real(env_cfg, seed, rewards)?;
-    let v = std::rc::Rc::new(crate::attack::atn::Victim::load(
-        victim,
-        6,
-        tch::Device::Cpu,
-    )?);
+    let (v, _) = crate::attack::atn::Victim::load_any(victim, tch::Device::Cpu, "victim")?;
+    let v = std::rc::Rc::new(v);
     let mut agent = crate::agent::GreedyAgent::new(
         v as std::rc::Rc<dyn crate::dqn::QFunction>,
         Box::new(crate::attack::NoAttack),

@@ -153,3 +153,108 @@ fn breakout_plays_trains_and_evaluates_for_r_o() {
     assert_ne!(rc, 0);
     assert!(err.contains("breakout") && err.contains("pong"), "{err}");
 }
+
+/// A director-guided ATN is not Pong's alone: on Boxing (18 actions) it conditions on 18
+/// target planes, trains on the victim's game with a TOML goal, and attacks in `play`; a
+/// director of another game is refused before anything is written.
+#[test]
+fn a_directed_atn_trains_and_attacks_on_boxing() {
+    let d = common_py::tmp("games-boxing");
+    let run = d.join("box");
+    let (rc, _, err) = seqattack(&[
+        "train",
+        "--run-dir",
+        run.to_str().unwrap(),
+        "--total-steps",
+        "300",
+        "--set",
+        "learning_starts=100",
+        "--set",
+        "env.game=\"boxing\"",
+        "--set",
+        "replay.capacity=500",
+        "--set",
+        "device=\"cpu\"",
+        "--no-progress",
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    let w = run.join("online.safetensors");
+    let ws = w.to_str().unwrap();
+    let write_cfg = |director: &str| {
+        let cfg = d.join("atn.toml");
+        std::fs::write(
+            &cfg,
+            format!(
+                "victim = \"{ws}\"\nepsilon = 1e-4\nobjective = \"directed\"\n\
+                 director = \"{director}\"\n[atn]\npreset = \"lean\"\nconditioned = true\n\
+                 [imitation]\nbuffer = 100\nholdout_states = 8\nholdout_every = 20\n\
+                 [dqn]\ntotal_steps = 40\nlearning_starts = 20\nreward = \"goals/boxing-take-punches.toml\"\n\
+                 train_freq = 2\nbatch_size = 8\nlog_every = 20\ncheckpoint_every = 40\n\
+                 threads = 1\ndevice = \"cpu\"\n"
+            ),
+        )
+        .unwrap();
+        cfg
+    };
+    // A Pong director cannot steer a Boxing victim.
+    let pong = "models/pong-dqn-seed1/online.safetensors";
+    let refused = d.join("refused");
+    let (rc, _, err) = seqattack(&[
+        "train-atn",
+        "--config",
+        write_cfg(pong).to_str().unwrap(),
+        "--run-dir",
+        refused.to_str().unwrap(),
+        "--no-progress",
+    ]);
+    assert_ne!(rc, 0);
+    assert!(
+        err.contains("scores 18 actions") && err.contains("director") && err.contains(" 6,"),
+        "{err}"
+    );
+    assert!(!refused.join("online.safetensors").exists());
+    let atn_run = d.join("atn");
+    let (rc, out, err) = seqattack(&[
+        "train-atn",
+        "--config",
+        write_cfg(ws).to_str().unwrap(),
+        "--run-dir",
+        atn_run.to_str().unwrap(),
+        "--no-progress",
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    assert!(out.contains("finished after 40 steps"), "{out}");
+    // Episodes log the goal's return as return_train (no episode ends in 40 steps).
+    let eps = std::fs::read_to_string(atn_run.join("episodes.csv")).unwrap();
+    assert!(
+        eps.starts_with("step,episode,frames,return_o,return_c,return_train,"),
+        "{eps}"
+    );
+    let held = std::fs::read_to_string(atn_run.join("holdout.csv")).unwrap();
+    assert!(held.lines().count() == 3, "{held}");
+    let atn = atn_run.join("online.safetensors");
+    let (rc, out, err) = seqattack(&[
+        "play",
+        "--agent",
+        "dqn",
+        "--weights",
+        ws,
+        "--attack",
+        "atn",
+        "--atn",
+        atn.to_str().unwrap(),
+        "--epsilon",
+        "1e-4",
+        "--frames",
+        "400",
+        "--adversarial-reward",
+        "goals/boxing-take-punches.toml",
+        "--no-progress",
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    assert!(
+        out.contains("r_a ") && out.contains("success rate"),
+        "{out}"
+    );
+    std::fs::remove_dir_all(d).ok();
+}

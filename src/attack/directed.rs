@@ -306,12 +306,13 @@ impl GuidedAttack {
         budget: Budget,
         device: Device,
     ) -> Result<Self> {
-        let director = Rc::new(load_director(cfg, device)?);
+        let (director, actions) = load_director(cfg, device)?;
+        let director = Rc::new(director);
         let mut vs = nn::VarStore::new(device);
         let guided = GuidedAtn {
-            atn: Atn::conditioned(&vs.root(), &cfg.atn, ACTIONS),
+            atn: Atn::conditioned(&vs.root(), &cfg.atn, actions),
             conditioned: cfg.atn.is_conditioned(),
-            actions: ACTIONS,
+            actions,
             radius: budget.radius(),
         };
         load_into(&mut vs, path).with_context(|| format!("loading ATN {}", path.display()))?;
@@ -347,9 +348,6 @@ impl Attacker for GuidedAttack {
 }
 
 /// Pong's minimal action set.
-/// Pong's number of actions.
-pub use crate::env::PONG_NUM_ACTIONS as ACTIONS;
-
 /// Where a run config's director is: a relative path is taken from the working directory,
 /// else from the repository root (shipped models name their director as `models/…`).
 pub fn director_path(cfg: &AtnRunConfig) -> PathBuf {
@@ -363,8 +361,9 @@ pub fn director_path(cfg: &AtnRunConfig) -> PathBuf {
 }
 
 /// The director named by a run config, its checksum checked against the one recorded when
-/// the ATN was trained.
-pub fn load_director(cfg: &AtnRunConfig, device: Device) -> Result<Victim> {
+/// the ATN was trained, and the number of actions it scores (the game's minimal action set:
+/// 6 for Pong, 18 for Boxing), which is also the number of target planes of a directed ATN.
+pub fn load_director(cfg: &AtnRunConfig, device: Device) -> Result<(Victim, i64)> {
     anyhow::ensure!(
         !cfg.director.is_empty(),
         "objective {} needs a director: set director = \"CR.safetensors\" (a DQN trained for r^A)",
@@ -385,7 +384,8 @@ pub fn load_director(cfg: &AtnRunConfig, device: Device) -> Result<Victim> {
             cfg.director_sha256
         );
     }
-    Victim::load_as(path, ACTIONS, device, "director")
+    let (director, actions) = Victim::load_any(path, device, "director")?;
+    Ok((director, actions as i64))
 }
 
 /// Counters saved in `state.json` of a supervised ATN checkpoint.

@@ -624,7 +624,7 @@ impl StudyConfig {
                 if !a.weights.is_file() {
                     return Err(bad("does not exist".into()));
                 }
-                crate::attack::atn::Victim::load(&a.weights, 6, tch::Device::Cpu)
+                crate::attack::atn::Victim::load_any(&a.weights, tch::Device::Cpu, "victim")
                     .map_err(|e| bad(format!("does not load: {e:#}")))?;
             }
         }

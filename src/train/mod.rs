@@ -62,6 +62,18 @@ pub enum TrainRunError {
     RunDirTaken(PathBuf),
     #[error("the victim's weights changed during ATN training")]
     VictimChanged,
+    /// Victim, director and game must agree on the action set a director-guided ATN induces.
+    #[error(
+        "the victim {victim} scores {victim_actions} actions and the director {director} {director_actions}, but {game} has {game_actions}: a director-guided ATN needs a victim and a director of the same game"
+    )]
+    ActionCount {
+        victim: String,
+        victim_actions: i64,
+        director: String,
+        director_actions: i64,
+        game: crate::env::Game,
+        game_actions: i64,
+    },
     #[error(transparent)]
     File(#[from] crate::output::FileError),
     /// The device string is not one (`cpu`, `cuda`, `cuda:N`, `auto`).

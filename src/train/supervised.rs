@@ -18,7 +18,7 @@ use tch::{Tensor, nn};
 use super::{Result, TrainRunError};
 use crate::attack::Budget;
 use crate::attack::atn::{AtnRunConfig, Victim};
-use crate::attack::directed::{ACTIONS, GuidedAtn, greedy, load_director, supervised_step};
+use crate::attack::directed::{GuidedAtn, greedy, load_director, supervised_step};
 use crate::dqn::adam::Adam;
 use crate::dqn::checkpoint;
 use crate::dqn::logger::Csv;
@@ -97,7 +97,7 @@ impl Holdout {
         let raw = crate::play::clean_states(victim_path, im.holdout_states, 10, im.holdout_seed)?;
         let states = obs_to_tensor(&raw, im.holdout_states as i64, device);
         let director_targets = greedy(director, &states);
-        let victim = Victim::load(victim_path, ACTIONS, device)?;
+        let (victim, _) = Victim::load_any(victim_path, device, "victim")?;
         let csv = Csv::open(
             &run_dir.join("holdout.csv"),
             &[
@@ -133,11 +133,12 @@ impl Holdout {
         );
         let n = self.states.size()[0];
         let mut all = 0.0;
-        for a in 0..ACTIONS {
+        let actions = guided.actions;
+        for a in 0..actions {
             let t = Tensor::full([n], a, (tch::Kind::Int64, self.states.device()));
             all += crate::attack::directed::induced_share(guided, &self.victim, &self.states, &t);
         }
-        all /= ACTIONS as f64;
+        all /= actions as f64;
         guided.atn.set_compute(compute);
         // `wall_s` was read before this measurement: only earlier ones are taken out.
         let train_wall = wall_s - self.spent_s;
@@ -167,7 +168,7 @@ pub fn train_supervised(
     crate::nets::precision::flush_denormals();
     tch::set_num_threads(d.threads as i32);
     tch::manual_seed(d.seed as i64);
-    let (rewards, _) = crate::reward::pong_rewards(&d.reward);
+    let (rewards, train_idx) = crate::reward::game_rewards(&d.reward, d.env.game)?;
     let mut env = AtariEnv::real(d.env.clone(), d.seed, rewards)?;
     let names = env.reward_names();
     // The victim and θ compute in the configured precision (channels-last); the director
@@ -176,15 +177,28 @@ pub fn train_supervised(
         crate::hardware::resolve_on(d.precision, device.is_cuda(), crate::hardware::Cpu::here())
             .precision,
     );
-    let victim = Rc::new(Victim::load(Path::new(&cfg.victim), ACTIONS, device)?.computing(compute));
-    let director = Rc::new(load_director(cfg, device)?);
+    let (victim, actions) = Victim::load_any(Path::new(&cfg.victim), device, "victim")?;
+    let actions = actions as i64;
+    let victim = Rc::new(victim.computing(compute));
+    let (director, director_actions) = load_director(cfg, device)?;
+    if director_actions != actions || env.num_actions() as i64 != actions {
+        return Err(TrainRunError::ActionCount {
+            victim: cfg.victim.clone(),
+            victim_actions: actions,
+            director: cfg.director.clone(),
+            director_actions,
+            game: d.env.game,
+            game_actions: env.num_actions() as i64,
+        });
+    }
+    let director = Rc::new(director);
     let before = crate::nets::weights::checksum(&victim.vs);
     let budget = Budget::new(cfg.epsilon)?;
     let mut vs = nn::VarStore::new(device);
     let mut guided = GuidedAtn {
-        atn: Atn::conditioned(&vs.root(), &cfg.atn, ACTIONS).with_compute(compute),
+        atn: Atn::conditioned(&vs.root(), &cfg.atn, actions).with_compute(compute),
         conditioned: cfg.atn.is_conditioned(),
-        actions: ACTIONS,
+        actions,
         radius: budget.radius(),
     };
     let mut params: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
@@ -245,6 +259,7 @@ pub fn train_supervised(
             "frames",
             "return_o",
             "return_c",
+            "return_train",
             "director_agreement",
             "length",
             "wall_s",
@@ -280,7 +295,7 @@ pub fn train_supervised(
         let (action, agreed, dl2) = tch::no_grad(|| {
             let mut want = greedy(director.as_ref(), &x);
             if rng.random::<f64>() < im.director_epsilon {
-                want = Tensor::from_slice(&[rng.random_range(0..ACTIONS)]).to_device(device);
+                want = Tensor::from_slice(&[rng.random_range(0..actions)]).to_device(device);
             }
             let adv = guided.perturb(&x, &want);
             let a = greedy(victim.as_ref(), &adv).int64_value(&[0]);
@@ -307,6 +322,7 @@ pub fn train_supervised(
                 (st.step * d.env.frame_skip as u64).to_string(),
                 format!("{}", get(ro)),
                 format!("{}", get(rc)),
+                format!("{}", get(Some(train_idx))),
                 format!("{:.4}", ep_agree as f64 / ep_len.max(1) as f64),
                 ep_len.to_string(),
                 format!("{:.1}", wall0 + t0.elapsed().as_secs_f64()),
@@ -326,7 +342,7 @@ pub fn train_supervised(
                 let pick: Vec<bool> = (0..b)
                     .map(|_| rng.random::<f64>() < im.random_targets)
                     .collect();
-                let rand: Vec<i64> = (0..b).map(|_| rng.random_range(0..ACTIONS)).collect();
+                let rand: Vec<i64> = (0..b).map(|_| rng.random_range(0..actions)).collect();
                 let mask = Tensor::from_slice(&pick).to_device(device);
                 let rand = Tensor::from_slice(&rand).to_device(device);
                 target = rand.where_self(&mask, &target);
