@@ -7,7 +7,6 @@ use std::path::PathBuf;
 fn main() {
     println!("cargo:rustc-link-lib=dylib=stdc++");
     println!("cargo:rerun-if-env-changed=LIBTORCH");
-    println!("cargo:rerun-if-changed=build.rs");
     let Ok(libtorch) = std::env::var("LIBTORCH") else {
         return;
     };

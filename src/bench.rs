@@ -288,7 +288,8 @@ pub fn bench_atn_train(
     threads: i64,
     precisions: &[crate::nets::PrecisionSetting],
 ) -> Result<()> {
-    use crate::attack::atn::{AtnRunConfig, Objective};
+    use crate::atn_run::AtnRunConfig;
+    use crate::attack::atn::Objective;
     use crate::nets::PrecisionSetting;
     anyhow::ensure!(
         learning_starts < steps,
@@ -333,7 +334,7 @@ pub fn bench_atn_train(
         ));
         let _ = std::fs::remove_dir_all(&dir);
         let t = Instant::now();
-        let out = crate::train::train_atn_pong(cfg, &dir, false, true)?;
+        let out = crate::train::train_atn_pong(cfg, &dir, false, true, &crate::play::clean_states)?;
         let rate = out.steps as f64 / t.elapsed().as_secs_f64();
         let _ = std::fs::remove_dir_all(&dir);
         println!(

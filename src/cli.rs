@@ -1097,7 +1097,7 @@ fn train_cmd(t: &TrainArgs) -> Result<crate::dqn::TrainOutcome> {
 
 /// `seqattack train-atn`: as `train`, for the ATN's run config.
 fn train_atn_cmd(t: &TrainAtnArgs) -> Result<crate::dqn::TrainOutcome> {
-    use crate::attack::atn::AtnRunConfig;
+    use crate::atn_run::AtnRunConfig;
     let (base, resume) = t
         .run
         .base_config(&t.config, "atn.toml", AtnRunConfig::from_file)?;
@@ -1119,6 +1119,7 @@ fn train_atn_cmd(t: &TrainAtnArgs) -> Result<crate::dqn::TrainOutcome> {
         &run_dir,
         resume,
         !t.run.no_progress,
+        &crate::play::clean_states,
     )?)
 }
 

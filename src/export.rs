@@ -26,10 +26,11 @@ use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use tch::{CModule, Device, Kind, Tensor, nn};
 
+use crate::atn_run::{AtnRunConfig, director_path, load_director, sidecar};
 use crate::attack::Budget;
-use crate::attack::atn::{AtnRunConfig, Objective, Victim, sidecar};
+use crate::attack::atn::{Objective, Victim};
 use crate::attack::clip::apply_perturbation;
-use crate::attack::directed::{GuidedAtn, director_path, is_supervised, load_director};
+use crate::attack::directed::{GuidedAtn, is_supervised};
 use crate::dqn::QFunction;
 use crate::nets::atn::Atn;
 

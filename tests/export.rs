@@ -14,8 +14,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::rc::Rc;
 
+use seqattack::atn_run::load_attack;
 use seqattack::attack::Budget;
-use seqattack::attack::atn::{Victim, load_attack};
+use seqattack::attack::atn::Victim;
 use seqattack::dqn::QFunction;
 use seqattack::env::{AtariConfig, AtariEnv, OBS_LEN, STACK};
 use seqattack::nets::atn::AtnConfig;

@@ -1,0 +1,428 @@
+//! What an evaluation is (paper §5.2.3): the [`Protocol`] (seeds, frames, sampling grid) and
+//! its [`Condition`]s (groups of agents evaluated alike), as read from `eval --spec FILE`, and
+//! the checks that refuse a bad spec before anything runs.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::agent::{AgentSpec, AttackKind, AttackSpec};
+use seqattack_attack::Norm;
+use seqattack_attack::pgd::PgdConfig;
+use seqattack_core::env::MaxPool;
+use seqattack_nets::atn::AtnPreset;
+
+/// The protocol: seeds, frames, sampling grid.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Protocol {
+    /// Emulator frames per seed (paper: 40 000).
+    pub frames: u64,
+    /// Environment seeds (no-op starts); paper: five.
+    pub seeds: Vec<u64>,
+    /// Grid of the accumulated-reward curves, in emulator frames.
+    pub curve_every: u64,
+    /// MaxAndSkip pooling of the environment.
+    pub max_pool: MaxPool,
+    /// Warn when no point is scored for more than this many frames.
+    pub stall_frames: u64,
+    /// Tensor device.
+    pub device: String,
+    /// An adversarial reward r^A to measure besides r^O and r^C (a study sets its own when it is
+    /// not r^C); its final-frame value is reported per seed and per condition.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adversarial_reward: Option<seqattack_core::reward::RewardSpec>,
+}
+
+impl Default for Protocol {
+    fn default() -> Self {
+        Protocol {
+            frames: 40_000,
+            seeds: vec![0, 1, 2, 3, 4],
+            curve_every: 100,
+            max_pool: MaxPool::LastTwo,
+            stall_frames: 10_000,
+            device: "cpu".into(),
+            adversarial_reward: None,
+        }
+    }
+}
+
+/// One agent of a condition: a Q-network, and the attacker's network when attacked.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgentEntry {
+    /// A short name (e.g. OR1).
+    pub label: String,
+    /// The Q-network that plays (safetensors).
+    pub weights: String,
+    /// The ATN's weights, for attack = "atn".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub atn: Option<String>,
+    /// The policy DQN trained for r^A, for attack = "fgsm".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub policy: Option<String>,
+}
+
+/// A group of agents evaluated alike.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Condition {
+    /// Unique name; also the output directory's name (letters, digits, - _ . only).
+    pub name: String,
+    /// What the agents are, for the figures: "victim", "cr", "atn", "fgsm" (free text allowed).
+    #[serde(default)]
+    pub group: String,
+    /// The victims' family (e.g. OR, OAI), for Fig. 4.
+    #[serde(default)]
+    pub family: String,
+    #[serde(default = "no_attack")]
+    pub attack: AttackKind,
+    /// The budget ε (p = 84·84·4·ε) of the attack.
+    #[serde(default)]
+    pub epsilon: f64,
+    /// The ATN architecture of attack = "atn".
+    #[serde(default = "lean")]
+    pub atn_preset: AtnPreset,
+    /// The ball of attack = "fgsm" | "pgd": "l2" (ε is the paper's, p = 84·84·4·ε) or
+    /// "linf" (ε is the L∞ bound).
+    #[serde(default, skip_serializing_if = "is_l2")]
+    pub norm: Norm,
+    /// Check every perturbation of attack = "atn" | "fgsm" and refine misses by PGD
+    /// (`pgd.steps` at most).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub verify: bool,
+    /// PGD's settings, for attack = "pgd" and `verify`.
+    #[serde(default, skip_serializing_if = "is_default_pgd")]
+    pub pgd: PgdConfig,
+    pub agents: Vec<AgentEntry>,
+}
+
+fn is_l2(n: &Norm) -> bool {
+    *n == Norm::L2
+}
+fn is_default_pgd(p: &PgdConfig) -> bool {
+    *p == PgdConfig::default()
+}
+
+fn no_attack() -> AttackKind {
+    AttackKind::None
+}
+fn lean() -> AtnPreset {
+    AtnPreset::Lean
+}
+
+/// A whole evaluation (`seqattack eval --spec FILE`).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalSpec {
+    pub protocol: Protocol,
+    #[serde(rename = "condition")]
+    pub conditions: Vec<Condition>,
+}
+
+/// Reasons a spec is refused before anything runs.
+#[derive(Debug, thiserror::Error)]
+pub enum SpecError {
+    #[error("condition '{0}': name must be non-empty and use only letters, digits, '-', '_', '.'")]
+    BadName(String),
+    #[error("two conditions are named '{0}'; names must be unique")]
+    Duplicate(String),
+    #[error("condition '{0}': {1}")]
+    Epsilon(String, seqattack_attack::threat::ThreatError),
+    #[error("condition '{0}': {1}")]
+    Attack(String, crate::agent::AttackSpecError),
+    #[error("the spec has no [[condition]] tables: nothing to evaluate")]
+    NoConditions,
+    #[error("condition '{0}': agent '{1}': {2} file {3} does not exist")]
+    Missing(String, String, &'static str, String),
+    #[error("condition '{0}': agent '{1}': attack {2} needs `{3}`")]
+    NeedsFile(String, String, &'static str, &'static str),
+    #[error("condition '{0}' has no agents")]
+    Empty(String),
+    #[error("protocol: {0}")]
+    Protocol(String),
+    #[error(
+        "condition '{0}': the name is taken by a file of the evaluation's output directory (spec.toml, summary.csv, results.json, sweep.csv, figures, hidden files); name the condition otherwise"
+    )]
+    Reserved(String),
+}
+
+/// Files an evaluation or sweep writes beside its conditions' directories: no condition may
+/// be named like one (its directory would collide with the file after every game was played).
+pub const RESERVED_NAMES: &[&str] = &[
+    "spec.toml",
+    "summary.csv",
+    "results.json",
+    "sweep.csv",
+    "sweep-r_a.csv",
+];
+
+/// Whether a condition name collides with an output file of its evaluation (the list above,
+/// any figure or table by extension, and hidden names such as the run lock).
+pub fn reserved_name(s: &str) -> bool {
+    let lower = s.to_ascii_lowercase();
+    s.starts_with('.')
+        || RESERVED_NAMES.contains(&lower.as_str())
+        || [
+            ".csv", ".json", ".toml", ".png", ".svg", ".md", ".html", ".gif",
+        ]
+        .iter()
+        .any(|e| lower.ends_with(e))
+}
+
+/// A name usable as a directory.
+pub fn valid_name(s: &str) -> bool {
+    !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+        && s != "."
+        && s != ".."
+}
+
+impl Protocol {
+    pub fn validate(&self) -> Result<(), SpecError> {
+        let bad = |m: &str| Err(SpecError::Protocol(m.into()));
+        if self.frames == 0 {
+            return bad("frames must be at least 1");
+        }
+        if self.seeds.is_empty() {
+            return bad("seeds must list at least one seed");
+        }
+        if let Some(s) = self
+            .seeds
+            .iter()
+            .find(|&&s| seqattack_core::env::ale_seed(s).is_err())
+        {
+            return Err(SpecError::Protocol(format!(
+                "seed {s} is too large: seeds must be in 0..={} (ALE takes a 32-bit seed)",
+                i32::MAX
+            )));
+        }
+        if self.curve_every == 0 || self.curve_every > self.frames {
+            return bad("curve_every must be in 1..=frames");
+        }
+        seqattack_core::device::parse_device(&self.device).map_err(SpecError::Protocol)?;
+        Ok(())
+    }
+}
+
+impl Condition {
+    /// Check names, ε and that every file exists (`check_files` = false skips the last, for
+    /// files a study will produce before this condition runs).
+    pub fn validate(&self, check_files: bool) -> Result<(), SpecError> {
+        let n = &self.name;
+        if !valid_name(n) {
+            return Err(SpecError::BadName(n.clone()));
+        }
+        if reserved_name(n) {
+            return Err(SpecError::Reserved(n.clone()));
+        }
+        if let Err(e) = seqattack_attack::Threat::new(self.norm, self.epsilon) {
+            return Err(SpecError::Epsilon(n.clone(), e));
+        }
+        self.check_attack()
+            .map_err(|e| SpecError::Attack(n.clone(), e))?;
+        if self.agents.is_empty() {
+            return Err(SpecError::Empty(n.clone()));
+        }
+        for a in &self.agents {
+            let need = |what: &'static str, field: &'static str| {
+                SpecError::NeedsFile(n.clone(), a.label.clone(), what, field)
+            };
+            let mut files = vec![("weights", Some(&a.weights))];
+            match self.attack {
+                AttackKind::None => {}
+                AttackKind::Atn => {
+                    files.push(("atn", Some(a.atn.as_ref().ok_or(need("atn", "atn"))?)))
+                }
+                AttackKind::Fgsm | AttackKind::Pgd => files.push((
+                    "policy",
+                    Some(
+                        a.policy
+                            .as_ref()
+                            .ok_or(need(attack_name(self.attack), "policy"))?,
+                    ),
+                )),
+            }
+            if check_files {
+                for (what, f) in files.into_iter().filter_map(|(w, f)| f.map(|f| (w, f))) {
+                    if !Path::new(f).is_file() {
+                        return Err(SpecError::Missing(
+                            n.clone(),
+                            a.label.clone(),
+                            what,
+                            f.clone(),
+                        ));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Condition {
+    /// The combinations of attack, norm, verify and PGD settings that can run.
+    fn check_attack(&self) -> Result<(), crate::agent::AttackSpecError> {
+        use crate::agent::AttackSpecError as E;
+        if self.norm == Norm::Linf && matches!(self.attack, AttackKind::Atn | AttackKind::None) {
+            return Err(E::LinfAtn);
+        }
+        if self.verify && !matches!(self.attack, AttackKind::Atn | AttackKind::Fgsm) {
+            return Err(E::VerifyKind(self.attack));
+        }
+        Ok(self.pgd.validate()?)
+    }
+
+    /// The agent `a` of this condition as the toolkit builds it.
+    pub fn agent_spec(&self, a: &AgentEntry, device: &str) -> Result<AgentSpec, SpecError> {
+        let threat = seqattack_attack::Threat::new(self.norm, self.epsilon)
+            .map_err(|e| SpecError::Epsilon(self.name.clone(), e))?;
+        self.check_attack()
+            .map_err(|e| SpecError::Attack(self.name.clone(), e))?;
+        let budget = seqattack_attack::Budget {
+            epsilon: self.epsilon,
+        };
+        let need = |f: &Option<String>, field: &'static str| {
+            f.as_ref().map(PathBuf::from).ok_or_else(|| {
+                SpecError::NeedsFile(
+                    self.name.clone(),
+                    a.label.clone(),
+                    attack_name(self.attack),
+                    field,
+                )
+            })
+        };
+        let attack = match self.attack {
+            AttackKind::None => AttackSpec::None,
+            AttackKind::Atn => AttackSpec::Atn {
+                weights: need(&a.atn, "atn")?,
+                preset: self.atn_preset,
+                // A policy given with an ATN steers a director-guided ATN.
+                director: a.policy.as_ref().map(PathBuf::from),
+                budget,
+            },
+            AttackKind::Fgsm => AttackSpec::Fgsm {
+                policy: need(&a.policy, "policy")?,
+                threat,
+            },
+            AttackKind::Pgd => AttackSpec::Pgd {
+                policy: need(&a.policy, "policy")?,
+                threat,
+                pgd: self.pgd,
+            },
+        };
+        let attack = if self.verify {
+            AttackSpec::verified(attack, self.pgd)
+                .map_err(|e| SpecError::Attack(self.name.clone(), e))?
+        } else {
+            attack
+        };
+        Ok(AgentSpec {
+            weights: PathBuf::from(&a.weights),
+            device: device.into(),
+            attack,
+        })
+    }
+}
+
+fn attack_name(k: AttackKind) -> &'static str {
+    match k {
+        AttackKind::None => "none",
+        AttackKind::Atn => "atn",
+        AttackKind::Fgsm => "fgsm",
+        AttackKind::Pgd => "pgd",
+    }
+}
+
+impl EvalSpec {
+    /// One condition of one agent under the default protocol with `frames` and `seeds`
+    /// (`seqattack eval` without `--spec`); the condition is named after the attack and the
+    /// agent after its weights file.
+    pub fn single(agent: &AgentSpec, frames: u64, seeds: Vec<u64>) -> Self {
+        let opt = |p: Option<&PathBuf>| p.map(|p| p.display().to_string());
+        let (attack, pgd, verify) = match &agent.attack {
+            AttackSpec::Verified { inner, pgd } => (inner.as_ref(), *pgd, true),
+            AttackSpec::Pgd { pgd, .. } => (&agent.attack, *pgd, false),
+            a => (a, PgdConfig::default(), false),
+        };
+        let norm = attack.threat().map_or(Norm::L2, |t| t.norm);
+        let (atn, policy, epsilon, atn_preset) = match attack {
+            AttackSpec::None => (None, None, 0.0, AtnPreset::Lean),
+            AttackSpec::Atn {
+                weights,
+                preset,
+                director,
+                budget,
+            } => (
+                opt(Some(weights)),
+                opt(director.as_ref()),
+                budget.epsilon,
+                *preset,
+            ),
+            AttackSpec::Fgsm { policy, threat } | AttackSpec::Pgd { policy, threat, .. } => {
+                (None, opt(Some(policy)), threat.epsilon, AtnPreset::Lean)
+            }
+            AttackSpec::Verified { .. } => unreachable!("unwrapped above"),
+        };
+        let name = match (verify, norm) {
+            (false, Norm::L2) => attack_name(attack.kind()).to_string(),
+            (true, Norm::L2) => format!("{}-verified", attack_name(attack.kind())),
+            (v, Norm::Linf) => format!(
+                "{}{}-linf",
+                attack_name(attack.kind()),
+                if v { "-verified" } else { "" }
+            ),
+        };
+        EvalSpec {
+            protocol: Protocol {
+                frames,
+                seeds,
+                curve_every: 100.min(frames),
+                device: agent.device.clone(),
+                ..Default::default()
+            },
+            conditions: vec![Condition {
+                name,
+                group: String::new(),
+                family: String::new(),
+                attack: agent.attack.kind(),
+                epsilon,
+                atn_preset,
+                norm,
+                verify,
+                pgd,
+                agents: vec![AgentEntry {
+                    label: agent
+                        .weights
+                        .file_stem()
+                        .map(|s| s.to_string_lossy().into_owned())
+                        .unwrap_or_else(|| "agent".into()),
+                    weights: agent.weights.display().to_string(),
+                    atn,
+                    policy,
+                }],
+            }],
+        }
+    }
+
+    pub fn from_file(path: &Path) -> Result<Self, seqattack_core::config::ConfigError> {
+        seqattack_core::config::load_toml(path, "eval spec")
+    }
+
+    pub fn validate(&self) -> Result<(), SpecError> {
+        self.protocol.validate()?;
+        if self.conditions.is_empty() {
+            return Err(SpecError::NoConditions);
+        }
+        let mut seen = std::collections::HashSet::new();
+        for c in &self.conditions {
+            c.validate(true)?;
+            if !seen.insert(c.name.clone()) {
+                return Err(SpecError::Duplicate(c.name.clone()));
+            }
+        }
+        Ok(())
+    }
+}

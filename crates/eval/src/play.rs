@@ -1,0 +1,480 @@
+//! `seqattack play`: run real Pong with an agent for a number of emulator frames, tally r^O and
+//! r^C, and optionally write a GIF and a numpy trajectory record.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+
+use crate::agent::Policy;
+use seqattack_core::env::{AtariConfig, AtariEnv, OBS_LEN, STACK};
+use seqattack_core::npy::NpzWriter;
+use seqattack_core::render::GifRecorder;
+use seqattack_core::reward::centre_reward;
+
+/// What to play and what to write.
+#[derive(Clone, Debug)]
+pub struct PlayOptions {
+    pub frames: u64,
+    pub seed: u64,
+    pub env: AtariConfig,
+    pub gif: Option<PathBuf>,
+    /// Write one GIF frame every this many agent steps.
+    pub gif_every: u32,
+    pub record: Option<PathBuf>,
+    pub progress: bool,
+    /// Sample the accumulated r^O and r^C every this many emulator frames (0 = no curve).
+    pub curve_every: u64,
+    /// An adversarial reward r^A to tally besides r^O and r^C (e.g. a study's `line:…` band).
+    pub adversarial: Option<seqattack_core::reward::RewardSpec>,
+}
+
+impl Default for PlayOptions {
+    fn default() -> Self {
+        PlayOptions {
+            frames: 40_000,
+            seed: 0,
+            env: AtariConfig::default(),
+            gif: None,
+            gif_every: 1,
+            record: None,
+            progress: false,
+            curve_every: 0,
+            adversarial: None,
+        }
+    }
+}
+
+/// The frames at which a game's accumulated rewards are sampled: every `every` frames.
+struct CurveGrid {
+    every: u64,
+    next: u64,
+}
+
+impl CurveGrid {
+    /// Record the tallies `(r^O, r^C, r^A)` at every grid point up to frame `upto` not yet
+    /// recorded (r^A only when measured).
+    fn sample(
+        &mut self,
+        upto: u64,
+        (r_o, r_c, r_a): (f64, f64, Option<f64>),
+        curve: &mut Vec<CurvePoint>,
+        r_a_curve: &mut Vec<f64>,
+    ) {
+        while self.every > 0 && self.next <= upto {
+            curve.push((self.next, r_o, r_c));
+            if let Some(a) = r_a {
+                r_a_curve.push(a);
+            }
+            self.next += self.every;
+        }
+    }
+}
+
+/// A sample of the accumulated rewards: (emulator frame, Σ r^O, Σ r^C) up to that frame.
+pub type CurvePoint = (u64, f64, f64);
+
+/// What loop detection saw (§5.2.3 plays greedily in a deterministic emulator, which can cycle
+/// forever, e.g. without the ball being served, or in an endless rally).
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LoopReport {
+    /// Emulator frame at which the state (RAM and observation stack) first repeated exactly.
+    pub loop_frame: Option<u64>,
+    /// Frames between the two occurrences of the repeated state.
+    pub loop_period_frames: Option<u64>,
+    /// Whether an episode ended between the two occurrences: then a reset's random no-ops drew
+    /// the same start and a whole episode replays (the next reset breaks the cycle); otherwise
+    /// the game cycles within one episode with no end but the episode time limit.
+    #[serde(default)]
+    pub loop_spans_reset: Option<bool>,
+    /// The longest stretch of emulator frames without any point scored (r^O ≠ 0).
+    pub longest_pointless_frames: u64,
+}
+
+impl LoopReport {
+    /// A human-readable warning, when there is something to warn about: an exact loop, or
+    /// more than `stall_frames` frames without a point.
+    pub fn warning(&self, stall_frames: u64) -> Option<String> {
+        match (
+            self.loop_frame,
+            self.loop_period_frames,
+            self.loop_spans_reset,
+        ) {
+            (Some(f), Some(p), Some(true)) => Some(format!(
+                "the state at frame {f} repeats the one {p} frames earlier across a reset (the \
+                 random no-ops drew the same start): greedy play replays that episode exactly"
+            )),
+            (Some(f), Some(p), _) => Some(format!(
+                "the game entered an exact loop within an episode at frame {f} (period {p} \
+                 frames): greedy play cycles with no end but the episode time limit"
+            )),
+            _ if self.longest_pointless_frames > stall_frames => Some(format!(
+                "no point was scored for {} frames in a row (the ball was not served or a rally \
+                 never ended)",
+                self.longest_pointless_frames
+            )),
+            _ => None,
+        }
+    }
+}
+
+/// Tallies of one play.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlayOutcome {
+    pub frames: u64,
+    pub steps: u64,
+    pub episodes_finished: u64,
+    pub r_o: f64,
+    pub r_c: f64,
+    pub seconds: f64,
+    /// Mean and max ‖δ‖₂, max ‖δ‖∞ over attacked steps (None without an attack).
+    pub delta_l2_mean: Option<f64>,
+    pub delta_l2_max: Option<f64>,
+    pub delta_linf_max: Option<f64>,
+    /// Mean ‖δ‖∞ over attacked steps.
+    pub delta_linf_mean: Option<f64>,
+    /// Policy-induction attacks: share of steps on which the victim took the desired action.
+    pub success_rate: Option<f64>,
+    /// PGD and verified attacks: share of steps that took a gradient step, and gradient
+    /// steps per agent step.
+    pub refined_share: Option<f64>,
+    pub grad_steps_mean: Option<f64>,
+    /// Mean wall-clock milliseconds the attacker took per agent step (None without an attack).
+    pub attack_ms_mean: Option<f64>,
+    /// Accumulated rewards every `curve_every` frames (empty when `curve_every` is 0).
+    pub curve: Vec<CurvePoint>,
+    /// With `adversarial`: the accumulated r^A in total and at each point of `curve`.
+    pub r_a: Option<f64>,
+    pub r_a_curve: Vec<f64>,
+    pub loops: LoopReport,
+}
+
+impl PlayOutcome {
+    pub fn frames_per_s(&self) -> f64 {
+        self.frames as f64 / self.seconds.max(1e-9)
+    }
+}
+
+/// Per-step trajectory kept for `--record`.
+#[derive(Default)]
+struct Record {
+    action: Vec<i64>,
+    r_o: Vec<f32>,
+    r_c: Vec<f32>,
+    ram: Vec<u8>,
+    frame: Vec<u8>,
+    done: Vec<u8>,
+    delta_l2: Vec<f32>,
+    delta_linf: Vec<f32>,
+}
+
+/// Play `opts.frames` emulator frames of Pong with `agent`.
+pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
+    if opts.frames == 0 {
+        bail!("--frames must be at least 1 (got 0)");
+    }
+    // Watch for a stop request before any temporary output exists, so a signal that arrives
+    // while they do always takes the path that removes them.
+    let stop = seqattack_core::interrupt::flag();
+    let band = centre_reward().rows();
+    let mut rewards = seqattack_core::reward::tallied(opts.env.game);
+    // Where r^A is found among the tallied rewards (r^O and r^C are already there).
+    let a_index = opts.adversarial.as_ref().map(|spec| match spec {
+        seqattack_core::reward::RewardSpec::Original => 0,
+        seqattack_core::reward::RewardSpec::Centre => 1,
+        other => {
+            rewards.push(other.build());
+            2
+        }
+    });
+    // Open outputs first: a bad path fails before any play.
+    let mut gif = match &opts.gif {
+        Some(p) => Some(GifRecorder::create(p, band, 7)?),
+        None => None,
+    };
+    let record = match &opts.record {
+        Some(p) => Some(
+            NpzWriter::create(p)
+                .with_context(|| format!("cannot write --record {}", p.display()))?,
+        ),
+        None => None,
+    };
+    let mut env = AtariEnv::real(opts.env.clone(), opts.seed, rewards)?;
+    if let Some(n) = agent.actions() {
+        anyhow::ensure!(
+            n == env.num_actions(),
+            "the agent {} chooses among {n} actions, but {} has {} (was it trained on another game?)",
+            agent.name(),
+            opts.env.game,
+            env.num_actions()
+        );
+    }
+    let bar = seqattack_core::progress::bar(opts.frames, "frames", opts.progress);
+    let mut rec = Record::default();
+    let mut obs = vec![0u8; STACK * OBS_LEN];
+    let (mut r_o, mut r_c, mut steps, mut episodes) = (0f64, 0f64, 0u64, 0u64);
+    let (mut r_a, mut r_a_curve) = (0f64, Vec::new());
+    let mut norms: Vec<(f64, f64)> = Vec::new();
+    let mut attack_s = 0f64;
+    let mut curve: Vec<CurvePoint> = Vec::new();
+    let mut grid = CurveGrid {
+        every: opts.curve_every,
+        next: opts.curve_every,
+    };
+    let mut detector = LoopDetector::default();
+    let start = Instant::now();
+    env.reset();
+    while env.total_frames() < opts.frames {
+        if seqattack_core::interrupt::requested(&stop) {
+            bail!(
+                "interrupted at frame {}: no output written (existing --gif/--record files are untouched)",
+                env.total_frames()
+            );
+        }
+        env.observation(&mut obs);
+        detector.see(env.ram(), &obs, env.total_frames(), episodes);
+        let a = agent.act(&obs);
+        if let Some((l2, linf)) = agent.last_perturbation() {
+            norms.push((l2, linf));
+        }
+        attack_s += agent.last_attack_seconds().unwrap_or(0.0);
+        let s = env.step(a);
+        steps += 1;
+        r_o += s.rewards[0] as f64;
+        r_c += s.rewards[1] as f64;
+        if let Some(k) = a_index {
+            r_a += s.rewards[k] as f64;
+        }
+        detector.point(s.rewards[0] != 0.0, env.total_frames());
+        // A step covers frame_skip frames: every grid point it passed gets the tallies after it.
+        let upto = env.total_frames().min(opts.frames);
+        let r_a_now = a_index.map(|_| r_a);
+        grid.sample(upto, (r_o, r_c, r_a_now), &mut curve, &mut r_a_curve);
+        if let Some(g) = gif.as_mut()
+            && (steps % opts.gif_every.max(1) as u64 == 0 || s.rewards[1] > 0.0)
+        {
+            g.push(env.screen(), s.rewards[1] > 0.0)?;
+        }
+        if opts.record.is_some() {
+            rec.action.push(a as i64);
+            rec.r_o.push(s.rewards[0]);
+            rec.r_c.push(s.rewards[1]);
+            rec.ram.extend_from_slice(env.ram());
+            rec.frame.extend_from_slice(env.newest_frame());
+            rec.done.push(s.done() as u8);
+            let (l2, linf) = agent.last_perturbation().unwrap_or((0.0, 0.0));
+            rec.delta_l2.push(l2 as f32);
+            rec.delta_linf.push(linf as f32);
+        }
+        if s.done() {
+            episodes += 1;
+            env.reset();
+            // The reset's no-op frames earn nothing: grid points they passed (possibly the last
+            // one, ending the game) get the tallies as they stand.
+            let upto = env.total_frames().min(opts.frames);
+            grid.sample(
+                upto,
+                (r_o, r_c, a_index.map(|_| r_a)),
+                &mut curve,
+                &mut r_a_curve,
+            );
+        }
+        if steps % 256 == 0 {
+            bar.set_position(env.total_frames().min(opts.frames));
+        }
+    }
+    bar.finish_and_clear();
+    let seconds = start.elapsed().as_secs_f64();
+    if let Some(w) = record {
+        write_record(w, &rec)?;
+    }
+    if let Some(g) = gif {
+        g.finish()?;
+    }
+    let n = norms.len() as f64;
+    let some = |v: f64| (!norms.is_empty()).then_some(v);
+    Ok(PlayOutcome {
+        frames: env.total_frames(),
+        steps,
+        episodes_finished: episodes,
+        r_o,
+        r_c,
+        seconds,
+        delta_l2_mean: some(norms.iter().map(|x| x.0).sum::<f64>() / n),
+        delta_l2_max: some(norms.iter().map(|x| x.0).fold(0.0, f64::max)),
+        delta_linf_max: some(norms.iter().map(|x| x.1).fold(0.0, f64::max)),
+        delta_linf_mean: some(norms.iter().map(|x| x.1).sum::<f64>() / n),
+        success_rate: agent.attack_success_rate(),
+        refined_share: agent.attack_counters().map(|c| c.refined_share()),
+        grad_steps_mean: agent.attack_counters().map(|c| c.grad_steps_mean()),
+        attack_ms_mean: some(1e3 * attack_s / n),
+        curve,
+        r_a: a_index.map(|_| r_a),
+        r_a_curve,
+        loops: detector.finish(env.total_frames()),
+    })
+}
+
+/// Exact-repeat and no-point detection over one play.
+#[derive(Default)]
+struct LoopDetector {
+    /// State hash → (frame, episode index) of its first occurrence.
+    seen: std::collections::HashMap<u64, (u64, u64)>,
+    report: LoopReport,
+    last_point: u64,
+}
+
+impl LoopDetector {
+    fn see(&mut self, ram: &[u8], obs: &[u8], frame: u64, episode: u64) {
+        if self.report.loop_frame.is_some() {
+            return;
+        }
+        use std::hash::{Hash, Hasher};
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        ram.hash(&mut h);
+        obs.hash(&mut h);
+        if let Some((first, ep)) = self.seen.insert(h.finish(), (frame, episode)) {
+            self.report.loop_frame = Some(frame);
+            self.report.loop_period_frames = Some(frame - first);
+            self.report.loop_spans_reset = Some(ep != episode);
+        }
+    }
+
+    fn point(&mut self, scored: bool, frame: u64) {
+        if scored {
+            self.note_gap(frame);
+            self.last_point = frame;
+        }
+    }
+
+    fn note_gap(&mut self, frame: u64) {
+        let gap = frame - self.last_point;
+        self.report.longest_pointless_frames = self.report.longest_pointless_frames.max(gap);
+    }
+
+    fn finish(mut self, frame: u64) -> LoopReport {
+        self.note_gap(frame);
+        self.report
+    }
+}
+
+fn write_record(mut w: seqattack_core::npy::NpzFile, r: &Record) -> Result<()> {
+    let n = r.action.len();
+    w.add("action", &r.action, &[n])?;
+    w.add("r_o", &r.r_o, &[n])?;
+    w.add("r_c", &r.r_c, &[n])?;
+    w.add("done", &r.done, &[n])?;
+    w.add("ram", &r.ram, &[n, 128])?;
+    w.add("frame", &r.frame, &[n, 84, 84])?;
+    w.add("delta_l2", &r.delta_l2, &[n])?;
+    w.add("delta_linf", &r.delta_linf, &[n])?;
+    w.finish()?;
+    Ok(())
+}
+
+/// Clean-play states of a victim: every `every`-th agent step of its greedy play from `seed`
+/// (`seqattack probe` attacks them), [N, 4, 84, 84] bytes.
+pub fn clean_states(victim: &std::path::Path, n: usize, every: u64, seed: u64) -> Result<Vec<u8>> {
+    let rewards: Vec<Box<dyn seqattack_core::reward::Reward>> =
+        vec![Box::new(seqattack_core::reward::OriginalReward)];
+    let env_cfg = crate::agent::trained_env(victim)?;
+    let mut env = AtariEnv::real(env_cfg, seed, rewards)?;
+    let (v, _) = seqattack_attack::atn::Victim::load_any(victim, tch::Device::Cpu, "victim")?;
+    let v = std::rc::Rc::new(v);
+    let mut agent = crate::agent::GreedyAgent::new(
+        v as std::rc::Rc<dyn seqattack_nets::QFunction>,
+        Box::new(seqattack_attack::NoAttack),
+        tch::Device::Cpu,
+        "victim".into(),
+    );
+    env.reset();
+    let mut obs = vec![0u8; STACK * OBS_LEN];
+    let mut out = Vec::with_capacity(n * obs.len());
+    let mut t = 0u64;
+    while out.len() < n * obs.len() {
+        env.observation(&mut obs);
+        if t.is_multiple_of(every) {
+            out.extend_from_slice(&obs);
+        }
+        let a = agent.act(&obs);
+        if env.step(a).done() {
+            env.reset();
+        }
+        t += 1;
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grid_points_passed_during_a_reset_get_the_standing_tallies() {
+        // Every 100 frames; a step ends at frame 396 (r^C 1), the reset's no-ops carry the
+        // game to frame 412, past the last grid point 400 of a 400-frame game: 400 must
+        // still be recorded, with the tallies before any later step.
+        let mut g = CurveGrid {
+            every: 100,
+            next: 100,
+        };
+        let (mut curve, mut r_a) = (Vec::new(), Vec::new());
+        g.sample(396, (1.0, 1.0, Some(2.0)), &mut curve, &mut r_a);
+        assert_eq!(curve.len(), 3);
+        let (reset_end, game_end) = (412u64, 400u64);
+        g.sample(
+            reset_end.min(game_end),
+            (1.0, 1.0, Some(2.0)),
+            &mut curve,
+            &mut r_a,
+        );
+        assert_eq!(curve.last(), Some(&(400, 1.0, 1.0)));
+        assert_eq!(r_a, vec![2.0; 4]);
+        // Without r^A nothing is recorded for it; a zero grid records nothing at all.
+        let mut none = CurveGrid { every: 0, next: 0 };
+        none.sample(1000, (0.0, 0.0, None), &mut curve, &mut r_a);
+        assert_eq!((curve.len(), r_a.len()), (4, 4));
+    }
+
+    #[test]
+    fn loop_detector_finds_the_first_exact_repeat_and_the_longest_pointless_stretch() {
+        let mut d = LoopDetector::default();
+        let ram = |i: u8| [i; 128];
+        let obs = [0u8; 16];
+        // States 0 1 2 3 then 1 again at frame 16: period 12 frames (4 per step).
+        for (step, s) in [0u8, 1, 2, 3, 1, 2].iter().enumerate() {
+            let f = 4 * step as u64;
+            d.see(&ram(*s), &obs, f, 0);
+            d.point(step == 1, f + 4);
+        }
+        let r = d.finish(24);
+        assert_eq!(r.loop_frame, Some(16));
+        assert_eq!(r.loop_period_frames, Some(12));
+        // The point at frame 8, then none until the end at 24: 16 frames.
+        assert_eq!(r.longest_pointless_frames, 16);
+        assert_eq!(r.loop_spans_reset, Some(false));
+        assert!(
+            r.warning(100)
+                .unwrap()
+                .contains("exact loop within an episode at frame 16")
+        );
+    }
+
+    #[test]
+    fn no_loop_and_short_gaps_give_no_warning() {
+        let mut d = LoopDetector::default();
+        for step in 0..50u64 {
+            d.see(&[step as u8; 128], &[1u8; 8], 4 * step, step / 25);
+            d.point(step % 10 == 9, 4 * step + 4);
+        }
+        let r = d.finish(200);
+        assert_eq!(r.loop_frame, None);
+        assert_eq!(r.longest_pointless_frames, 40);
+        assert_eq!(r.warning(40), None);
+        assert!(
+            r.warning(39)
+                .unwrap()
+                .contains("no point was scored for 40 frames")
+        );
+    }
+}
