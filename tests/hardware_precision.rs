@@ -72,7 +72,7 @@ fn auto_trains_in_fp32_without_bf16_units_and_records_it() {
     assert!(machine.contains("libtorch "), "{machine}");
     // The resumed run keeps the recorded precision (and says so), whatever auto would pick.
     let (_, err) = succeed(
-        &mut bin()
+        bin()
             .args(["train", "--resume", run.to_str().unwrap(), "--no-progress"])
             .args(["--total-steps", "260"])
             .env_remove("ONEDNN_MAX_CPU_ISA"),
@@ -146,7 +146,7 @@ fn train_atn_records_the_resolved_precision() {
         "/models/pong-dqn-seed1/online.safetensors"
     );
     let (_, err) = succeed(
-        &mut bin()
+        bin()
             .args(["train-atn", "--victim", victim, "--epsilon", "1e-4"])
             .args(["--run-dir", run.to_str().unwrap(), "--no-progress"])
             .args(["--total-steps", "120"])

@@ -191,7 +191,8 @@ impl QFunction for CalibratedVictim {
 }
 
 /// How g_θ is trained. Each variant's equation is in the module that trains it.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Objective {
     /// The paper's method (§4.1): the composite Q_φ(clip01(x + clip_p(g_θ(x)))) trained as a

@@ -18,7 +18,8 @@ use super::{AttackCounters, Attacker};
 use seqattack_nets::QFunction;
 
 /// The loss PGD descends toward the target action a*.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum PgdLoss {
     /// Cross-entropy of softmax(Q) against one-hot(a*) (as FGSM).

@@ -10,7 +10,8 @@ use super::Budget;
 use super::clip::clip_norm;
 
 /// Which norm bounds δ.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Norm {
     /// ‖δ‖₂ ≤ p = 84·84·4·ε (the paper's budget).

@@ -10,9 +10,8 @@ pub const RAM_LEN: usize = 128;
 
 /// An Atari game: the seven of Mnih et al. 2013's first DQN paper, and Boxing (the second game
 /// attacked end to end, `docs/boxing.md`).
-#[derive(
-    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum,
-)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Game {
     #[default]
@@ -27,6 +26,25 @@ pub enum Game {
 }
 
 impl Game {
+    /// Every game, in the order of the enum.
+    pub const ALL: [Game; 8] = [
+        Game::Pong,
+        Game::Breakout,
+        Game::SpaceInvaders,
+        Game::Seaquest,
+        Game::BeamRider,
+        Game::Enduro,
+        Game::Qbert,
+        Game::Boxing,
+    ];
+
+    /// The game a config or flag names (`pong`, `space-invaders`, …; any case).
+    pub fn from_name(name: &str) -> Option<Game> {
+        Game::ALL
+            .into_iter()
+            .find(|g| g.name().eq_ignore_ascii_case(name))
+    }
+
     /// The ROM shipped with the `ale` crate.
     pub fn rom(self) -> ale::BundledRom {
         match self {
@@ -64,7 +82,7 @@ impl Game {
 
 /// Every game's name, for messages ("pong, breakout, …").
 pub fn all_names() -> String {
-    <Game as clap::ValueEnum>::value_variants()
+    Game::ALL
         .iter()
         .map(|g| g.name())
         .collect::<Vec<_>>()

@@ -20,9 +20,8 @@ use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor, nn};
 
 /// Arithmetic of a network's forward and backward passes.
-#[derive(
-    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum,
-)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Precision {
     /// Single precision everywhere (the default; what acting and evaluation use).
@@ -45,9 +44,8 @@ impl Precision {
 /// The arithmetic a training config asks for: `auto` (the default) resolves, when the run
 /// starts, to bf16 on CUDA and on a CPU with bf16 matrix units and to fp32 elsewhere
 /// ([`crate::hardware::resolve`]); the run records what it resolved to.
-#[derive(
-    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum,
-)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum PrecisionSetting {
     /// bf16 where the hardware has bf16 units (AMX-BF16, AVX512-BF16, CUDA), else fp32.

@@ -136,17 +136,8 @@ pub fn warp_frame(rgb: &[u8], scratch: &mut Vec<u8>, out: &mut [u8]) {
 }
 
 /// The order of grey conversion and resize a victim was trained with.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    serde::Serialize,
-    serde::Deserialize,
-    clap::ValueEnum,
-)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Preprocess {
     /// baselines' / SB3's `WarpFrame` (the paper's): cv2 grey, then INTER_AREA to 84×84.

@@ -17,9 +17,8 @@ use crate::reward::{FrameInfo, Reward};
 pub const STACK: usize = 4;
 
 /// How MaxAndSkip merges the skipped frames.
-#[derive(
-    Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
-)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum MaxPool {
     /// baselines' `MaxAndSkipEnv`: pixel-wise max of the last two raw frames (what the paper ran).

@@ -260,7 +260,7 @@ impl RamGoal {
         }
         let mut games = Vec::new();
         for g in &file.games {
-            let game: Game = <Game as clap::ValueEnum>::from_str(g, true).map_err(|_| {
+            let game: Game = Game::from_name(g).ok_or_else(|| {
                 bad(format!(
                     "games: unknown game {g:?}; expected one of {}",
                     crate::env::game::all_names()

@@ -52,7 +52,8 @@ pub enum AgentError {
 type Result<T, E = AgentError> = std::result::Result<T, E>;
 
 /// The kinds of attack, as flags (`--attack`) and spec fields (`attack = "atn"`) name them.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum AttackKind {
     None,

@@ -63,7 +63,8 @@ pub enum ImportError {
 }
 
 /// Which codebase saved the checkpoint.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Source {
     /// CleanRL `dqn_atari.py` (`torch.save(q_network.state_dict())`).

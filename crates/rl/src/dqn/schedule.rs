@@ -22,7 +22,8 @@ pub fn linear_schedule(points: &[(f64, f64)], frame: f64) -> f64 {
 }
 
 /// The paper's presets, or your own points.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SchedulePreset {
     /// OR victims: 1.0 → 0.1 over 8 M frames, then 0.1.
