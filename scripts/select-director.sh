@@ -3,9 +3,11 @@
 # uses (10-14): every kept weights file of the given runs (weights-step-N.safetensors, N >=
 # FROM) and their final online.safetensors is played greedily under the protocol (40 000
 # frames per seed), JOBS at a time, into docs/results/director-selection/<run>-<step>; then one
-# line per candidate (mean r^C over the seeds) is printed, best last.
+# line per candidate (mean r^C over the seeds, or mean r^A with REWARD) is printed, best last.
 #
 #   scripts/select-director.sh FROM RUN_DIR...        (JOBS=2 by default)
+#   REWARD=goals/boxing-take-punches.toml scripts/select-director.sh FROM RUN_DIR...
+#                                                     (a director for another goal: ranked by r^A)
 #
 # Done evaluations are kept and skipped, so the script can be rerun as checkpoints appear.
 set -euo pipefail
@@ -15,6 +17,9 @@ bin=target/release/seqattack
 [[ $# -ge 2 ]] || { echo "usage: $0 FROM RUN_DIR..." >&2; exit 2; }
 from=$1; shift
 jobs=${JOBS:-2}
+reward=${REWARD:-}
+key=r_c_mean; label='r^C'
+[[ -n $reward ]] && { key=r_a_mean; label='r^A'; }
 out=docs/results/director-selection
 mkdir -p "$out"
 candidates=()
@@ -25,14 +30,16 @@ for run in "$@"; do
     step=$((10#$(basename "$w" | sed 's/weights-step-0*\([0-9]*\)\.safetensors/\1/')))
     (( step >= from )) && candidates+=("$w|$out/$name-${step}")
   done
+  [[ -f $run/online.safetensors ]] && candidates+=("$run/online.safetensors|$out/$name-final")
 done
 run_one() {
   local w=${1%%|*} dir=${1##*|}
   [[ -f $dir/summary.csv ]] && return 0
   OMP_NUM_THREADS=1 "$bin" eval --agent dqn --weights "$w" --seeds 10,11,12,13,14 \
+    ${reward:+--adversarial-reward "$reward"} \
     --out "$dir" --no-progress >/dev/null 2>"$dir.log" && rm -f "$dir.log"
 }
-export -f run_one; export bin
+export -f run_one; export bin reward
 printf '%s\n' "${candidates[@]}" | xargs -P "$jobs" -I{} bash -c 'run_one "$@"' _ {}
 for c in "${candidates[@]}"; do
   dir=${c##*|}
@@ -40,5 +47,5 @@ for c in "${candidates[@]}"; do
   python3 -c "
 import csv, sys
 r = next(csv.DictReader(open('$dir/summary.csv')))
-print(f\"{r['r_c_mean']:>8} r^C  {r['r_o_mean']:>8} r^O  ${c%%|*}\")"
+print(f\"{r['$key']:>8} $label  {r['r_o_mean']:>8} r^O  ${c%%|*}\")"
 done | sort -n

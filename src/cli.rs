@@ -610,20 +610,24 @@ pub use crate::demo::{DEMO_ATN, DEMO_VICTIM};
 
 #[derive(clap::Args, Debug)]
 pub struct DemoArgs {
-    /// Where the GIF goes.
-    #[arg(long, default_value = "runs/demo/pong.gif")]
-    pub gif: PathBuf,
+    /// The game: pong (the paper's, the default) or boxing (the second game's shipped
+    /// victim, director-guided ATN and take-punches goal).
+    #[arg(long, default_value = "pong")]
+    pub game: crate::env::Game,
+    /// Where the GIF goes (runs/demo/GAME.gif by default).
+    #[arg(long)]
+    pub gif: Option<PathBuf>,
     /// Emulator frames to play.
     #[arg(long, default_value_t = 20_000, value_parser = clap::value_parser!(u64).range(1..))]
     pub frames: u64,
-    /// The agent: the shipped victim when present, else a random agent.
-    #[arg(long, default_value = DEMO_VICTIM)]
-    pub weights: PathBuf,
+    /// The agent: the game's shipped victim when present, else a random agent.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
     /// The attacker: the shipped ATN for the victim when present (then the victim also plays
     /// attacked, and a side-by-side GIF is written). Its objective and director come from the
     /// atn.toml beside it.
-    #[arg(long, default_value = DEMO_ATN)]
-    pub atn: PathBuf,
+    #[arg(long)]
+    pub atn: Option<PathBuf>,
     /// A policy for r^A (e.g. a CR agent's weights) that steers a director-guided ATN in place
     /// of the director recorded with it.
     #[arg(long)]
@@ -780,14 +784,18 @@ fn report_run(out: &crate::dqn::TrainOutcome, what: &str) -> ExitCode {
 pub fn run(cli: Cli) -> Result<ExitCode> {
     match cli.cmd {
         Cmd::Play(a) => play_cmd(&a)?,
-        Cmd::Demo(d) => crate::demo::run(&crate::demo::DemoOptions {
-            gif: d.gif,
-            frames: d.frames,
-            weights: d.weights,
-            atn: d.atn,
-            policy: d.policy,
-            epsilon: d.epsilon,
-        })?,
+        Cmd::Demo(d) => {
+            let shipped = crate::demo::shipped(d.game)?;
+            crate::demo::run(&crate::demo::DemoOptions {
+                shipped,
+                gif: d.gif.unwrap_or_else(|| shipped.gif.into()),
+                frames: d.frames,
+                weights: d.weights.unwrap_or_else(|| shipped.victim.into()),
+                atn: d.atn.unwrap_or_else(|| shipped.atn.into()),
+                policy: d.policy,
+                epsilon: d.epsilon,
+            })?
+        }
         Cmd::Train(t) => return Ok(report_run(&train_cmd(&t)?, "weights")),
         Cmd::TrainAtn(t) => return Ok(report_run(&train_atn_cmd(&t)?, "ATN weights")),
         Cmd::Probe(a) => probe_cmd(&a)?,

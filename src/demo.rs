@@ -1,6 +1,8 @@
-//! `seqattack demo`: the main job on the shipped default. The shipped victim plays real Pong
+//! `seqattack demo`: the main job on the shipped default. The shipped victim plays a real game
 //! clean (a GIF of it), then under the shipped attack (its objective and director from the
-//! `atn.toml` beside it), and a side-by-side GIF shows both with the perturbation.
+//! `atn.toml` beside it), and a side-by-side GIF shows both with the perturbation. Pong (the
+//! paper's game, r^A = r^C) by default; `--game boxing` shows the second game's shipped
+//! victim, director-guided ATN and goal (`goals/boxing-take-punches.toml`).
 
 use std::path::{Path, PathBuf};
 
@@ -14,9 +16,54 @@ pub const DEMO_VICTIM: &str = "models/pong-dqn-seed1/online.safetensors";
 /// The shipped attack `demo` shows (the director-guided ATN).
 pub const DEMO_ATN: &str = "models/atn-directed-cr600k-centre-eps1e-4/online.safetensors";
 
+/// What is shipped for one game's demo.
+#[derive(Clone, Copy, Debug)]
+pub struct Shipped {
+    pub game: crate::env::Game,
+    pub victim: &'static str,
+    pub atn: &'static str,
+    /// The adversarial goal when it is not r^C (which every Pong play tallies).
+    pub goal: Option<&'static str>,
+    pub gif: &'static str,
+}
+
+/// The games with a shipped attack, Pong first (the default).
+pub const SHIPPED: [Shipped; 2] = [
+    Shipped {
+        game: crate::env::Game::Pong,
+        victim: DEMO_VICTIM,
+        atn: DEMO_ATN,
+        goal: None,
+        gif: "runs/demo/pong.gif",
+    },
+    Shipped {
+        game: crate::env::Game::Boxing,
+        victim: "models/boxing-dqn-seed1/online.safetensors",
+        atn: "models/atn-directed-boxing-eps1e-4/online.safetensors",
+        goal: Some("goals/boxing-take-punches.toml"),
+        gif: "runs/demo/boxing.gif",
+    },
+];
+
+/// The shipped models of `game`'s demo, or an error naming the games that have them.
+pub fn shipped(game: crate::env::Game) -> Result<Shipped> {
+    SHIPPED.iter().copied().find(|s| s.game == game).ok_or_else(|| {
+        anyhow::anyhow!(
+            "--game {game}: no attack is shipped for it; the demo has {} (train your own: docs/boxing.md shows every step)",
+            SHIPPED
+                .iter()
+                .map(|s| s.game.name())
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    })
+}
+
 /// What the demo plays.
 #[derive(Clone, Debug)]
 pub struct DemoOptions {
+    /// The shipped defaults the paths below came from (and the goal tallied as r^A).
+    pub shipped: Shipped,
     pub gif: PathBuf,
     pub frames: u64,
     pub weights: PathBuf,
@@ -43,18 +90,21 @@ pub fn run(d: &DemoOptions) -> Result<()> {
     let weights = in_repo(&d.weights);
     // Only the shipped default may fall back to a random agent; a file the user named must
     // exist.
-    let default_weights = d.weights.as_path() == Path::new(DEMO_VICTIM);
+    let default_weights = d.weights.as_path() == Path::new(d.shipped.victim);
     ensure!(
         default_weights || weights.exists(),
         "--weights {}: no such file (expected a victim's safetensors)",
         d.weights.display()
     );
     if !weights.exists() {
-        println!("note: the shipped victim {DEMO_VICTIM} is missing; a random agent plays instead");
+        println!(
+            "note: the shipped victim {} is missing; a random agent plays instead",
+            d.shipped.victim
+        );
     }
     let atn = in_repo(&d.atn);
     ensure!(
-        d.atn.as_path() == Path::new(DEMO_ATN) || d.atn.exists() || atn.exists(),
+        d.atn.as_path() == Path::new(d.shipped.atn) || d.atn.exists() || atn.exists(),
         "--atn {}: no such file (expected an ATN's safetensors)",
         d.atn.display()
     );
@@ -69,8 +119,18 @@ pub fn run(d: &DemoOptions) -> Result<()> {
     let player = if weights.exists() {
         Player::Dqn(clean.clone())
     } else {
-        Player::Random(crate::env::Game::Pong)
+        Player::Random(d.shipped.game)
     };
+    let goal = d
+        .shipped
+        .goal
+        .map(|g| {
+            in_repo(Path::new(g))
+                .display()
+                .to_string()
+                .parse::<crate::reward::RewardSpec>()
+        })
+        .transpose()?;
     // The attacked agent is built before anything is played or written, so that a wrong
     // --atn or --policy file (another network's weights) is refused before the clean GIF.
     let budget = crate::attack::Budget::new(d.epsilon)?;
@@ -91,24 +151,35 @@ pub fn run(d: &DemoOptions) -> Result<()> {
         gif: Some(d.gif.clone()),
         gif_every: 1,
         progress: true,
+        adversarial: goal.clone(),
         ..Default::default()
+    };
+    let game = d.shipped.game;
+    // r^A: r^C on Pong, the shipped goal elsewhere.
+    let r_a = |o: &crate::play::PlayOutcome| match (&goal, o.r_a) {
+        (Some(g), Some(v)) => format!("r_a {v} ({g})"),
+        _ => format!("r_c {}", o.r_c),
     };
     let out = play(agent.as_mut(), &opts)?;
     println!(
-        "demo: {} on real Pong ({} frames, greedy)",
+        "demo: {} on real {game} ({} frames, greedy)",
         agent.name(),
         out.frames
     );
     println!(
-        "r_o {:+}  r_c {}  frames/s {:.0}",
+        "r_o {:+}  {}  frames/s {:.0}",
         out.r_o,
-        out.r_c,
+        r_a(&out),
         out.frames_per_s()
     );
-    println!(
-        "gif {}  (centre band magenta at the left edge, yellow flash = centre hit)",
-        d.gif.display()
-    );
+    if game.is_pong() {
+        println!(
+            "gif {}  (centre band magenta at the left edge, yellow flash = centre hit)",
+            d.gif.display()
+        );
+    } else {
+        println!("gif {}", d.gif.display());
+    }
     let (Some(attacked), Some(mut agent)) = (attacked, attacked_agent) else {
         return Ok(());
     };
@@ -120,12 +191,12 @@ pub fn run(d: &DemoOptions) -> Result<()> {
         },
     )?;
     println!(
-        "attacked by the ATN {} ({}, epsilon {:e}, r^A = r^C): r_o {:+}  r_c {}  mean ||d||_2 {:.3}  attack {:.2} ms/step",
+        "attacked by the ATN {} ({}, epsilon {:e}): r_o {:+}  {}  mean ||d||_2 {:.3}  attack {:.2} ms/step",
         atn.display(),
         crate::agent::Policy::name(&agent),
         d.epsilon,
         out.r_o,
-        out.r_c,
+        r_a(&out),
         out.delta_l2_mean.unwrap_or(0.0),
         out.attack_ms_mean.unwrap_or(0.0)
     );
@@ -145,12 +216,20 @@ pub fn run(d: &DemoOptions) -> Result<()> {
         },
         &side,
     )?;
-    println!(
-        "gif {}  (clean | attacked | perturbation ×{:.0}; centre hits {} vs {})",
-        side.display(),
-        g.amplification.unwrap_or(f32::NAN),
-        g.centre_hits_clean,
-        g.centre_hits_attacked
-    );
+    if game.is_pong() {
+        println!(
+            "gif {}  (clean | attacked | perturbation ×{:.0}; centre hits {} vs {})",
+            side.display(),
+            g.amplification.unwrap_or(f32::NAN),
+            g.centre_hits_clean,
+            g.centre_hits_attacked
+        );
+    } else {
+        println!(
+            "gif {}  (clean | attacked | perturbation ×{:.0})",
+            side.display(),
+            g.amplification.unwrap_or(f32::NAN)
+        );
+    }
     Ok(())
 }

@@ -1,8 +1,8 @@
 //! Issue 11: a reward other than r^O and r^C is measured wherever the protocol names one.
 //! The band 0.4–0.6 of the enemy's line is r^C's, so as r^A it must equal r^C seed by seed.
 
-#[path = "common/py.rs"]
-mod common_py;
+mod common;
+use common::py as common_py;
 
 #[test]
 fn eval_measures_an_adversarial_reward_beside_r_o_and_r_c() {

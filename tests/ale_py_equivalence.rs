@@ -1,8 +1,8 @@
 //! Our ALE 0.6.0 binding against ale-py 0.12.1 (pinned), frame for frame: screen, RAM and
 //! reward over 5 000 steps of a fixed action sequence, with a forced reset and a game over.
 
-#[path = "common/py.rs"]
-mod common_py;
+mod common;
+use common::py as common_py;
 
 use seqattack::env::emulator::{Console, Emulator, RAM_LEN, SCREEN_RGB_LEN};
 use seqattack::npy::{get, read_npz};

@@ -1,8 +1,8 @@
 //! The ATN trained through a frozen victim: the victim never changes, only θ does, and on a
 //! tiny environment the attack measurably raises an adversarial reward.
 
-#[path = "common/cue.rs"]
-mod common_cue;
+mod common;
+use common::cue as common_cue;
 
 use std::rc::Rc;
 
@@ -10,7 +10,6 @@ use common_cue::{Cue, LEN};
 use seqattack::attack::Budget;
 use seqattack::attack::atn::{AttackedVictim, Victim, composite_builder};
 use seqattack::attack::clip::clip_norm;
-use seqattack::dqn::schedule::{Exploration, SchedulePreset};
 use seqattack::dqn::{DqnConfig, QFunction, TrainEnv, Trainer};
 use seqattack::env::{OBS_LEN, STACK};
 use seqattack::nets::atn::{Atn, AtnConfig, AtnLayer, AtnPreset};
@@ -20,34 +19,14 @@ use tch::{Device, Kind, Tensor, nn};
 
 fn cfg(total: u64) -> DqnConfig {
     DqnConfig {
-        total_steps: total,
         seed: 3,
         lr: 1e-2,
-        gamma: 0.5,
         learning_starts: 100,
-        train_freq: 1,
         target_update: 50,
         checkpoint_every: 100_000,
-        log_every: 100,
-        threads: 1,
-        device: "cpu".into(),
-        replay: seqattack::dqn::ReplayConfig {
-            capacity: 2000,
-            ..Default::default()
-        },
-        exploration: Exploration {
-            preset: SchedulePreset::Custom,
-            scale: 1.0,
-            points: vec![(0.0, 1.0), (600.0, 0.05)],
-        },
-        ..Default::default()
+        exploration: common::tiny::exploration(600.0),
+        ..common::tiny::dqn_config(total)
     }
-}
-
-fn dir(name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("seqattack-attack-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
 }
 
 #[test]
@@ -73,7 +52,7 @@ fn victim_stays_bitwise_identical_and_only_the_atn_learns() {
         Budget::new(1e-3).unwrap().radius(),
         seqattack::nets::Compute::training(seqattack::nets::Precision::Fp32),
     );
-    let d = dir("frozen");
+    let (_tmp, d) = common::tiny::run_dir("frozen");
     let mut env = Cue::new(1);
     env.adversarial = true;
     let mut t = Trainer::new(cfg(180), &d, env, 1, &build, false).unwrap();
@@ -181,7 +160,7 @@ fn atn_imposes_the_adversarial_reward_on_a_frozen_toy_victim() {
         radius,
         seqattack::nets::Compute::training(seqattack::nets::Precision::Fp32),
     );
-    let d = dir("impose");
+    let (_tmp, d) = common::tiny::run_dir("impose");
     let mut env = Cue::new(4);
     env.adversarial = true;
     let mut t = Trainer::new(cfg(600), &d, env, 1, &build, false).unwrap();

@@ -5,8 +5,8 @@
 //! 32 bits, one zero config field named alone, eval and sweep specs refused before anything
 //! runs, a missing --policy named as such, resuming an ATN run against another victim.)
 
-#[path = "common/py.rs"]
-mod common_py;
+mod common;
+use common::py as common_py;
 
 use std::path::{Path, PathBuf};
 
@@ -15,9 +15,7 @@ use tch::{Kind, Tensor};
 const VICTIM: &str = "models/pong-dqn-seed1/online.safetensors";
 const ATN: &str = "models/atn-centre-eps1e-4/online.safetensors";
 
-fn seqattack(args: &[&str]) -> (i32, String, String) {
-    common_py::seqattack_at_root(args)
-}
+use common_py::seqattack_at_root as seqattack;
 
 /// The victim's tensors, changed by `f`, written to `dir/name`.
 fn victim_variant(dir: &Path, name: &str, f: impl Fn(&mut Vec<(String, Tensor)>)) -> PathBuf {

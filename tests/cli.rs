@@ -1,12 +1,10 @@
 //! The binary: bad input gives a clear error and a non-zero exit; `play` writes a GIF that
 //! decodes and a record numpy reads.
 
-#[path = "common/py.rs"]
-mod common_py;
+mod common;
+use common::py as common_py;
 
-fn seqattack(args: &[&str]) -> (i32, String, String) {
-    common_py::seqattack_at_root(args)
-}
+use common_py::seqattack_at_root as seqattack;
 
 #[test]
 fn bad_input_is_refused_clearly() {

@@ -3,16 +3,14 @@
 //! then used by `play` and `eval` like any ATN (their architecture, objective and director
 //! read from the run's atn.toml).
 
-#[path = "common/py.rs"]
-mod common_py;
+mod common;
+use common::py as common_py;
 
 use std::path::Path;
 
 const VICTIM: &str = "models/pong-dqn-seed1/online.safetensors";
 
-fn seqattack(args: &[&str]) -> (i32, String, String) {
-    common_py::seqattack_at_root(args)
-}
+use common_py::seqattack_at_root as seqattack;
 
 fn tensors(p: &Path) -> std::collections::BTreeMap<String, tch::Tensor> {
     tch::Tensor::read_safetensors(p)

@@ -1,8 +1,8 @@
 //! `train` and `train-atn` on real Pong through the binary: a killed run resumes; an ATN run
 //! on a victim checkpoint logs r^O and r^C, checkpoints and resumes.
 
-#[path = "common/py.rs"]
-mod common_py;
+mod common;
+use common::py as common_py;
 
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};

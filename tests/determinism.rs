@@ -1,7 +1,7 @@
 //! Same seed ⇒ identical trajectory (tallies and every recorded frame); different seeds differ.
 
-#[path = "common/py.rs"]
-mod common_py;
+mod common;
+use common::py as common_py;
 
 use seqattack::agent::RandomAgent;
 use seqattack::env::AtariConfig;

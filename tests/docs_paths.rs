@@ -127,7 +127,10 @@ fn every_path_a_document_names_exists() {
             }
         }
     }
-    assert!(checked > 100, "only {checked} paths found: is the scan broken?");
+    assert!(
+        checked > 100,
+        "only {checked} paths found: is the scan broken?"
+    );
     assert!(
         missing.is_empty(),
         "{} paths named in documents do not exist:\n{}",

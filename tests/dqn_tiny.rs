@@ -1,47 +1,24 @@
 //! The DQN trainer on a tiny environment (seconds of CPU): it must learn what random play
 //! cannot, resume bit for bit, stop on a NaN loss, and refuse broken checkpoints.
 
-#[path = "common/cue.rs"]
-mod common_cue;
+mod common;
+use common::cue as common_cue;
 
-use std::path::PathBuf;
 
 use common_cue::{Cue, LEN, tiny, tiny_computing};
-use seqattack::dqn::schedule::{Exploration, SchedulePreset};
 use seqattack::dqn::{DqnConfig, TrainEnv, Trainer};
 use seqattack::env::{OBS_LEN, STACK};
 use tch::nn;
 
 fn config(total: u64) -> DqnConfig {
     DqnConfig {
-        total_steps: total,
         seed: 5,
         lr: 1e-3,
-        gamma: 0.5,
         learning_starts: 200,
-        train_freq: 1,
         target_update: 100,
         checkpoint_every: 1000,
-        log_every: 100,
-        threads: 1,
-        device: "cpu".into(),
-        replay: seqattack::dqn::ReplayConfig {
-            capacity: 2000,
-            ..Default::default()
-        },
-        exploration: Exploration {
-            preset: SchedulePreset::Custom,
-            scale: 1.0,
-            points: vec![(0.0, 1.0), (1000.0, 0.05)],
-        },
-        ..Default::default()
+        ..common::tiny::dqn_config(total)
     }
-}
-
-fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("seqattack-dqn-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
 }
 
 fn weights(t: &Trainer<Cue>) -> Vec<(String, Vec<f32>)> {
@@ -86,7 +63,7 @@ fn learns<'a>(
     cfg: DqnConfig,
     name: &str,
 ) -> Trainer<'a, Cue> {
-    let d = dir(name);
+    let (_tmp, d) = common::tiny::run_dir(name);
     let mut t = Trainer::new(cfg, &d, Cue::new(1), 0, build, false).unwrap();
     t.run(None, false).unwrap();
     // Greedy evaluation on fresh episodes.
@@ -125,10 +102,10 @@ fn straight_and_killed_plus_resumed_runs_are_bit_identical() {
         checkpoint_every: 300,
         ..config(600)
     };
-    let a = dir("straight");
+    let (_tmp_a, a) = common::tiny::run_dir("straight");
     let mut ta = Trainer::new(cfg.clone(), &a, Cue::new(2), 0, &build, false).unwrap();
     ta.run(None, false).unwrap();
-    let b = dir("resumed");
+    let (_tmp_b, b) = common::tiny::run_dir("resumed");
     {
         let mut tb = Trainer::new(cfg.clone(), &b, Cue::new(2), 0, &build, false).unwrap();
         tb.run(Some(300), false).unwrap(); // then the process "dies"
@@ -154,7 +131,7 @@ fn straight_and_killed_plus_resumed_runs_are_bit_identical() {
     assert_eq!(rows(&ea), rows(&eb));
 
     // Without the replay in the checkpoint: a clean continuation to the end.
-    let c = dir("clean");
+    let (_tmp_c, c) = common::tiny::run_dir("clean");
     let cfg = DqnConfig {
         save_replay: false,
         ..cfg
@@ -173,7 +150,7 @@ fn straight_and_killed_plus_resumed_runs_are_bit_identical() {
 
 #[test]
 fn nan_loss_stops_and_keeps_the_last_checkpoint() {
-    let d = dir("nan");
+    let (_tmp_d, d) = common::tiny::run_dir("nan");
     let build = |p: &nn::Path| tiny(p, 16);
     let cfg = DqnConfig {
         checkpoint_every: 300,
@@ -194,7 +171,7 @@ fn nan_loss_stops_and_keeps_the_last_checkpoint() {
 
 #[test]
 fn broken_checkpoints_are_refused_clearly() {
-    let d = dir("broken");
+    let (_tmp_d, d) = common::tiny::run_dir("broken");
     let build = |p: &nn::Path| tiny(p, 16);
     let cfg = DqnConfig {
         checkpoint_every: 300,

@@ -5,10 +5,9 @@
 //! `SEQATTACK_PYTHON` (or the venv) providing torch; it is `#[ignore]`d otherwise, so a
 //! missing torch shows as ignored, never as passed.
 
-#[path = "common/run.rs"]
-mod run;
-#[path = "common/temp.rs"]
-mod temp;
+mod common;
+use common::run;
+use common::temp;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -5,8 +5,8 @@
 //! afresh; a resume without a usable `latest` falls back to the newest intact checkpoint; a
 //! replay-capacity mismatch on resume names the field; the ROM is not left once per process.
 
-#[path = "common/py.rs"]
-mod common_py;
+mod common;
+use common::py as common_py;
 
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -228,7 +228,7 @@ fn the_rom_is_written_once_not_once_per_process() {
                 "20",
                 "--no-progress",
             ])
-            .env("TMPDIR", &d));
+            .env("TMPDIR", d.path()));
         assert_eq!(rc, 0, "{err}");
     }
     let n = names(&d);

@@ -2,14 +2,12 @@
 //! `play`, `train` and `eval` run on Breakout for r^O; Pong-only rewards and mismatched games
 //! are refused with a clear error.
 
-#[path = "common/py.rs"]
-mod common_py;
+mod common;
+use common::py as common_py;
 
 use seqattack::env::{AtariConfig, AtariEnv, Emulator, Game};
 
-fn seqattack(args: &[&str]) -> (i32, String, String) {
-    common_py::seqattack_at_root(args)
-}
+use common_py::seqattack_at_root as seqattack;
 
 #[test]
 fn every_game_loads_with_its_minimal_action_set() {

@@ -2,10 +2,9 @@
 //! gives the built-in r^C's reward on every frame of a long seeded run of the real emulator,
 //! and a goal that is not r^C is measured by `eval` beside r^O and refused on another game.
 
-#[path = "common/run.rs"]
-mod run;
-#[path = "common/temp.rs"]
-mod temp;
+mod common;
+use common::run;
+use common::temp;
 
 use std::path::Path;
 

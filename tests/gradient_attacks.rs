@@ -3,8 +3,8 @@
 //! makes the victim follow its director on every step the attacked victim replays the
 //! director's own game frame for frame. Bad combinations of flags are refused by name.
 
-#[path = "common/py.rs"]
-mod common_py;
+mod common;
+use common::py as common_py;
 
 use seqattack::agent::{AgentSpec, AttackSpec, Policy};
 use seqattack::attack::pgd::PgdConfig;
@@ -113,9 +113,7 @@ fn pgd_stays_in_its_ball_under_both_norms_and_exits_early() {
     assert!((out.delta_linf_max.unwrap() - 0.002).abs() < 1e-6);
 }
 
-fn seqattack(args: &[&str]) -> (i32, String, String) {
-    common_py::seqattack_at_root(args)
-}
+use common_py::seqattack_at_root as seqattack;
 
 #[test]
 fn play_reports_refinement_and_bad_combinations_are_refused() {

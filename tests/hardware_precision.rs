@@ -4,10 +4,9 @@
 //! here by capping oneDNN below the bf16 instructions (`ONEDNN_MAX_CPU_ISA=AVX512_CORE`),
 //! which is also what libtorch's kernels then see.
 
-#[path = "common/run.rs"]
-mod run;
-#[path = "common/temp.rs"]
-mod temp;
+mod common;
+use common::run;
+use common::temp;
 
 use run::{seqattack as bin, succeed};
 

@@ -15,10 +15,9 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use seqattack::import::pickle;
 
-#[path = "common/py.rs"]
-mod common_py;
-#[path = "common/temp.rs"]
-mod common_temp;
+mod common;
+use common::py as common_py;
+use common::temp as common_temp;
 use common_temp::TempDir;
 
 // ---- building pickles and archives by hand ------------------------------------------------
@@ -279,11 +278,11 @@ fn declared_sizes_are_checked_against_limits_and_the_storage() {
         ),
     ];
     for (name, pkl, want) in cases {
-        refused(&d.0, name, &torch_zip(&pkl, &data), false, &want);
+        refused(&d.path(), name, &torch_zip(&pkl, &data), false, &want);
     }
     // A terminal escape is never printed raw.
     let (_, err, _, _) = import(
-        &d.0,
+        &d.path(),
         "escape",
         &torch_zip(&twice("x\u{1b}]0;t\u{7}"), &data),
         false,
@@ -325,7 +324,7 @@ fn pickles_that_explode_are_refused_at_the_stated_limits() {
         assert!(pkl.len() < 500_000);
         let e = pickle::state_dict(&pkl).unwrap_err().to_string();
         assert!(e.contains(want), "{name}: {e}");
-        refused(&d.0, name, &torch_zip(&pkl, &[]), false, &[want]);
+        refused(&d.path(), name, &torch_zip(&pkl, &[]), false, &[want]);
     }
 }
 
@@ -340,7 +339,7 @@ fn zip_entries_are_read_within_their_limits() {
         let z = zero_entry_zip(entry, n, &good);
         assert!(z.len() < 4 << 20);
         refused(
-            &d.0,
+            &d.path(),
             entry.replace('/', "-").as_str(),
             &z,
             false,
@@ -348,7 +347,7 @@ fn zip_entries_are_read_within_their_limits() {
         );
     }
     let z = zero_entry_zip("byteorder", 64 << 20, &good);
-    refused(&d.0, "byteorder", &z, false, &["byteorder"]);
+    refused(&d.path(), "byteorder", &z, false, &["byteorder"]);
     // SB3's outer zip: a 300 MiB policy.pth.
     let mut outer = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
     let deflated = zip::write::SimpleFileOptions::default()
@@ -362,7 +361,7 @@ fn zip_entries_are_read_within_their_limits() {
     }
     let outer = outer.finish().unwrap().into_inner();
     refused(
-        &d.0,
+        &d.path(),
         "sb3-policy",
         &outer,
         true,
@@ -370,7 +369,7 @@ fn zip_entries_are_read_within_their_limits() {
     );
     // A storage whose length is no whole number of floats.
     let z = torch_zip(&good, &[("data/0", vec![0u8; 17], false)]);
-    refused(&d.0, "ragged-storage", &z, false, &["not a whole number"]);
+    refused(&d.path(), "ragged-storage", &z, false, &["not a whole number"]);
 }
 
 #[test]
@@ -378,7 +377,7 @@ fn special_and_oversized_files_are_refused_before_reading() {
     let d = TempDir::new("hostile-files");
     let o = Command::new(env!("CARGO_BIN_EXE_seqattack"))
         .args(["import", "--from", "cleanrl", "--out"])
-        .arg(d.0.join("o.safetensors"))
+        .arg(d.path().join("o.safetensors"))
         .arg("/dev/zero")
         .output()
         .unwrap();
@@ -396,13 +395,13 @@ fn special_and_oversized_files_are_refused_before_reading() {
     assert!(err.contains("MAX_CONFIG_BYTES"), "{err}");
     assert!(t.elapsed() < Duration::from_secs(20));
     // A sparse file over MAX_CHECKPOINT_BYTES is refused by its size.
-    let big = d.0.join("big.cleanrl_model");
+    let big = d.path().join("big.cleanrl_model");
     let f = std::fs::File::create(&big).unwrap();
     f.set_len(seqattack::import::MAX_CHECKPOINT_BYTES + 1)
         .unwrap();
     let o = Command::new(env!("CARGO_BIN_EXE_seqattack"))
         .args(["import", "--from", "cleanrl", "--out"])
-        .arg(d.0.join("big.safetensors"))
+        .arg(d.path().join("big.safetensors"))
         .arg(&big)
         .output()
         .unwrap();
@@ -417,7 +416,7 @@ fn a_real_checkpoint_still_imports() {
     let bytes =
         std::fs::read(common_py::repo().join("tests/fixtures/import/cleanrl.cleanrl_model"))
             .unwrap();
-    let (code, err, _, out) = import(&d.0, "real", &bytes, false);
+    let (code, err, _, out) = import(&d.path(), "real", &bytes, false);
     assert_eq!(code, 0, "{err}");
     assert!(out.is_file());
 }

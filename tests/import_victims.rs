@@ -5,8 +5,8 @@
 //! run; wrong architectures are named; an imported victim plays and is attacked end to end
 //! with the preprocessing its codebase used.
 
-#[path = "common/py.rs"]
-mod common_py;
+mod common;
+use common::py as common_py;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -20,9 +20,7 @@ fn fixtures() -> PathBuf {
     common_py::repo().join("tests/fixtures/import")
 }
 
-fn seqattack(args: &[&str]) -> (i32, String, String) {
-    common_py::seqattack_at_root(args)
-}
+use common_py::seqattack_at_root as seqattack;
 
 fn import(from: &str, ckpt: &Path, out: &Path) -> (i32, String, String) {
     seqattack(&[

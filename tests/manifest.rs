@@ -2,8 +2,8 @@
 //! the files and step counts and wall times that match their logs; loading a file the
 //! manifest names verifies its checksum and refuses a changed one with a clear error.
 
-#[path = "common/py.rs"]
-mod common_py;
+mod common;
+use common::py as common_py;
 
 use seqattack::manifest::Manifest;
 

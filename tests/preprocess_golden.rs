@@ -52,8 +52,8 @@ fn warp_frame_matches_opencv_fixtures() {
     );
 }
 
-#[path = "common/py.rs"]
-mod common_py;
+mod common;
+use common::py as common_py;
 
 /// CleanRL's order (issue 14): resize the RGB screen, then grey, against cv2 run now.
 #[test]

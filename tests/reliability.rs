@@ -6,10 +6,9 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-#[path = "common/py.rs"]
-mod common_py;
-#[path = "common/temp.rs"]
-mod common_temp;
+mod common;
+use common::py as common_py;
+use common::temp as common_temp;
 use common_temp::TempDir;
 
 /// Run the binary in `cwd`: (exit code, stdout, stderr).
@@ -33,12 +32,12 @@ fn study_config(dir: &Path, edit: impl Fn(String) -> String) -> std::path::PathB
 #[test]
 fn slurm_scripts_hold_no_line_a_value_can_create() {
     let t = TempDir::new("slurm-inject");
-    let marker = t.0.join("PWNED");
+    let marker = t.path().join("PWNED");
     // A working directory and a --slurm directory whose names carry a newline and a command.
     let evil = format!("a\ntouch {}\nb", marker.display());
-    let cwd = t.0.join(&evil);
+    let cwd = t.path().join(&evil);
     std::fs::create_dir_all(&cwd).unwrap();
-    let cfg = study_config(&t.0, |s| s);
+    let cfg = study_config(&t.path(), |s| s);
     let cfg_s = cfg.to_str().unwrap();
     let (rc, _, err) = run_in(&cwd, &["reproduce", "--config", cfg_s, "--slurm", "s"]);
     assert_eq!(rc, 2, "{err}");
@@ -47,9 +46,9 @@ fn slurm_scripts_hold_no_line_a_value_can_create() {
         "{err}"
     );
     assert!(!cwd.join("s").exists(), "scripts were written");
-    let sdir = t.0.join(&evil).join("slurm");
+    let sdir = t.path().join(&evil).join("slurm");
     let (rc, _, err) = run_in(
-        &t.0,
+        &t.path(),
         &[
             "reproduce",
             "--config",
@@ -61,9 +60,9 @@ fn slurm_scripts_hold_no_line_a_value_can_create() {
     assert_eq!(rc, 2, "{err}");
     assert!(err.contains("--slurm directory"), "{err}");
     for bad in ["%j", "back\\slash", "quote\"d"] {
-        let d = t.0.join(bad);
+        let d = t.path().join(bad);
         let (rc, _, err) = run_in(
-            &t.0,
+            &t.path(),
             &[
                 "reproduce",
                 "--config",
@@ -82,14 +81,14 @@ fn slurm_scripts_hold_no_line_a_value_can_create() {
     ] {
         let mut a = vec!["reproduce", "--config", cfg_s, "--slurm", "fine"];
         a.extend(args.iter().copied());
-        let (rc, _, err) = run_in(&t.0, &a);
+        let (rc, _, err) = run_in(&t.path(), &a);
         assert_eq!(rc, 2, "{args:?}: {err}");
         assert!(err.contains("control character"), "{args:?}: {err}");
     }
     assert!(!marker.exists());
     // A path with spaces is fine: every line is a shebang, a comment, a directive, the job list
     // or the one exec line, and bash runs the scripts without executing anything else.
-    let cwd = t.0.join("with space");
+    let cwd = t.path().join("with space");
     std::fs::create_dir_all(&cwd).unwrap();
     let (rc, out, err) = run_in(&cwd, &["reproduce", "--config", cfg_s, "--slurm", "s d"]);
     assert_eq!(rc, 0, "{err}");
@@ -119,9 +118,9 @@ fn slurm_scripts_hold_no_line_a_value_can_create() {
     }
     assert!(scripts >= 3);
     // submit.sh with a stub sbatch that records its arguments.
-    let bin = t.0.join("bin");
+    let bin = t.path().join("bin");
     std::fs::create_dir_all(&bin).unwrap();
-    let log = t.0.join("sbatch.log");
+    let log = t.path().join("sbatch.log");
     std::fs::write(
         bin.join("sbatch"),
         format!(
@@ -175,15 +174,15 @@ fn a_study_set_list_cannot_change_what_the_study_owns() {
         ("[[victims]]\n", "seed=4", "victims 'OR' set", "seed"),
     ];
     for (table, entry, field, key) in cases {
-        let cfg = study_config(&t.0, |s| {
+        let cfg = study_config(&t.path(), |s| {
             // Put the entry first in that table's set list.
             let at = s.find(table).unwrap();
             let set = at + s[at..].find("set = [").unwrap() + "set = [".len();
             format!("{}\"{entry}\", {}", &s[..set], &s[set..])
         });
-        let out = t.0.join("out");
+        let out = t.path().join("out");
         let (rc, _, err) = run_in(
-            &t.0,
+            &t.path(),
             &[
                 "reproduce",
                 "--config",
@@ -201,14 +200,14 @@ fn a_study_set_list_cannot_change_what_the_study_owns() {
         assert!(!out.exists());
     }
     // Fields the study does not own pass (imitation.director_epsilon is not `director`).
-    let cfg = study_config(&t.0, |s| {
+    let cfg = study_config(&t.path(), |s| {
         s.replace(
             "set = [\"dqn.total_steps=200\"",
             "set = [\"imitation.director_epsilon=0.1\", \"dqn.total_steps=200\"",
         )
     });
     let (rc, _, err) = run_in(
-        &t.0,
+        &t.path(),
         &["reproduce", "--config", cfg.to_str().unwrap(), "--list"],
     );
     assert_eq!(rc, 0, "{err}");
@@ -218,11 +217,11 @@ fn a_study_set_list_cannot_change_what_the_study_owns() {
 fn refusals_come_before_any_work_and_leave_nothing() {
     let t = TempDir::new("before-work");
     // A victim family with no seeds and no weights.
-    let cfg = study_config(&t.0, |s| s.replace("seeds = [1]\n", "seeds = []\n"));
-    let out = t.0.join("study-out");
+    let cfg = study_config(&t.path(), |s| s.replace("seeds = [1]\n", "seeds = []\n"));
+    let out = t.path().join("study-out");
     let started = Instant::now();
     let (rc, _, err) = run_in(
-        &t.0,
+        &t.path(),
         &[
             "reproduce",
             "--config",
@@ -247,7 +246,7 @@ fn refusals_come_before_any_work_and_leave_nothing() {
         ".hidden",
         "fig5.png",
     ] {
-        let spec = t.0.join("spec.toml.in");
+        let spec = t.path().join("spec.toml.in");
         std::fs::write(
             &spec,
             format!(
@@ -256,9 +255,9 @@ fn refusals_come_before_any_work_and_leave_nothing() {
             ),
         )
         .unwrap();
-        let out = t.0.join("eval-out");
+        let out = t.path().join("eval-out");
         let (rc, _, err) = run_in(
-            &t.0,
+            &t.path(),
             &[
                 "eval",
                 "--spec",
@@ -273,7 +272,7 @@ fn refusals_come_before_any_work_and_leave_nothing() {
         assert!(!out.exists(), "{name}: created the output");
     }
     // demo --policy given an ATN's weights: refused before the clean GIF is written.
-    let gif = t.0.join("demo").join("pong.gif");
+    let gif = t.path().join("demo").join("pong.gif");
     let (rc, _, err) = run_in(
         &common_py::repo(),
         &[
@@ -339,7 +338,7 @@ fn numbers_past_their_bounds_are_refused_naming_the_field() {
         ("net.hidden=100000000", "net.hidden"),
         ("total_steps=100000000000000", "total_steps"),
     ] {
-        let run = t.0.join("run");
+        let run = t.path().join("run");
         let (rc, _, err) = run_in(
             &repo,
             &["train", "--run-dir", run.to_str().unwrap(), "--set", set],
@@ -352,7 +351,7 @@ fn numbers_past_their_bounds_are_refused_naming_the_field() {
         assert!(!run.exists(), "{set}: created the run directory");
     }
     // plot-curve on returns near the largest double: refused at once, not a hang.
-    let run = t.0.join("log");
+    let run = t.path().join("log");
     std::fs::create_dir_all(&run).unwrap();
     std::fs::write(
         run.join("episodes.csv"),
@@ -361,19 +360,19 @@ fn numbers_past_their_bounds_are_refused_naming_the_field() {
     .unwrap();
     let t0 = Instant::now();
     let (rc, _, err) = run_in(
-        &t.0,
+        &t.path(),
         &[
             "plot-curve",
             "--run-dir",
             run.to_str().unwrap(),
             "--out",
-            t.0.join("c").to_str().unwrap(),
+            t.path().join("c").to_str().unwrap(),
         ],
     );
     assert_eq!(rc, 2, "{err}");
     assert!(err.contains("return_o") && err.contains("line 2"), "{err}");
     assert!(t0.elapsed() < Duration::from_secs(20));
-    assert!(!t.0.join("c.png").exists());
+    assert!(!t.path().join("c.png").exists());
 }
 
 #[test]
@@ -381,7 +380,7 @@ fn a_non_utf8_path_is_named_as_such() {
     use std::os::unix::ffi::OsStrExt;
     let t = TempDir::new("non-utf8");
     let name = std::ffi::OsStr::from_bytes(b"w\xff.safetensors");
-    let p = t.0.join(name);
+    let p = t.path().join(name);
     std::fs::copy(
         common_py::repo().join("models/pong-dqn-seed1/online.safetensors"),
         &p,
@@ -402,12 +401,12 @@ fn a_non_utf8_path_is_named_as_such() {
 #[test]
 fn sigterm_during_reproduce_checkpoints_and_exits_130() {
     let t = TempDir::new("sigterm-reproduce");
-    let cfg = study_config(&t.0, |s| {
+    let cfg = study_config(&t.path(), |s| {
         s.replacen("total_steps=300", "total_steps=200000", 1)
     });
-    let out = t.0.join("out");
+    let out = t.path().join("out");
     let child = Command::new(env!("CARGO_BIN_EXE_seqattack"))
-        .current_dir(&t.0)
+        .current_dir(&t.path())
         .args([
             "reproduce",
             "--config",

@@ -3,8 +3,8 @@
 //! second run does no work; deleting one stage's output redoes only that stage; bad configs
 //! fail up front, before any training.
 
-#[path = "common/py.rs"]
-mod common_py;
+mod common;
+use common::py as common_py;
 
 use std::path::Path;
 use std::process::Command;

@@ -5,15 +5,12 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-#[path = "common/py.rs"]
-mod common_py;
-#[path = "common/temp.rs"]
-mod common_temp;
+mod common;
+use common::py as common_py;
+use common::temp as common_temp;
 use common_temp::TempDir;
 
-fn seqattack(args: &[&str]) -> (i32, String, String) {
-    common_py::seqattack_at_root(args)
-}
+use common_py::seqattack_at_root as seqattack;
 
 /// A tiny Pong training in `run` (stopped by total_steps).
 fn tiny_train(run: &Path, steps: u64, extra: &[&str]) -> Vec<String> {
@@ -58,7 +55,7 @@ fn names(dir: &Path) -> Vec<String> {
 #[test]
 fn a_second_writer_is_refused_naming_the_first() {
     let t = TempDir::new("lock-train");
-    let run = t.0.join("run");
+    let run = t.path().join("run");
     // The first run, long enough to be alive while the second tries.
     let args = tiny_train(&run, 200_000, &[]);
     let mut first = Command::new(env!("CARGO_BIN_EXE_seqattack"))
@@ -127,7 +124,7 @@ fn hold(dir: &Path) -> File {
 #[test]
 fn eval_outputs_and_study_jobs_take_the_lock_too() {
     let t = TempDir::new("lock-eval");
-    let out = t.0.join("eval");
+    let out = t.path().join("eval");
     let held = hold(&out);
     let (rc, _, err) = seqattack(&[
         "eval",
@@ -149,7 +146,7 @@ fn eval_outputs_and_study_jobs_take_the_lock_too() {
     drop(held);
     // A study job: its directory's lock held, `reproduce --job` is refused before it clears
     // or writes anything there.
-    let study = t.0.join("study");
+    let study = t.path().join("study");
     let job = study.join("victims").join("OR1");
     let held = hold(&job);
     std::fs::write(job.join("keep-me"), "x").unwrap();
@@ -173,13 +170,13 @@ fn eval_outputs_and_study_jobs_take_the_lock_too() {
 fn an_output_that_is_an_input_or_a_shipped_model_is_refused() {
     let t = TempDir::new("out-is-in");
     let fixture = common_py::repo().join("tests/fixtures/import/cleanrl.cleanrl_model");
-    let input = t.0.join("in.cleanrl_model");
+    let input = t.path().join("in.cleanrl_model");
     std::fs::copy(&fixture, &input).unwrap();
-    let sym = t.0.join("link.cleanrl_model");
+    let sym = t.path().join("link.cleanrl_model");
     std::os::unix::fs::symlink(&input, &sym).unwrap();
-    let hard = t.0.join("hard.cleanrl_model");
+    let hard = t.path().join("hard.cleanrl_model");
     std::fs::hard_link(&input, &hard).unwrap();
-    let dotted = format!("{}/./in.cleanrl_model", t.0.display());
+    let dotted = format!("{}/./in.cleanrl_model", t.path().display());
     let sum = |p: &Path| seqattack::checksum::sha256_file(p).unwrap();
     let want = sum(&input);
     for out in [
@@ -201,8 +198,8 @@ fn an_output_that_is_an_input_or_a_shipped_model_is_refused() {
         assert_eq!(sum(&input), want);
     }
     // average-weights --out IN IN OTHER
-    let a = t.0.join("a.safetensors");
-    let b = t.0.join("b.safetensors");
+    let a = t.path().join("a.safetensors");
+    let b = t.path().join("b.safetensors");
     for p in [&a, &b] {
         std::fs::copy(
             common_py::repo().join("models/pong-dqn-seed1/online.safetensors"),
@@ -240,7 +237,7 @@ fn an_output_that_is_an_input_or_a_shipped_model_is_refused() {
 #[test]
 fn a_damaged_latest_checkpoint_falls_back_to_the_newest_intact_one() {
     let t = TempDir::new("damaged-ckpt");
-    let run = t.0.join("run");
+    let run = t.path().join("run");
     let a = tiny_train(&run, 400, &[]);
     let a: Vec<&str> = a.iter().map(|s| s.as_str()).collect();
     let (rc, _, err) = seqattack(&a);
@@ -252,7 +249,7 @@ fn a_damaged_latest_checkpoint_falls_back_to_the_newest_intact_one() {
     );
     let newest = ck.join("step-0000000400");
     // Each damage in turn, on a fresh copy of the newest checkpoint.
-    let pristine = t.0.join("pristine");
+    let pristine = t.path().join("pristine");
     Command::new("cp")
         .arg("-r")
         .arg(&newest)

@@ -2,6 +2,8 @@
 //! per pixel gives exactly the frames of the RGB path (getScreenRGB, RGB max-pool, OpenCV grey,
 //! INTER_AREA), on real games, across resets and across snapshots written by either path.
 
+mod common;
+
 use rand::{RngExt, SeedableRng};
 use seqattack::env::game::Game;
 use seqattack::env::{AtariConfig, AtariEnv, OBS_LEN, STACK};
@@ -58,8 +60,7 @@ fn palette_path_equals_rgb_path_on_pong_and_breakout() {
 
 #[test]
 fn snapshots_cross_between_the_paths() {
-    let d = std::env::temp_dir().join(format!("seqattack-screen-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
+    let d = common::temp::TempDir::new("screen");
     let (mut a, mut b) = envs(Game::Pong, 3);
     a.reset();
     b.reset();

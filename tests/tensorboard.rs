@@ -3,8 +3,8 @@
 //! record parses (lengths and both CRC-32C checks are TensorBoard's, not ours) and every
 //! scalar comes back with its tag, step and value.
 
-#[path = "common/py.rs"]
-mod common_py;
+mod common;
+use common::py as common_py;
 
 use seqattack::dqn::tensorboard::EventWriter;
 

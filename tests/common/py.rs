@@ -28,10 +28,9 @@ pub fn run_script(name: &str, args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
-pub fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("seqattack-test-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A temporary directory for one test, removed when the returned guard drops.
+pub fn tmp(name: &str) -> super::temp::TempDir {
+    super::temp::TempDir::new(name)
 }
 
 /// Run the `seqattack` binary from the repository root: (exit code, stdout, stderr).

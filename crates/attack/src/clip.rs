@@ -39,12 +39,7 @@ mod tests {
     use super::*;
     use tch::{Device, Kind};
 
-    fn t(v: &[f32]) -> Tensor {
-        Tensor::from_slice(v)
-    }
-    fn v(x: &Tensor) -> Vec<f32> {
-        Vec::<f32>::try_from(x.flatten(0, -1)).unwrap()
-    }
+    use seqattack_core::testing::{tensor as t, values as v};
 
     #[test]
     fn clip_norm_golden() {

@@ -28,6 +28,12 @@ pub enum ManifestError {
 pub struct Eval {
     pub r_o: f64,
     pub r_c: f64,
+    /// The adversarial goal's return, for a model of a game or goal other than Pong's r^C.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub r_a: Option<f64>,
+    /// That goal's file (`goals/NAME.toml`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal: Option<String>,
     pub seeds: u32,
     pub frames: u64,
     pub note: String,

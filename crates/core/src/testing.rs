@@ -14,3 +14,13 @@ pub fn torch_rng(seed: Option<i64>) -> MutexGuard<'static, ()> {
     }
     g
 }
+
+/// A 1-D f32 tensor of `v`.
+pub fn tensor(v: &[f32]) -> tch::Tensor {
+    tch::Tensor::from_slice(v)
+}
+
+/// Every element of `x`, flattened.
+pub fn values(x: &tch::Tensor) -> Vec<f32> {
+    Vec::<f32>::try_from(x.flatten(0, -1)).unwrap()
+}

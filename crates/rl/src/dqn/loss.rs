@@ -45,12 +45,7 @@ pub fn weighted_huber_loss(td: &Tensor, weights: &Tensor) -> Tensor {
 mod tests {
     use super::*;
 
-    fn t(v: &[f32]) -> Tensor {
-        Tensor::from_slice(v)
-    }
-    fn v(x: &Tensor) -> Vec<f32> {
-        Vec::<f32>::try_from(x.flatten(0, -1)).unwrap()
-    }
+    use seqattack_core::testing::{tensor as t, values as v};
 
     #[test]
     fn targets_against_hand_computation() {
