@@ -611,7 +611,7 @@ pub use crate::demo::{DEMO_ATN, DEMO_VICTIM};
 #[derive(clap::Args, Debug)]
 pub struct DemoArgs {
     /// The game: pong (the paper's, the default) or boxing (the second game's shipped
-    /// victim, director-guided ATN and take-punches goal).
+    /// victim, director-guided ATN and retreat-left goal).
     #[arg(long, default_value = "pong")]
     pub game: crate::env::Game,
     /// Where the GIF goes (runs/demo/GAME.gif by default).

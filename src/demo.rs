@@ -2,7 +2,7 @@
 //! clean (a GIF of it), then under the shipped attack (its objective and director from the
 //! `atn.toml` beside it), and a side-by-side GIF shows both with the perturbation. Pong (the
 //! paper's game, r^A = r^C) by default; `--game boxing` shows the second game's shipped
-//! victim, director-guided ATN and goal (`goals/boxing-take-punches.toml`).
+//! victim, director-guided ATN and goal (`goals/boxing-retreat-left.toml`).
 
 use std::path::{Path, PathBuf};
 
@@ -40,7 +40,7 @@ pub const SHIPPED: [Shipped; 2] = [
         game: crate::env::Game::Boxing,
         victim: "models/boxing-dqn-seed1/online.safetensors",
         atn: "models/atn-directed-boxing-eps1e-4/online.safetensors",
-        goal: Some("goals/boxing-take-punches.toml"),
+        goal: Some("goals/boxing-retreat-left.toml"),
         gif: "runs/demo/boxing.gif",
     },
 ];

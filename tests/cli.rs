@@ -95,6 +95,47 @@ fn demo_plays_the_shipped_victim_clean_and_attacked() {
 }
 
 #[test]
+fn demo_shows_the_second_game_and_refuses_games_without_a_shipped_attack() {
+    let d = common_py::tmp("demo-boxing");
+    let gif = d.join("boxing.gif");
+    let (rc, out, err) = seqattack(&[
+        "demo",
+        "--game",
+        "boxing",
+        "--frames",
+        "800",
+        "--gif",
+        gif.to_str().unwrap(),
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    assert!(
+        out.contains("boxing-dqn-seed1/online.safetensors (attack: none)")
+            && out.contains("on real boxing"),
+        "{out}"
+    );
+    // The goal is tallied as r^A on both plays; the attack follows its director.
+    assert_eq!(
+        out.matches("goals/boxing-retreat-left.toml").count(),
+        2,
+        "{out}"
+    );
+    assert!(
+        out.contains("attacked by the ATN") && out.contains("director's action"),
+        "{out}"
+    );
+    for f in ["boxing.gif", "clean-vs-attacked.gif"] {
+        let bytes = std::fs::read(d.join(f)).unwrap();
+        assert_eq!(&bytes[..6], b"GIF89a", "{f}");
+    }
+    let (rc, _, err) = seqattack(&["demo", "--game", "breakout", "--frames", "10"]);
+    assert_eq!(rc, 2);
+    assert!(
+        err.contains("no attack is shipped") && err.contains("pong, boxing"),
+        "{err}"
+    );
+}
+
+#[test]
 fn eval_jobs_gives_the_serial_results() {
     // The shipped attack (victim, directed ATN, director), three seeds played one at a time
     // and three at once: the same curves, and the same summary apart from the timing column.

@@ -4,7 +4,6 @@
 mod common;
 use common::cue as common_cue;
 
-
 use common_cue::{Cue, LEN, tiny, tiny_computing};
 use seqattack::dqn::{DqnConfig, TrainEnv, Trainer};
 use seqattack::env::{OBS_LEN, STACK};

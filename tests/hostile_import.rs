@@ -369,7 +369,13 @@ fn zip_entries_are_read_within_their_limits() {
     );
     // A storage whose length is no whole number of floats.
     let z = torch_zip(&good, &[("data/0", vec![0u8; 17], false)]);
-    refused(&d.path(), "ragged-storage", &z, false, &["not a whole number"]);
+    refused(
+        &d.path(),
+        "ragged-storage",
+        &z,
+        false,
+        &["not a whole number"],
+    );
 }
 
 #[test]

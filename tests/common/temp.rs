@@ -43,9 +43,12 @@ impl AsRef<Path> for TempDir {
 impl Drop for TempDir {
     fn drop(&mut self) {
         // A test may have made parts read-only: give write back before tempfile removes it.
-        let _ = std::process::Command::new("chmod")
-            .args(["-R", "u+w"])
-            .arg(self.0.path())
-            .status();
+        if self.0.path().exists() {
+            let _ = std::process::Command::new("chmod")
+                .args(["-R", "u+w"])
+                .arg(self.0.path())
+                .stderr(std::process::Stdio::null())
+                .status();
+        }
     }
 }
