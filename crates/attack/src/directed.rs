@@ -17,7 +17,7 @@
 //! current θ. The budget is the paper's: p = 84·84·4·ε, ClipNorm then clamp to [0, 1] (§4.1).
 //!
 //! Why: the paper's TD objective asks the frozen victim's Q-outputs to fit r^A's returns;
-//! on our victim it learned to sabotage r^O instead of steering toward r^C (docs/results.md, *Steering the victim toward r^C*).
+//! on our victim it learned to sabotage r^O instead of steering toward r^C (docs/steering.md).
 //! Deciding *where* to push needs a policy for r^A; the ATN is good at *how* to push.
 
 use std::rc::Rc;
