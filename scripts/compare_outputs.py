@@ -12,14 +12,14 @@ import json
 import sys
 from pathlib import Path
 
-# Fields that measure time or the machine, not results.
-TIMING = ("wall_s", "steps_per_s", "update_ms", "ms_per_step", "attack_ms", "train_wall_s",
-          "elapsed", "seconds", "machine", "started", "finished", "ms")
+# Fields that measure time or the machine, not results: any field whose name has one of
+# these words between underscores (wall_s, attack_ms_mean, steps_per_s, seconds, machine, …).
+TIMING = {"wall", "ms", "per_s", "seconds", "elapsed", "machine", "started", "finished"}
 
 
 def timing(name: str) -> bool:
     n = name.lower()
-    return any(t in n for t in TIMING)
+    return n.endswith("per_s") or any(w in TIMING for w in n.split("_"))
 
 
 def text(p: Path, root: Path) -> str:

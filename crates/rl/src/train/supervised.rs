@@ -1,6 +1,6 @@
 //! The training loop of the director-guided ATN objectives (`imitate`, `directed`;
 //! see [`seqattack_attack::directed`] for the objectives and their losses): the attacked victim
-//! plays Pong with the current ATN, its states fill a ring buffer (DAgger style: the training
+//! plays its game with the current ATN, its states fill a ring buffer (DAgger style: the training
 //! distribution is the one the attack meets), and every `train_freq` steps one
 //! [`supervised_step`] updates θ through the frozen victim. Checkpointed (weights, Adam,
 //! emulator, RNG position) and resumable like every training.
