@@ -13,7 +13,7 @@ use std::rc::Rc;
 
 use seqattack::attack::Budget;
 use seqattack::attack::atn::{Victim, composite_builder};
-use seqattack::dqn::{DqnConfig, Learner, QFunction, td_loss};
+use seqattack::dqn::{DqnConfig, TdNets, QFunction, td_loss};
 use seqattack::nets::atn::{AtnConfig, AtnPreset};
 use seqattack::nets::{Compute, Precision, QNet, QNetConfig};
 use seqattack::replay::Batch;
@@ -62,7 +62,7 @@ fn loss_and_grads(
     b: &Batch,
 ) -> (f64, Vec<(String, Tensor)>) {
     let params = vs.trainable_variables();
-    let nets = Learner {
+    let nets = TdNets {
         online,
         target,
         params: &params,

@@ -6,3 +6,4 @@ pub mod atn_run;
 pub mod dqn;
 pub mod replay;
 pub mod train;
+pub mod training_loop;

@@ -83,17 +83,21 @@ pub struct RunLogger {
     pub dir: PathBuf,
 }
 
-pub const EPISODE_HEADER: &[&str] = &[
+/// The first columns of every learner's `episodes.csv`: where the episode ended and its
+/// returns (r^O, r^C, the trained reward).
+pub const EPISODE_RETURNS: [&str; 6] = [
     "step",
     "episode",
     "frames",
     "return_o",
     "return_c",
     "return_train",
-    "length",
-    "epsilon",
-    "wall_s",
 ];
+
+/// The TD learner's `episodes.csv` columns: [`EPISODE_RETURNS`], then these.
+pub const EPISODE_TAIL: [&str; 3] = ["length", "epsilon", "wall_s"];
+
+/// The TD learner's `train.csv` columns.
 pub const TRAIN_HEADER: &[&str] = &[
     "step",
     "loss",
@@ -108,7 +112,13 @@ pub const TRAIN_HEADER: &[&str] = &[
 ];
 
 impl RunLogger {
-    pub fn open(run_dir: &Path, resume_step: Option<u64>) -> Result<Self> {
+    /// Open the logs of `run_dir` with the given CSV headers (`resume_step`: see [`Csv::open`]).
+    pub fn open(
+        run_dir: &Path,
+        resume_step: Option<u64>,
+        train_header: &[&str],
+        episode_header: &[&str],
+    ) -> Result<Self> {
         let tb = run_dir.join("tb");
         if resume_step.is_none() && tb.is_dir() {
             // A fresh run: event files of an earlier, checkpoint-less run would mix into its
@@ -123,8 +133,8 @@ impl RunLogger {
             }
         }
         Ok(RunLogger {
-            episodes: Csv::open(&run_dir.join("episodes.csv"), EPISODE_HEADER, resume_step)?,
-            train: Csv::open(&run_dir.join("train.csv"), TRAIN_HEADER, resume_step)?,
+            episodes: Csv::open(&run_dir.join("episodes.csv"), episode_header, resume_step)?,
+            train: Csv::open(&run_dir.join("train.csv"), train_header, resume_step)?,
             tb: EventWriter::create(&run_dir.join("tb"))?,
             dir: run_dir.to_path_buf(),
         })

@@ -14,8 +14,9 @@ use std::path::Path;
 
 use tch::nn;
 
+pub use crate::training_loop::{TrainError, TrainOutcome};
 pub use config::{DqnConfig, ReplayConfig};
-pub use trainer::{Learner, StepOut, TrainError, TrainOutcome, Trainer, learn_step, td_loss};
+pub use trainer::{StepOut, TdLearner, TdNets, Trainer, learn_step, td_loss};
 
 use seqattack_core::env::{AtariEnv, Emulator, Step};
 

@@ -1,11 +1,11 @@
-//! The DQN training loop of OpenAI baselines' `deepq.learn`, which the paper ran (§5.2):
+//! The DQN learner of OpenAI baselines' `deepq.learn`, which the paper ran (§5.2):
 //! ε-greedy acting, replay, an update every `train_freq` steps after `learning_starts`,
-//! target sync every `target_update` steps; checkpointed, resumable and logged.
+//! target sync every `target_update` steps. The one training loop
+//! ([`crate::training_loop`]) runs it: checkpointed, resumable and logged.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Instant;
+use std::sync::atomic::AtomicBool;
 
 use anyhow::{Context, Result};
 use rand::{RngExt, SeedableRng};
@@ -15,58 +15,34 @@ use tch::{Device, Kind, Tensor, nn};
 
 use super::adam::{Adam, clip_grad_norm_per_variable};
 use super::config::DqnConfig;
-use super::logger::RunLogger;
+use super::logger::{EPISODE_RETURNS, EPISODE_TAIL, TRAIN_HEADER};
 use super::loss::{double_q_target, td_target, weighted_huber_loss};
-use super::{QBuilder, QFunction, TrainEnv, checkpoint};
+use super::{QBuilder, QFunction, TrainEnv};
 use crate::replay::{Batch, ReplayBuffer, ReplayKind};
+use crate::training_loop::{
+    Cadence, EpisodeEnd, Learner, Row, TrainOutcome, TrainingLoop, Window, fmt6,
+};
 use seqattack_core::env::{OBS_LEN, STACK};
 use seqattack_nets::obs_to_tensor;
 use seqattack_nets::weights::{load_into, save_atomic, save_tensors_atomic};
 
-#[derive(Debug, thiserror::Error)]
-pub enum TrainError {
-    #[error(
-        "loss became {value} at step {step} (update {update}); training stopped. The last good checkpoint is {last_checkpoint}"
-    )]
-    NanLoss {
-        step: u64,
-        update: u64,
-        value: f64,
-        last_checkpoint: String,
-    },
-}
-
-/// Counters and RNG position saved in `state.json` of every checkpoint.
+/// The TD learner's fields of a checkpoint's `state.json` (the loop's counters and sampler
+/// sit beside them).
 #[derive(Clone, Debug, Serialize, Deserialize)]
-struct LoopState {
-    step: u64,
-    updates: u64,
-    episodes: u64,
+pub struct TdState {
     episode_returns: Vec<f64>,
     episode_len: u64,
     episode_start: bool,
-    #[serde(flatten)]
-    rng: checkpoint::RngPosition,
     adam_step: i64,
-    wall_s: f64,
     replay_saved: bool,
     config_toml: String,
 }
 
-/// What a finished (or interrupted) run reports.
-#[derive(Clone, Debug)]
-pub struct TrainOutcome {
-    pub steps: u64,
-    pub episodes: u64,
-    pub interrupted: bool,
-    pub final_weights: PathBuf,
-    pub last_checkpoint: PathBuf,
-}
-
-/// A DQN run: the online and target networks, optimizer, replay, environment and logs.
-pub struct Trainer<'a, E: TrainEnv> {
+/// The TD learner (baselines' `deepq.learn`): ε-greedy acting into the replay memory, one
+/// double-Q update every `train_freq` steps after `learning_starts`, target sync every
+/// `target_update` steps. It plays and learns; [`TrainingLoop`] runs it.
+pub struct TdLearner<'a, E: TrainEnv> {
     pub cfg: DqnConfig,
-    run_dir: PathBuf,
     device: Device,
     online_vs: nn::VarStore,
     target_vs: nn::VarStore,
@@ -76,13 +52,27 @@ pub struct Trainer<'a, E: TrainEnv> {
     opt: Adam,
     replay: ReplayBuffer,
     env: E,
-    rng: ChaCha8Rng,
-    st: LoopState,
     /// Index in the env's rewards of the one trained for.
     train_idx: usize,
     reward_names: Vec<String>,
-    stop: Option<Arc<AtomicBool>>,
+    /// Returns of the running episode per reward, and the trained (clipped) one last.
+    episode_returns: Vec<f64>,
+    episode_len: u64,
+    episode_start: bool,
+    config_toml: String,
+    /// ε of the last step played (logged with its episode and window).
+    last_eps: f64,
+    /// Sum of the mean Q of the window's updates.
+    q_sum: f64,
+    obs: Vec<u8>,
+    frame: Vec<u8>,
+    batch: Batch,
     _builder: std::marker::PhantomData<&'a ()>,
+}
+
+/// A DQN run: the TD learner in the training loop.
+pub struct Trainer<'a, E: TrainEnv> {
+    run: TrainingLoop<TdLearner<'a, E>>,
 }
 
 impl<'a, E: TrainEnv> Trainer<'a, E> {
@@ -91,6 +81,57 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
     pub fn new(
         cfg: DqnConfig,
         run_dir: &Path,
+        env: E,
+        train_idx: usize,
+        build: &QBuilder<'a>,
+        resume: bool,
+    ) -> Result<Self> {
+        let cadence = Cadence::of(&cfg);
+        let rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0xD0);
+        let learner = TdLearner::new(cfg, env, train_idx, build, resume)?;
+        let run = TrainingLoop::start(learner, run_dir, cadence, rng, resume)?;
+        seqattack_core::output::write(run_dir.join("config.toml"), &run.learner.config_toml)?;
+        Ok(Trainer { run })
+    }
+
+    /// Stop at the next step when the flag is raised (Ctrl-C), writing a checkpoint first.
+    pub fn stop_on(&mut self, flag: Arc<AtomicBool>) {
+        self.run.stop_on(flag);
+    }
+
+    pub fn step(&self) -> u64 {
+        self.run.step()
+    }
+
+    pub fn cfg(&self) -> &DqnConfig {
+        &self.run.learner.cfg
+    }
+
+    pub fn online_vars(&self) -> &nn::VarStore {
+        &self.run.learner.online_vs
+    }
+
+    /// Greedy action of the online network.
+    pub fn greedy(&self, obs: &[u8]) -> usize {
+        self.run.learner.greedy(obs)
+    }
+
+    /// Train until `total_steps` (or `stop_at`, if given, for tests that simulate a kill).
+    pub fn run(&mut self, stop_at: Option<u64>, progress: bool) -> Result<TrainOutcome> {
+        self.run.run(stop_at, progress)
+    }
+
+    /// Write a checkpoint of everything needed to continue.
+    pub fn checkpoint(&mut self) -> Result<PathBuf> {
+        self.run.checkpoint()
+    }
+}
+
+impl<'a, E: TrainEnv> TdLearner<'a, E> {
+    /// The networks (online from `init_from` when set on a new run), Adam and the replay
+    /// memory; nothing is written.
+    pub fn new(
+        cfg: DqnConfig,
         env: E,
         train_idx: usize,
         build: &QBuilder<'a>,
@@ -110,8 +151,6 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
             load_into(&mut online_vs, Path::new(&cfg.init_from))
                 .with_context(|| format!("config field init_from = {}", cfg.init_from))?;
         }
-        std::fs::create_dir_all(run_dir)
-            .with_context(|| format!("cannot create run directory {}", run_dir.display()))?;
         let mut target_vs = nn::VarStore::new(device);
         let target = build(&target_vs.root());
         target_vs.freeze();
@@ -124,7 +163,7 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
             .collect();
         params.sort_by(|a, b| a.0.cmp(&b.0));
         let tensors: Vec<Tensor> = params.iter().map(|(_, t)| t.shallow_clone()).collect();
-        let mut opt = Adam::new(&tensors, cfg.lr, cfg.adam_eps);
+        let opt = Adam::new(&tensors, cfg.lr, cfg.adam_eps);
         let kind = if cfg.replay.prioritized {
             ReplayKind::Prioritized {
                 alpha: cfg.replay.alpha,
@@ -133,86 +172,15 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
         } else {
             ReplayKind::Uniform
         };
-        let mut replay = ReplayBuffer::new(cfg.replay.capacity, kind);
+        let replay = ReplayBuffer::new(cfg.replay.capacity, kind);
         let reward_names = env.reward_names();
         anyhow::ensure!(
             train_idx < reward_names.len(),
             "training reward index {train_idx} out of range"
         );
-        let rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0xD0);
         let config_toml = toml::to_string(&cfg)?;
-        let mut st = LoopState {
-            step: 0,
-            updates: 0,
-            episodes: 0,
-            episode_returns: vec![0.0; reward_names.len() + 1],
-            episode_len: 0,
-            episode_start: true,
-            rng: checkpoint::RngPosition {
-                rng_word_pos: "0".into(),
-                ..Default::default()
-            },
-            adam_step: 0,
-            wall_s: 0.0,
-            replay_saved: false,
-            config_toml,
-        };
-        let mut env = env;
-        let mut rng = rng;
-        let ckpt = if resume {
-            checkpoint::latest(run_dir)?
-        } else {
-            None
-        };
-        if resume && ckpt.is_none() {
-            anyhow::bail!(
-                "--resume: {} has no checkpoint to resume from",
-                run_dir.display()
-            );
-        }
-        // A checkpoint there, intact or damaged, means a run: never started over silently.
-        if !resume && checkpoint::latest(run_dir).map_or(true, |c| c.is_some()) {
-            anyhow::bail!(
-                "run directory {} already holds a run; use --resume to continue it or choose another --run-dir",
-                run_dir.display()
-            );
-        }
-        if let Some(dir) = &ckpt {
-            let s: LoopState = serde_json::from_str(
-                &std::fs::read_to_string(dir.join("state.json"))
-                    .with_context(|| format!("checkpoint {} is incomplete", dir.display()))?,
-            )
-            .with_context(|| format!("checkpoint {}: bad state.json", dir.display()))?;
-            load_into(&mut online_vs, &dir.join("online.safetensors"))?;
-            load_into(&mut target_vs, &dir.join("target.safetensors"))?;
-            load_adam(&mut opt, &params, &dir.join("adam.safetensors"))?;
-            opt.step = s.adam_step;
-            env.load_state(&dir.join("env.npz"))
-                .with_context(|| format!("checkpoint {}: environment state", dir.display()))?;
-            if s.replay_saved {
-                replay.load(&dir.join("replay.npz"))?;
-            }
-            rng = s.rng.restore()?;
-            if s.config_toml != st.config_toml {
-                eprintln!("note: resuming with a config that differs from the checkpoint's");
-            }
-            let cfg_toml = st.config_toml.clone();
-            st = s;
-            st.config_toml = cfg_toml;
-            if !st.replay_saved {
-                // A clean continuation: the replay refills before updates resume.
-                st.episode_start = true;
-                env.reset();
-                st.episode_returns.iter_mut().for_each(|r| *r = 0.0);
-                st.episode_len = 0;
-            }
-        } else {
-            env.reset();
-        }
-        seqattack_core::output::write(run_dir.join("config.toml"), &st.config_toml)?;
-        Ok(Trainer {
+        Ok(TdLearner {
             cfg,
-            run_dir: run_dir.to_path_buf(),
             device,
             online_vs,
             target_vs,
@@ -222,38 +190,31 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
             opt,
             replay,
             env,
-            rng,
-            st,
             train_idx,
+            episode_returns: vec![0.0; reward_names.len() + 1],
             reward_names,
-            stop: None,
+            episode_len: 0,
+            episode_start: true,
+            config_toml,
+            last_eps: 1.0,
+            q_sum: 0.0,
+            obs: vec![0u8; STACK * OBS_LEN],
+            frame: vec![0u8; OBS_LEN],
+            batch: Batch::default(),
             _builder: std::marker::PhantomData,
         })
     }
 
-    /// Stop at the next step when the flag is raised (Ctrl-C), writing a checkpoint first.
-    pub fn stop_on(&mut self, flag: Arc<AtomicBool>) {
-        self.stop = Some(flag);
-    }
-
-    pub fn step(&self) -> u64 {
-        self.st.step
-    }
-
-    pub fn online_vars(&self) -> &nn::VarStore {
-        &self.online_vs
-    }
-
-    fn epsilon(&self) -> f64 {
+    fn epsilon(&self, step: u64) -> f64 {
         self.cfg
             .exploration
-            .epsilon((self.st.step * self.env.frames_per_step()) as f64)
+            .epsilon((step * self.env.frames_per_step()) as f64)
     }
 
     /// PER β annealed linearly from β₀ to 1 over the run (baselines).
-    fn beta(&self) -> f64 {
+    fn beta(&self, step: u64) -> f64 {
         let b0 = self.cfg.replay.beta0;
-        b0 + (1.0 - b0) * (self.st.step as f64 / self.cfg.total_steps as f64).min(1.0)
+        b0 + (1.0 - b0) * (step as f64 / self.cfg.total_steps as f64).min(1.0)
     }
 
     /// Greedy action of the online network.
@@ -264,234 +225,202 @@ impl<'a, E: TrainEnv> Trainer<'a, E> {
         })
     }
 
-    /// Train until `total_steps` (or `stop_at`, if given, for tests that simulate a kill).
-    pub fn run(&mut self, stop_at: Option<u64>, progress: bool) -> Result<TrainOutcome> {
-        let mut log = RunLogger::open(&self.run_dir, (self.st.step > 0).then_some(self.st.step))?;
-        let total = self.cfg.total_steps;
-        let end = stop_at.unwrap_or(total).min(total);
-        let bar = seqattack_core::progress::bar(total, "steps", progress);
-        bar.set_position(self.st.step);
-        let mut obs = vec![0u8; STACK * OBS_LEN];
-        let mut batch = Batch::default();
-        let t0 = Instant::now();
-        let wall0 = self.st.wall_s;
-        let mut last_log = (Instant::now(), self.st.step);
-        let (mut loss_sum, mut q_sum, mut n_upd, mut upd_time) = (0f64, 0f64, 0u64, 0f64);
-        let mut last_ckpt = checkpoint::latest(&self.run_dir)?
-            .map(|p| p.display().to_string())
-            .unwrap_or_else(|| "none".into());
-        let mut interrupted = false;
-        let mut frame = vec![0u8; OBS_LEN];
-        while self.st.step < end {
-            if self
-                .stop
-                .as_ref()
-                .is_some_and(|f| f.load(Ordering::Relaxed))
-            {
-                interrupted = true;
-                break;
-            }
-            // Act ε-greedily.
-            let eps = self.epsilon();
-            self.env.observation(&mut obs);
-            let action = if self.rng.random::<f64>() < eps {
-                self.rng.random_range(0..self.env.num_actions())
-            } else {
-                self.greedy(&obs)
-            };
-            frame.copy_from_slice(self.env.newest_frame());
-            let s = self.env.step(action);
-            let r = s.rewards[self.train_idx];
-            let r_train = if self.cfg.clip_reward {
-                r.signum() * (r != 0.0) as i32 as f32
-            } else {
-                r
-            };
-            self.replay
-                .push(&frame, action, r_train, s.done(), self.st.episode_start);
-            self.st.episode_start = false;
-            for (acc, v) in self.st.episode_returns.iter_mut().zip(&s.rewards) {
-                *acc += *v as f64;
-            }
-            let n = self.reward_names.len();
-            self.st.episode_returns[n] += r_train as f64;
-            self.st.episode_len += 1;
-            self.st.step += 1;
-            let step = self.st.step;
-            if s.done() {
-                self.end_episode(&mut log, eps, wall0 + t0.elapsed().as_secs_f64())?;
-                self.env.reset();
-                self.st.episode_start = true;
-            }
-            // Learn.
-            let ready = self.replay.len() as u64
-                >= self
-                    .cfg
-                    .learning_starts
-                    .min(self.cfg.replay.capacity as u64)
-                    .max(self.cfg.batch_size as u64);
-            if step > self.cfg.learning_starts && ready && step.is_multiple_of(self.cfg.train_freq)
-            {
-                let tu = Instant::now();
-                let (loss, mean_q) = self.update(&mut batch)?;
-                upd_time += tu.elapsed().as_secs_f64();
-                if !loss.is_finite() {
-                    return Err(TrainError::NanLoss {
-                        step,
-                        update: self.st.updates,
-                        value: loss,
-                        last_checkpoint: last_ckpt,
-                    }
-                    .into());
-                }
-                loss_sum += loss;
-                q_sum += mean_q;
-                n_upd += 1;
-            }
-            if step > self.cfg.learning_starts && step.is_multiple_of(self.cfg.target_update) {
-                tch::no_grad(|| self.target_vs.copy(&self.online_vs))?;
-            }
-            if step.is_multiple_of(self.cfg.log_every) {
-                let dt = last_log.0.elapsed().as_secs_f64().max(1e-9);
-                let sps = (step - last_log.1) as f64 / dt;
-                let (l, q) = if n_upd > 0 {
-                    (loss_sum / n_upd as f64, q_sum / n_upd as f64)
-                } else {
-                    (f64::NAN, f64::NAN)
-                };
-                log.train.row(&[
-                    step.to_string(),
-                    fmt(l),
-                    fmt(q),
-                    fmt(eps),
-                    fmt(self.beta()),
-                    format!("{sps:.1}"),
-                    self.replay.len().to_string(),
-                    self.st.updates.to_string(),
-                    if n_upd > 0 {
-                        format!("{:.2}", upd_time * 1e3 / n_upd as f64)
-                    } else {
-                        String::new()
-                    },
-                    format!("{:.1}", wall0 + t0.elapsed().as_secs_f64()),
-                ])?;
-                if n_upd > 0 {
-                    log.tb.scalar("losses/td_loss", step as i64, l as f32)?;
-                    log.tb.scalar("losses/q_values", step as i64, q as f32)?;
-                }
-                log.tb.scalar("charts/epsilon", step as i64, eps as f32)?;
-                log.tb.scalar("charts/SPS", step as i64, sps as f32)?;
-                log.flush()?;
-                (loss_sum, q_sum, n_upd, upd_time) = (0.0, 0.0, 0, 0.0);
-                last_log = (Instant::now(), step);
-                bar.set_position(step);
-            }
-            if step.is_multiple_of(self.cfg.checkpoint_every) && step < total {
-                self.st.wall_s = wall0 + t0.elapsed().as_secs_f64();
-                log.flush()?;
-                last_ckpt = self.checkpoint()?.display().to_string();
-                if self.cfg.keep_weights_from > 0 && step >= self.cfg.keep_weights_from {
-                    let kept = self
-                        .run_dir
-                        .join(format!("weights-step-{step:010}.safetensors"));
-                    save_atomic(&self.online_vs, &kept)?;
-                }
-            }
+    /// The training reward of a step: the trained one, clipped to its sign when configured.
+    fn train_reward(&self, r: f32) -> f32 {
+        if self.cfg.clip_reward {
+            r.signum() * (r != 0.0) as i32 as f32
+        } else {
+            r
         }
-        bar.finish_and_clear();
-        self.st.wall_s = wall0 + t0.elapsed().as_secs_f64();
-        log.flush()?;
-        let last = self.checkpoint()?;
-        let final_weights = self.run_dir.join("online.safetensors");
-        save_atomic(&self.online_vs, &final_weights)?;
-        Ok(TrainOutcome {
-            steps: self.st.step,
-            episodes: self.st.episodes,
-            interrupted,
-            final_weights,
-            last_checkpoint: last,
-        })
     }
 
-    fn end_episode(&mut self, log: &mut RunLogger, eps: f64, wall: f64) -> Result<()> {
-        self.st.episodes += 1;
-        let idx = |name: &str| self.reward_names.iter().position(|n| n == name);
-        let get = |i: Option<usize>| i.map(|i| self.st.episode_returns[i]).unwrap_or(f64::NAN);
-        let (ro, rc) = (get(idx("r_o")), get(idx("r_c")));
-        let rt = self.st.episode_returns[self.train_idx];
-        let step = self.st.step;
-        log.episodes.row(&[
-            step.to_string(),
-            self.st.episodes.to_string(),
-            (step * self.env.frames_per_step()).to_string(),
-            fmt(ro),
-            fmt(rc),
-            fmt(rt),
-            self.st.episode_len.to_string(),
-            fmt(eps),
-            format!("{wall:.1}"),
-        ])?;
-        log.tb
-            .scalar("charts/episodic_return", step as i64, rt as f32)?;
-        log.tb.scalar("charts/return_o", step as i64, ro as f32)?;
-        log.tb.scalar("charts/return_c", step as i64, rc as f32)?;
-        log.tb.scalar(
-            "charts/episodic_length",
-            step as i64,
-            self.st.episode_len as f32,
-        )?;
-        self.st.episode_returns.iter_mut().for_each(|r| *r = 0.0);
-        self.st.episode_len = 0;
-        Ok(())
+    fn reset_episode(&mut self) {
+        self.episode_returns.iter_mut().for_each(|r| *r = 0.0);
+        self.episode_len = 0;
+        self.episode_start = true;
+        self.env.reset();
+    }
+}
+
+impl<E: TrainEnv> Learner for TdLearner<'_, E> {
+    type State = TdState;
+    const TRAIN_HEADER: &'static [&'static str] = TRAIN_HEADER;
+    fn episode_header(&self) -> Vec<&'static str> {
+        [&EPISODE_RETURNS[..], &EPISODE_TAIL[..]].concat()
     }
 
-    /// One gradient step on a replay batch; returns (loss, mean Q of the taken actions).
-    fn update(&mut self, batch: &mut Batch) -> Result<(f64, f64)> {
-        let beta = self.beta();
+    /// Act ε-greedily and store the transition.
+    fn play(&mut self, rng: &mut ChaCha8Rng, step: u64) -> Result<bool> {
+        let eps = self.epsilon(step);
+        self.last_eps = eps;
+        self.env.observation(&mut self.obs);
+        let action = if rng.random::<f64>() < eps {
+            rng.random_range(0..self.env.num_actions())
+        } else {
+            self.greedy(&self.obs)
+        };
+        self.frame.copy_from_slice(self.env.newest_frame());
+        let s = self.env.step(action);
+        let r_train = self.train_reward(s.rewards[self.train_idx]);
         self.replay
-            .sample(self.cfg.batch_size, beta, &mut self.rng, batch);
+            .push(&self.frame, action, r_train, s.done(), self.episode_start);
+        self.episode_start = false;
+        for (acc, v) in self.episode_returns.iter_mut().zip(&s.rewards) {
+            *acc += *v as f64;
+        }
+        let n = self.reward_names.len();
+        self.episode_returns[n] += r_train as f64;
+        self.episode_len += 1;
+        Ok(s.done())
+    }
+
+    fn end_episode(&mut self, at: &EpisodeEnd) -> Result<Row> {
+        let idx = |name: &str| self.reward_names.iter().position(|n| n == name);
+        let get = |i: Option<usize>| i.map(|i| self.episode_returns[i]).unwrap_or(f64::NAN);
+        let (ro, rc) = (get(idx("r_o")), get(idx("r_c")));
+        let rt = self.episode_returns[self.train_idx];
+        let fields = vec![
+            at.step.to_string(),
+            at.episode.to_string(),
+            (at.step * self.env.frames_per_step()).to_string(),
+            fmt6(ro),
+            fmt6(rc),
+            fmt6(rt),
+            self.episode_len.to_string(),
+            fmt6(self.last_eps),
+            format!("{:.1}", at.wall_s),
+        ];
+        let scalars = vec![
+            ("charts/episodic_return", rt as f32),
+            ("charts/return_o", ro as f32),
+            ("charts/return_c", rc as f32),
+            ("charts/episodic_length", self.episode_len as f32),
+        ];
+        self.reset_episode();
+        Ok(Row { fields, scalars })
+    }
+
+    /// One gradient step on a replay batch once the memory holds enough.
+    fn learn(&mut self, rng: &mut ChaCha8Rng, step: u64) -> Result<Option<f64>> {
+        let ready = self.replay.len() as u64
+            >= self
+                .cfg
+                .learning_starts
+                .min(self.cfg.replay.capacity as u64)
+                .max(self.cfg.batch_size as u64);
+        if step <= self.cfg.learning_starts || !ready || !step.is_multiple_of(self.cfg.train_freq) {
+            return Ok(None);
+        }
+        let beta = self.beta(step);
+        self.replay
+            .sample(self.cfg.batch_size, beta, rng, &mut self.batch);
         let tensors: Vec<Tensor> = self.params.iter().map(|(_, t)| t.shallow_clone()).collect();
-        let nets = Learner {
+        let nets = TdNets {
             online: self.online.as_ref(),
             target: self.target.as_ref(),
             params: &tensors,
         };
-        let out = learn_step(&nets, &mut self.opt, batch, &self.cfg, self.device)?;
-        if !out.loss.is_finite() {
-            return Ok((out.loss, f64::NAN));
+        let out = learn_step(&nets, &mut self.opt, &self.batch, &self.cfg, self.device)?;
+        if out.loss.is_finite() {
+            self.replay
+                .update_priorities(&self.batch.indices, &out.td_abs);
+            self.q_sum += out.mean_q;
         }
-        self.st.updates += 1;
-        self.replay.update_priorities(&batch.indices, &out.td_abs);
-        Ok((out.loss, out.mean_q))
+        Ok(Some(out.loss))
     }
 
-    /// Write a checkpoint of everything needed to continue.
-    pub fn checkpoint(&mut self) -> Result<PathBuf> {
-        self.st.rng = checkpoint::RngPosition::capture(&self.rng);
-        self.st.adam_step = self.opt.step;
-        self.st.replay_saved = self.cfg.save_replay;
-        let st = serde_json::to_string_pretty(&self.st)?;
-        let (online_vs, target_vs, opt, params) =
-            (&self.online_vs, &self.target_vs, &self.opt, &self.params);
-        let env = &mut self.env;
-        let replay = &self.replay;
-        let save_replay = self.cfg.save_replay;
-        checkpoint::write(&self.run_dir, self.st.step, |dir| {
-            save_atomic(online_vs, &dir.join("online.safetensors"))?;
-            save_atomic(target_vs, &dir.join("target.safetensors"))?;
-            save_adam(opt, params, &dir.join("adam.safetensors"))?;
-            env.save_state(&dir.join("env.npz"))?;
-            if save_replay {
-                replay.save(&dir.join("replay.npz"))?;
-            }
-            seqattack_core::output::write(dir.join("state.json"), &st)?;
-            Ok(())
-        })
+    fn train_row(&mut self, w: &Window) -> Row {
+        let loss = w.loss.unwrap_or(f64::NAN);
+        let q = match w.window_updates {
+            0 => f64::NAN,
+            n => self.q_sum / n as f64,
+        };
+        self.q_sum = 0.0;
+        let fields = vec![
+            w.step.to_string(),
+            fmt6(loss),
+            fmt6(q),
+            fmt6(self.last_eps),
+            fmt6(self.beta(w.step)),
+            format!("{:.1}", w.steps_per_s),
+            self.replay.len().to_string(),
+            w.updates.to_string(),
+            w.update_ms.map(|v| format!("{v:.2}")).unwrap_or_default(),
+            format!("{:.1}", w.wall_s),
+        ];
+        let mut scalars = Vec::new();
+        if w.window_updates > 0 {
+            scalars.push(("losses/td_loss", loss as f32));
+            scalars.push(("losses/q_values", q as f32));
+        }
+        scalars.push(("charts/epsilon", self.last_eps as f32));
+        Row { fields, scalars }
+    }
+
+    /// Target sync every `target_update` steps once learning has started.
+    fn after_step(&mut self, step: u64, _wall_s: f64) -> Result<()> {
+        if step > self.cfg.learning_starts && step.is_multiple_of(self.cfg.target_update) {
+            tch::no_grad(|| self.target_vs.copy(&self.online_vs))?;
+        }
+        Ok(())
+    }
+
+    fn state(&self) -> TdState {
+        TdState {
+            episode_returns: self.episode_returns.clone(),
+            episode_len: self.episode_len,
+            episode_start: self.episode_start,
+            adam_step: self.opt.step,
+            replay_saved: self.cfg.save_replay,
+            config_toml: self.config_toml.clone(),
+        }
+    }
+
+    fn save(&mut self, dir: &Path) -> Result<()> {
+        save_atomic(&self.online_vs, &dir.join("online.safetensors"))?;
+        save_atomic(&self.target_vs, &dir.join("target.safetensors"))?;
+        save_adam(&self.opt, &self.params, &dir.join("adam.safetensors"))?;
+        self.env.save_state(&dir.join("env.npz"))?;
+        if self.cfg.save_replay {
+            self.replay.save(&dir.join("replay.npz"))?;
+        }
+        Ok(())
+    }
+
+    fn restore(&mut self, dir: &Path, s: TdState, _step: u64) -> Result<()> {
+        load_into(&mut self.online_vs, &dir.join("online.safetensors"))?;
+        load_into(&mut self.target_vs, &dir.join("target.safetensors"))?;
+        load_adam(&mut self.opt, &self.params, &dir.join("adam.safetensors"))?;
+        self.opt.step = s.adam_step;
+        self.env
+            .load_state(&dir.join("env.npz"))
+            .with_context(|| format!("checkpoint {}: environment state", dir.display()))?;
+        if s.replay_saved {
+            self.replay.load(&dir.join("replay.npz"))?;
+        }
+        if s.config_toml != self.config_toml {
+            eprintln!("note: resuming with a config that differs from the checkpoint's");
+        }
+        (self.episode_returns, self.episode_len) = (s.episode_returns, s.episode_len);
+        self.episode_start = s.episode_start;
+        if !s.replay_saved {
+            // A clean continuation: the replay refills before updates resume.
+            self.reset_episode();
+        }
+        Ok(())
+    }
+
+    fn start_fresh(&mut self) {
+        self.env.reset();
+    }
+
+    fn save_weights(&self, path: &Path) -> Result<()> {
+        Ok(save_atomic(&self.online_vs, path)?)
     }
 }
 
 /// The networks one update touches.
-pub struct Learner<'n> {
+pub struct TdNets<'n> {
     pub online: &'n dyn QFunction,
     pub target: &'n dyn QFunction,
     /// The trained parameters (the online network's, θ only for the ATN).
@@ -511,7 +440,7 @@ pub struct StepOut {
 /// errors). The targets are computed without gradient; everything is f32 whatever the
 /// networks compute in.
 pub fn td_loss(
-    nets: &Learner,
+    nets: &TdNets,
     batch: &Batch,
     cfg: &DqnConfig,
     device: Device,
@@ -546,7 +475,7 @@ pub fn td_loss(
 /// One DQN update on a sampled batch: [`td_loss`], its gradient, per-variable gradient
 /// clipping and Adam. No step is taken when the loss is not finite.
 pub fn learn_step(
-    nets: &Learner,
+    nets: &TdNets,
     opt: &mut Adam,
     batch: &Batch,
     cfg: &DqnConfig,
@@ -578,14 +507,6 @@ pub fn learn_step(
         mean_q: q.detach().mean(Kind::Float).double_value(&[]),
         td_abs,
     })
-}
-
-fn fmt(v: f64) -> String {
-    if v.is_nan() {
-        String::new()
-    } else {
-        format!("{v:.6}")
-    }
 }
 
 /// Adam's moments as `m.NAME` / `v.NAME` tensors (checkpoints of every trainer).

@@ -61,13 +61,6 @@ pub enum TrainRunError {
         found: String,
         recorded: String,
     },
-    #[error("--resume: {} has no checkpoint to resume from", .0.display())]
-    NothingToResume(PathBuf),
-    #[error(
-        "run directory {} already holds a run; use --resume to continue it or choose another --run-dir",
-        .0.display()
-    )]
-    RunDirTaken(PathBuf),
     #[error("the victim's weights changed during ATN training")]
     VictimChanged,
     /// Victim, director and game must agree on the action set a director-guided ATN induces.
@@ -87,7 +80,8 @@ pub enum TrainRunError {
     /// The device string is not one (`cpu`, `cuda`, `cuda:N`, `auto`).
     #[error("{0}")]
     Device(String),
-    /// A non-finite loss (the run stops; its last checkpoint is named).
+    /// A refusal of the training loop (nothing to resume, a run directory taken) or a
+    /// non-finite loss (the run stops; its last checkpoint is named).
     #[error(transparent)]
     Loss(#[from] crate::dqn::TrainError),
     #[error(transparent)]
