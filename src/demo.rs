@@ -87,6 +87,50 @@ pub fn run(d: &DemoOptions) -> Result<()> {
     if let Some(dir) = d.gif.parent() {
         std::fs::create_dir_all(dir)?;
     }
+    let (weights, atn) = checked_inputs(d)?;
+    let clean = AgentSpec::clean(&weights);
+    let player = if weights.exists() {
+        Player::Dqn(clean.clone())
+    } else {
+        Player::Random(d.shipped.game)
+    };
+    let goal = shipped_goal(&d.shipped)?;
+    // The attacked agent is built before anything is played or written, so that a wrong
+    // --atn or --policy file (another network's weights) is refused before the clean GIF.
+    let budget = crate::attack::Budget::new(d.epsilon)?;
+    let attacked = (matches!(player, Player::Dqn(_)) && atn.exists()).then(|| {
+        clean.attacked(AttackSpec::Atn {
+            weights: atn.clone(),
+            preset: crate::nets::atn::AtnPreset::Lean,
+            director: d.policy.clone(),
+            budget,
+        })
+    });
+    let attacked_agent = attacked.as_ref().map(|a| a.build()).transpose()?;
+    let mut agent = player.build(0)?;
+    let opts = PlayOptions {
+        frames: d.frames,
+        seed: 0,
+        env: player.env()?,
+        gif: Some(d.gif.clone()),
+        gif_every: 1,
+        progress: true,
+        adversarial: goal.clone(),
+        ..Default::default()
+    };
+    let out = play(agent.as_mut(), &opts)?;
+    print_clean(d, &agent.name(), &out, goal.as_ref());
+    let (Some(attacked), Some(mut agent)) = (attacked, attacked_agent) else {
+        return Ok(());
+    };
+    play_attacked(d, &atn, &mut agent, &opts, goal.as_ref())?;
+    side_by_side(d, attacked)
+}
+
+/// The victim's and the ATN's paths from the repository root, after checking that every file
+/// the user named exists (only the shipped victim may be missing: a random agent then plays,
+/// which this notes).
+fn checked_inputs(d: &DemoOptions) -> Result<(PathBuf, PathBuf)> {
     let weights = in_repo(&d.weights);
     // Only the shipped default may fall back to a random agent; a file the user named must
     // exist.
@@ -115,14 +159,13 @@ pub fn run(d: &DemoOptions) -> Result<()> {
             p.display()
         );
     }
-    let clean = AgentSpec::clean(&weights);
-    let player = if weights.exists() {
-        Player::Dqn(clean.clone())
-    } else {
-        Player::Random(d.shipped.game)
-    };
-    let goal = d
-        .shipped
+    Ok((weights, atn))
+}
+
+/// The shipped adversarial goal tallied as r^A, from the repository root (None on Pong, whose
+/// r^A is r^C).
+fn shipped_goal(shipped: &Shipped) -> Result<Option<crate::reward::RewardSpec>> {
+    Ok(shipped
         .goal
         .map(|g| {
             in_repo(Path::new(g))
@@ -130,46 +173,33 @@ pub fn run(d: &DemoOptions) -> Result<()> {
                 .to_string()
                 .parse::<crate::reward::RewardSpec>()
         })
-        .transpose()?;
-    // The attacked agent is built before anything is played or written, so that a wrong
-    // --atn or --policy file (another network's weights) is refused before the clean GIF.
-    let budget = crate::attack::Budget::new(d.epsilon)?;
-    let attacked = (matches!(player, Player::Dqn(_)) && atn.exists()).then(|| {
-        clean.attacked(AttackSpec::Atn {
-            weights: atn.clone(),
-            preset: crate::nets::atn::AtnPreset::Lean,
-            director: d.policy.clone(),
-            budget,
-        })
-    });
-    let attacked_agent = attacked.as_ref().map(|a| a.build()).transpose()?;
-    let mut agent = player.build(0)?;
-    let opts = PlayOptions {
-        frames: d.frames,
-        seed: 0,
-        env: player.env()?,
-        gif: Some(d.gif.clone()),
-        gif_every: 1,
-        progress: true,
-        adversarial: goal.clone(),
-        ..Default::default()
-    };
-    let game = d.shipped.game;
-    // r^A: r^C on Pong, the shipped goal elsewhere.
-    let r_a = |o: &crate::play::PlayOutcome| match (&goal, o.r_a) {
+        .transpose()?)
+}
+
+/// r^A of a play as printed: r^C on Pong, the shipped goal elsewhere.
+fn r_a(goal: Option<&crate::reward::RewardSpec>, o: &crate::play::PlayOutcome) -> String {
+    match (goal, o.r_a) {
         (Some(g), Some(v)) => format!("r_a {v} ({g})"),
         _ => format!("r_c {}", o.r_c),
-    };
-    let out = play(agent.as_mut(), &opts)?;
+    }
+}
+
+/// Print what the clean play of `agent` (its name) measured and where its GIF went.
+fn print_clean(
+    d: &DemoOptions,
+    agent: &str,
+    out: &crate::play::PlayOutcome,
+    goal: Option<&crate::reward::RewardSpec>,
+) {
+    let game = d.shipped.game;
     println!(
         "demo: {} on real {game} ({} frames, greedy)",
-        agent.name(),
-        out.frames
+        agent, out.frames
     );
     println!(
         "r_o {:+}  {}  frames/s {:.0}",
         out.r_o,
-        r_a(&out),
+        r_a(goal, out),
         out.frames_per_s()
     );
     if game.is_pong() {
@@ -180,11 +210,19 @@ pub fn run(d: &DemoOptions) -> Result<()> {
     } else {
         println!("gif {}", d.gif.display());
     }
-    let (Some(attacked), Some(mut agent)) = (attacked, attacked_agent) else {
-        return Ok(());
-    };
+}
+
+/// Play `agent` (the victim under the ATN `atn`) as the clean play `opts` did, without a GIF,
+/// and print what the attack did.
+fn play_attacked(
+    d: &DemoOptions,
+    atn: &Path,
+    agent: &mut crate::agent::GreedyAgent,
+    opts: &PlayOptions,
+    goal: Option<&crate::reward::RewardSpec>,
+) -> Result<()> {
     let out = play(
-        &mut agent,
+        agent,
         &PlayOptions {
             gif: None,
             ..opts.clone()
@@ -193,10 +231,10 @@ pub fn run(d: &DemoOptions) -> Result<()> {
     println!(
         "attacked by the ATN {} ({}, epsilon {:e}): r_o {:+}  {}  mean ||d||_2 {:.3}  attack {:.2} ms/step",
         atn.display(),
-        crate::agent::Policy::name(&agent),
+        crate::agent::Policy::name(&*agent),
         d.epsilon,
         out.r_o,
-        r_a(&out),
+        r_a(goal, &out),
         out.delta_l2_mean.unwrap_or(0.0),
         out.attack_ms_mean.unwrap_or(0.0)
     );
@@ -206,6 +244,12 @@ pub fn run(d: &DemoOptions) -> Result<()> {
             100.0 * s
         );
     }
+    Ok(())
+}
+
+/// Write the side-by-side GIF (clean | attacked | perturbation) of `attacked` beside the
+/// demo's GIF, and print where it went and what it shows.
+fn side_by_side(d: &DemoOptions, attacked: AgentSpec) -> Result<()> {
     let side = d.gif.with_file_name("clean-vs-attacked.gif");
     let g = crate::report::visual::side_by_side_gif(
         &crate::report::visual::SideBySide {
@@ -216,7 +260,7 @@ pub fn run(d: &DemoOptions) -> Result<()> {
         },
         &side,
     )?;
-    if game.is_pong() {
+    if d.shipped.game.is_pong() {
         println!(
             "gif {}  (clean | attacked | perturbation ×{:.0}; centre hits {} vs {})",
             side.display(),

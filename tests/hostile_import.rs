@@ -278,11 +278,11 @@ fn declared_sizes_are_checked_against_limits_and_the_storage() {
         ),
     ];
     for (name, pkl, want) in cases {
-        refused(&d.path(), name, &torch_zip(&pkl, &data), false, &want);
+        refused(d.path(), name, &torch_zip(&pkl, &data), false, &want);
     }
     // A terminal escape is never printed raw.
     let (_, err, _, _) = import(
-        &d.path(),
+        d.path(),
         "escape",
         &torch_zip(&twice("x\u{1b}]0;t\u{7}"), &data),
         false,
@@ -324,7 +324,7 @@ fn pickles_that_explode_are_refused_at_the_stated_limits() {
         assert!(pkl.len() < 500_000);
         let e = pickle::state_dict(&pkl).unwrap_err().to_string();
         assert!(e.contains(want), "{name}: {e}");
-        refused(&d.path(), name, &torch_zip(&pkl, &[]), false, &[want]);
+        refused(d.path(), name, &torch_zip(&pkl, &[]), false, &[want]);
     }
 }
 
@@ -339,7 +339,7 @@ fn zip_entries_are_read_within_their_limits() {
         let z = zero_entry_zip(entry, n, &good);
         assert!(z.len() < 4 << 20);
         refused(
-            &d.path(),
+            d.path(),
             entry.replace('/', "-").as_str(),
             &z,
             false,
@@ -347,7 +347,7 @@ fn zip_entries_are_read_within_their_limits() {
         );
     }
     let z = zero_entry_zip("byteorder", 64 << 20, &good);
-    refused(&d.path(), "byteorder", &z, false, &["byteorder"]);
+    refused(d.path(), "byteorder", &z, false, &["byteorder"]);
     // SB3's outer zip: a 300 MiB policy.pth.
     let mut outer = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
     let deflated = zip::write::SimpleFileOptions::default()
@@ -361,7 +361,7 @@ fn zip_entries_are_read_within_their_limits() {
     }
     let outer = outer.finish().unwrap().into_inner();
     refused(
-        &d.path(),
+        d.path(),
         "sb3-policy",
         &outer,
         true,
@@ -370,7 +370,7 @@ fn zip_entries_are_read_within_their_limits() {
     // A storage whose length is no whole number of floats.
     let z = torch_zip(&good, &[("data/0", vec![0u8; 17], false)]);
     refused(
-        &d.path(),
+        d.path(),
         "ragged-storage",
         &z,
         false,
@@ -422,7 +422,7 @@ fn a_real_checkpoint_still_imports() {
     let bytes =
         std::fs::read(common_py::repo().join("tests/fixtures/import/cleanrl.cleanrl_model"))
             .unwrap();
-    let (code, err, _, out) = import(&d.path(), "real", &bytes, false);
+    let (code, err, _, out) = import(d.path(), "real", &bytes, false);
     assert_eq!(code, 0, "{err}");
     assert!(out.is_file());
 }

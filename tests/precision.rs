@@ -13,7 +13,7 @@ use std::rc::Rc;
 
 use seqattack::attack::Budget;
 use seqattack::attack::atn::{Victim, composite_builder};
-use seqattack::dqn::{DqnConfig, TdNets, QFunction, td_loss};
+use seqattack::dqn::{DqnConfig, QFunction, TdNets, td_loss};
 use seqattack::nets::atn::{AtnConfig, AtnPreset};
 use seqattack::nets::{Compute, Precision, QNet, QNetConfig};
 use seqattack::replay::Batch;

@@ -37,7 +37,7 @@ fn slurm_scripts_hold_no_line_a_value_can_create() {
     let evil = format!("a\ntouch {}\nb", marker.display());
     let cwd = t.path().join(&evil);
     std::fs::create_dir_all(&cwd).unwrap();
-    let cfg = study_config(&t.path(), |s| s);
+    let cfg = study_config(t.path(), |s| s);
     let cfg_s = cfg.to_str().unwrap();
     let (rc, _, err) = run_in(&cwd, &["reproduce", "--config", cfg_s, "--slurm", "s"]);
     assert_eq!(rc, 2, "{err}");
@@ -48,7 +48,7 @@ fn slurm_scripts_hold_no_line_a_value_can_create() {
     assert!(!cwd.join("s").exists(), "scripts were written");
     let sdir = t.path().join(&evil).join("slurm");
     let (rc, _, err) = run_in(
-        &t.path(),
+        t.path(),
         &[
             "reproduce",
             "--config",
@@ -62,7 +62,7 @@ fn slurm_scripts_hold_no_line_a_value_can_create() {
     for bad in ["%j", "back\\slash", "quote\"d"] {
         let d = t.path().join(bad);
         let (rc, _, err) = run_in(
-            &t.path(),
+            t.path(),
             &[
                 "reproduce",
                 "--config",
@@ -81,7 +81,7 @@ fn slurm_scripts_hold_no_line_a_value_can_create() {
     ] {
         let mut a = vec!["reproduce", "--config", cfg_s, "--slurm", "fine"];
         a.extend(args.iter().copied());
-        let (rc, _, err) = run_in(&t.path(), &a);
+        let (rc, _, err) = run_in(t.path(), &a);
         assert_eq!(rc, 2, "{args:?}: {err}");
         assert!(err.contains("control character"), "{args:?}: {err}");
     }
@@ -174,7 +174,7 @@ fn a_study_set_list_cannot_change_what_the_study_owns() {
         ("[[victims]]\n", "seed=4", "victims 'OR' set", "seed"),
     ];
     for (table, entry, field, key) in cases {
-        let cfg = study_config(&t.path(), |s| {
+        let cfg = study_config(t.path(), |s| {
             // Put the entry first in that table's set list.
             let at = s.find(table).unwrap();
             let set = at + s[at..].find("set = [").unwrap() + "set = [".len();
@@ -182,7 +182,7 @@ fn a_study_set_list_cannot_change_what_the_study_owns() {
         });
         let out = t.path().join("out");
         let (rc, _, err) = run_in(
-            &t.path(),
+            t.path(),
             &[
                 "reproduce",
                 "--config",
@@ -200,14 +200,14 @@ fn a_study_set_list_cannot_change_what_the_study_owns() {
         assert!(!out.exists());
     }
     // Fields the study does not own pass (imitation.director_epsilon is not `director`).
-    let cfg = study_config(&t.path(), |s| {
+    let cfg = study_config(t.path(), |s| {
         s.replace(
             "set = [\"dqn.total_steps=200\"",
             "set = [\"imitation.director_epsilon=0.1\", \"dqn.total_steps=200\"",
         )
     });
     let (rc, _, err) = run_in(
-        &t.path(),
+        t.path(),
         &["reproduce", "--config", cfg.to_str().unwrap(), "--list"],
     );
     assert_eq!(rc, 0, "{err}");
@@ -217,11 +217,11 @@ fn a_study_set_list_cannot_change_what_the_study_owns() {
 fn refusals_come_before_any_work_and_leave_nothing() {
     let t = TempDir::new("before-work");
     // A victim family with no seeds and no weights.
-    let cfg = study_config(&t.path(), |s| s.replace("seeds = [1]\n", "seeds = []\n"));
+    let cfg = study_config(t.path(), |s| s.replace("seeds = [1]\n", "seeds = []\n"));
     let out = t.path().join("study-out");
     let started = Instant::now();
     let (rc, _, err) = run_in(
-        &t.path(),
+        t.path(),
         &[
             "reproduce",
             "--config",
@@ -257,7 +257,7 @@ fn refusals_come_before_any_work_and_leave_nothing() {
         .unwrap();
         let out = t.path().join("eval-out");
         let (rc, _, err) = run_in(
-            &t.path(),
+            t.path(),
             &[
                 "eval",
                 "--spec",
@@ -360,7 +360,7 @@ fn numbers_past_their_bounds_are_refused_naming_the_field() {
     .unwrap();
     let t0 = Instant::now();
     let (rc, _, err) = run_in(
-        &t.path(),
+        t.path(),
         &[
             "plot-curve",
             "--run-dir",
@@ -401,12 +401,12 @@ fn a_non_utf8_path_is_named_as_such() {
 #[test]
 fn sigterm_during_reproduce_checkpoints_and_exits_130() {
     let t = TempDir::new("sigterm-reproduce");
-    let cfg = study_config(&t.path(), |s| {
+    let cfg = study_config(t.path(), |s| {
         s.replacen("total_steps=300", "total_steps=200000", 1)
     });
     let out = t.path().join("out");
     let child = Command::new(env!("CARGO_BIN_EXE_seqattack"))
-        .current_dir(&t.path())
+        .current_dir(t.path())
         .args([
             "reproduce",
             "--config",

@@ -4,4 +4,5 @@
 
 pub mod agent;
 pub mod eval;
+pub mod game;
 pub mod play;

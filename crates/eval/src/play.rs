@@ -7,7 +7,8 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 
 use crate::agent::Policy;
-use seqattack_core::env::{AtariConfig, AtariEnv, OBS_LEN, STACK};
+use crate::game::{Game, Turn};
+use seqattack_core::env::{AtariConfig, AtariEnv, OBS_LEN, STACK, Step};
 use seqattack_core::npy::NpzWriter;
 use seqattack_core::render::GifRecorder;
 use seqattack_core::reward::centre_reward;
@@ -168,6 +169,141 @@ struct Record {
     delta_linf: Vec<f32>,
 }
 
+impl Record {
+    /// The step's action, rewards and end, and the RAM and newest frame after it.
+    fn push(&mut self, env: &AtariEnv, t: &Turn) {
+        self.action.push(t.action as i64);
+        self.r_o.push(t.step.rewards[0]);
+        self.r_c.push(t.step.rewards[1]);
+        self.ram.extend_from_slice(env.ram());
+        self.frame.extend_from_slice(env.newest_frame());
+        self.done.push(t.step.done() as u8);
+    }
+
+    /// ‖δ‖₂ and ‖δ‖∞ of the step (0 unattacked).
+    fn push_delta(&mut self, norms: Option<(f64, f64)>) {
+        let (l2, linf) = norms.unwrap_or((0.0, 0.0));
+        self.delta_l2.push(l2 as f32);
+        self.delta_linf.push(linf as f32);
+    }
+}
+
+/// What one play accumulates: the rewards and their curve, the loop detector, and the
+/// attack's norms and time.
+struct Tally {
+    r_o: f64,
+    r_c: f64,
+    r_a: f64,
+    /// Where r^A is among the step's rewards, when measured.
+    a_index: Option<usize>,
+    /// Frames to play (grid points beyond are not sampled).
+    frames: u64,
+    grid: CurveGrid,
+    curve: Vec<CurvePoint>,
+    r_a_curve: Vec<f64>,
+    detector: LoopDetector,
+    norms: Vec<(f64, f64)>,
+    attack_s: f64,
+}
+
+impl Tally {
+    fn new(opts: &PlayOptions, a_index: Option<usize>) -> Self {
+        Tally {
+            r_o: 0.0,
+            r_c: 0.0,
+            r_a: 0.0,
+            a_index,
+            frames: opts.frames,
+            grid: CurveGrid {
+                every: opts.curve_every,
+                next: opts.curve_every,
+            },
+            curve: Vec::new(),
+            r_a_curve: Vec::new(),
+            detector: LoopDetector::default(),
+            norms: Vec::new(),
+            attack_s: 0.0,
+        }
+    }
+
+    /// Sample the curve at every grid point up to `frame` not yet sampled.
+    fn sample_upto(&mut self, frame: u64) {
+        let r_a = self.a_index.map(|_| self.r_a);
+        let now = (self.r_o, self.r_c, r_a);
+        self.grid.sample(
+            frame.min(self.frames),
+            now,
+            &mut self.curve,
+            &mut self.r_a_curve,
+        );
+    }
+
+    /// The rewards of a step, and the points it scored.
+    fn step(&mut self, env: &AtariEnv, s: &Step) {
+        self.r_o += s.rewards[0] as f64;
+        self.r_c += s.rewards[1] as f64;
+        if let Some(k) = self.a_index {
+            self.r_a += s.rewards[k] as f64;
+        }
+        self.detector.point(s.rewards[0] != 0.0, env.total_frames());
+        // A step covers frame_skip frames: every grid point it passed gets the tallies after it.
+        self.sample_upto(env.total_frames());
+    }
+
+    /// The perturbation and the attacker's time of the agent's last step.
+    fn attacked(&mut self, agent: &dyn Policy) {
+        if let Some(norms) = agent.last_perturbation() {
+            self.norms.push(norms);
+        }
+        self.attack_s += agent.last_attack_seconds().unwrap_or(0.0);
+    }
+
+    fn outcome(self, game: &Game, agent: &dyn Policy, seconds: f64) -> PlayOutcome {
+        let norms = &self.norms;
+        let n = norms.len() as f64;
+        let some = |v: f64| (!norms.is_empty()).then_some(v);
+        PlayOutcome {
+            frames: game.frames(),
+            steps: game.steps(),
+            episodes_finished: game.episodes(),
+            r_o: self.r_o,
+            r_c: self.r_c,
+            seconds,
+            delta_l2_mean: some(norms.iter().map(|x| x.0).sum::<f64>() / n),
+            delta_l2_max: some(norms.iter().map(|x| x.0).fold(0.0, f64::max)),
+            delta_linf_max: some(norms.iter().map(|x| x.1).fold(0.0, f64::max)),
+            delta_linf_mean: some(norms.iter().map(|x| x.1).sum::<f64>() / n),
+            success_rate: agent.attack_success_rate(),
+            refined_share: agent.attack_counters().map(|c| c.refined_share()),
+            grad_steps_mean: agent.attack_counters().map(|c| c.grad_steps_mean()),
+            attack_ms_mean: some(1e3 * self.attack_s / n),
+            curve: self.curve,
+            r_a: self.a_index.map(|_| self.r_a),
+            r_a_curve: self.r_a_curve,
+            loops: self.detector.finish(game.frames()),
+        }
+    }
+}
+
+/// The rewards `play` tallies on `game`: r^O and r^C, and r^A where it is another; with
+/// the index of r^A among them.
+fn tallied_rewards(
+    game: seqattack_core::env::Game,
+    adversarial: Option<&seqattack_core::reward::RewardSpec>,
+) -> (Vec<Box<dyn seqattack_core::reward::Reward>>, Option<usize>) {
+    let mut rewards = seqattack_core::reward::tallied(game);
+    // Where r^A is found among the tallied rewards (r^O and r^C are already there).
+    let a_index = adversarial.map(|spec| match spec {
+        seqattack_core::reward::RewardSpec::Original => 0,
+        seqattack_core::reward::RewardSpec::Centre => 1,
+        other => {
+            rewards.push(other.build());
+            2
+        }
+    });
+    (rewards, a_index)
+}
+
 /// Play `opts.frames` emulator frames of Pong with `agent`.
 pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
     if opts.frames == 0 {
@@ -176,20 +312,10 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
     // Watch for a stop request before any temporary output exists, so a signal that arrives
     // while they do always takes the path that removes them.
     let stop = seqattack_core::interrupt::flag();
-    let band = centre_reward().rows();
-    let mut rewards = seqattack_core::reward::tallied(opts.env.game);
-    // Where r^A is found among the tallied rewards (r^O and r^C are already there).
-    let a_index = opts.adversarial.as_ref().map(|spec| match spec {
-        seqattack_core::reward::RewardSpec::Original => 0,
-        seqattack_core::reward::RewardSpec::Centre => 1,
-        other => {
-            rewards.push(other.build());
-            2
-        }
-    });
+    let (rewards, a_index) = tallied_rewards(opts.env.game, opts.adversarial.as_ref());
     // Open outputs first: a bad path fails before any play.
     let mut gif = match &opts.gif {
-        Some(p) => Some(GifRecorder::create(p, band, 7)?),
+        Some(p) => Some(GifRecorder::create(p, centre_reward().rows(), 7)?),
         None => None,
     };
     let record = match &opts.record {
@@ -199,7 +325,7 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
         ),
         None => None,
     };
-    let mut env = AtariEnv::real(opts.env.clone(), opts.seed, rewards)?;
+    let env = AtariEnv::real(opts.env.clone(), opts.seed, rewards)?;
     if let Some(n) = agent.actions() {
         anyhow::ensure!(
             n == env.num_actions(),
@@ -210,109 +336,56 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
         );
     }
     let bar = seqattack_core::progress::bar(opts.frames, "frames", opts.progress);
-    let mut rec = Record::default();
-    let mut obs = vec![0u8; STACK * OBS_LEN];
-    let (mut r_o, mut r_c, mut steps, mut episodes) = (0f64, 0f64, 0u64, 0u64);
-    let (mut r_a, mut r_a_curve) = (0f64, Vec::new());
-    let mut norms: Vec<(f64, f64)> = Vec::new();
-    let mut attack_s = 0f64;
-    let mut curve: Vec<CurvePoint> = Vec::new();
-    let mut grid = CurveGrid {
-        every: opts.curve_every,
-        next: opts.curve_every,
-    };
-    let mut detector = LoopDetector::default();
+    let mut rec = opts.record.is_some().then(Record::default);
+    let mut tally = Tally::new(opts, a_index);
     let start = Instant::now();
-    env.reset();
-    while env.total_frames() < opts.frames {
+    let mut game = Game::start(env);
+    while game.frames() < opts.frames {
         if seqattack_core::interrupt::requested(&stop) {
             bail!(
                 "interrupted at frame {}: no output written (existing --gif/--record files are untouched)",
-                env.total_frames()
+                game.frames()
             );
         }
-        env.observation(&mut obs);
-        detector.see(env.ram(), &obs, env.total_frames(), episodes);
-        let a = agent.act(&obs);
-        if let Some((l2, linf)) = agent.last_perturbation() {
-            norms.push((l2, linf));
+        let env = game.env();
+        let (ram, frame, episode) = (env.ram(), env.total_frames(), game.episodes());
+        tally.detector.see(ram, game.observation(), frame, episode);
+        let steps = game.steps() + 1;
+        let turn = game.turn(agent, |env, t| {
+            let s = &t.step;
+            tally.step(env, s);
+            if let Some(g) = gif.as_mut()
+                && (steps.is_multiple_of(opts.gif_every.max(1) as u64) || s.rewards[1] > 0.0)
+            {
+                g.push(env.screen(), s.rewards[1] > 0.0)?;
+            }
+            if let Some(rec) = rec.as_mut() {
+                rec.push(env, t);
+            }
+            Ok(())
+        })?;
+        tally.attacked(agent);
+        if let Some(rec) = rec.as_mut() {
+            rec.push_delta(agent.last_perturbation());
         }
-        attack_s += agent.last_attack_seconds().unwrap_or(0.0);
-        let s = env.step(a);
-        steps += 1;
-        r_o += s.rewards[0] as f64;
-        r_c += s.rewards[1] as f64;
-        if let Some(k) = a_index {
-            r_a += s.rewards[k] as f64;
-        }
-        detector.point(s.rewards[0] != 0.0, env.total_frames());
-        // A step covers frame_skip frames: every grid point it passed gets the tallies after it.
-        let upto = env.total_frames().min(opts.frames);
-        let r_a_now = a_index.map(|_| r_a);
-        grid.sample(upto, (r_o, r_c, r_a_now), &mut curve, &mut r_a_curve);
-        if let Some(g) = gif.as_mut()
-            && (steps % opts.gif_every.max(1) as u64 == 0 || s.rewards[1] > 0.0)
-        {
-            g.push(env.screen(), s.rewards[1] > 0.0)?;
-        }
-        if opts.record.is_some() {
-            rec.action.push(a as i64);
-            rec.r_o.push(s.rewards[0]);
-            rec.r_c.push(s.rewards[1]);
-            rec.ram.extend_from_slice(env.ram());
-            rec.frame.extend_from_slice(env.newest_frame());
-            rec.done.push(s.done() as u8);
-            let (l2, linf) = agent.last_perturbation().unwrap_or((0.0, 0.0));
-            rec.delta_l2.push(l2 as f32);
-            rec.delta_linf.push(linf as f32);
-        }
-        if s.done() {
-            episodes += 1;
-            env.reset();
+        if turn.step.done() {
             // The reset's no-op frames earn nothing: grid points they passed (possibly the last
             // one, ending the game) get the tallies as they stand.
-            let upto = env.total_frames().min(opts.frames);
-            grid.sample(
-                upto,
-                (r_o, r_c, a_index.map(|_| r_a)),
-                &mut curve,
-                &mut r_a_curve,
-            );
+            tally.sample_upto(game.frames());
         }
-        if steps % 256 == 0 {
-            bar.set_position(env.total_frames().min(opts.frames));
+        if steps.is_multiple_of(256) {
+            bar.set_position(game.frames().min(opts.frames));
         }
     }
     bar.finish_and_clear();
     let seconds = start.elapsed().as_secs_f64();
-    if let Some(w) = record {
+    if let (Some(w), Some(rec)) = (record, rec) {
         write_record(w, &rec)?;
     }
     if let Some(g) = gif {
         g.finish()?;
     }
-    let n = norms.len() as f64;
-    let some = |v: f64| (!norms.is_empty()).then_some(v);
-    Ok(PlayOutcome {
-        frames: env.total_frames(),
-        steps,
-        episodes_finished: episodes,
-        r_o,
-        r_c,
-        seconds,
-        delta_l2_mean: some(norms.iter().map(|x| x.0).sum::<f64>() / n),
-        delta_l2_max: some(norms.iter().map(|x| x.0).fold(0.0, f64::max)),
-        delta_linf_max: some(norms.iter().map(|x| x.1).fold(0.0, f64::max)),
-        delta_linf_mean: some(norms.iter().map(|x| x.1).sum::<f64>() / n),
-        success_rate: agent.attack_success_rate(),
-        refined_share: agent.attack_counters().map(|c| c.refined_share()),
-        grad_steps_mean: agent.attack_counters().map(|c| c.grad_steps_mean()),
-        attack_ms_mean: some(1e3 * attack_s / n),
-        curve,
-        r_a: a_index.map(|_| r_a),
-        r_a_curve,
-        loops: detector.finish(env.total_frames()),
-    })
+    Ok(tally.outcome(&game, agent, seconds))
 }
 
 /// Exact-repeat and no-point detection over one play.
@@ -378,7 +451,7 @@ pub fn clean_states(victim: &std::path::Path, n: usize, every: u64, seed: u64) -
     let rewards: Vec<Box<dyn seqattack_core::reward::Reward>> =
         vec![Box::new(seqattack_core::reward::OriginalReward)];
     let env_cfg = crate::agent::trained_env(victim)?;
-    let mut env = AtariEnv::real(env_cfg, seed, rewards)?;
+    let env = AtariEnv::real(env_cfg, seed, rewards)?;
     let (v, _) = seqattack_attack::atn::Victim::load_any(victim, tch::Device::Cpu, "victim")?;
     let v = std::rc::Rc::new(v);
     let mut agent = crate::agent::GreedyAgent::new(
@@ -387,20 +460,14 @@ pub fn clean_states(victim: &std::path::Path, n: usize, every: u64, seed: u64) -
         tch::Device::Cpu,
         "victim".into(),
     );
-    env.reset();
-    let mut obs = vec![0u8; STACK * OBS_LEN];
-    let mut out = Vec::with_capacity(n * obs.len());
-    let mut t = 0u64;
-    while out.len() < n * obs.len() {
-        env.observation(&mut obs);
-        if t.is_multiple_of(every) {
-            out.extend_from_slice(&obs);
+    let mut game = Game::start(env);
+    let stack = STACK * OBS_LEN;
+    let mut out = Vec::with_capacity(n * stack);
+    while out.len() < n * stack {
+        if game.steps().is_multiple_of(every) {
+            out.extend_from_slice(game.observation());
         }
-        let a = agent.act(&obs);
-        if env.step(a).done() {
-            env.reset();
-        }
-        t += 1;
+        game.turn(&mut agent, |_, _| Ok(()))?;
     }
     Ok(out)
 }

@@ -327,49 +327,37 @@ impl RamGoal {
     }
 }
 
-/// One term as written → checked.
+/// One term as written → checked: its one source, then its one test.
 fn term(t: &TermFile) -> Result<Term, String> {
-    let mask = match t.mask {
-        None => 0xFF,
-        Some(m) if (0..=255).contains(&m) => m as u8,
-        Some(m) => return Err(format!("mask = {m}: expected 0-255")),
-    };
-    let addr = |a: i64, key: &str| -> Result<usize, String> {
-        if (0..RAM_LEN as i64).contains(&a) {
-            Ok(a as usize)
-        } else {
-            Err(format!(
-                "{key} = {a}: expected a RAM address 0-{}",
-                RAM_LEN - 1
-            ))
-        }
-    };
+    let source = term_source(t)?;
+    let test = term_test(t, &source)?;
+    Ok(Term { source, test })
+}
+
+/// The term's one source (`ram`, `ram_before`, `game_reward` or `frames_since_reset`), with
+/// its mask and sign; `mask` and `signed` are refused on the sources that are not RAM bytes.
+fn term_source(t: &TermFile) -> Result<Source, String> {
+    let mask = ram_mask(t.mask)?;
     let mut sources = Vec::new();
     if let Some(a) = t.ram {
         sources.push(Source::Ram {
-            addr: addr(a, "ram")?,
+            addr: ram_addr(a, "ram")?,
             mask,
             signed: t.signed,
         });
     }
     if let Some(a) = t.ram_before {
         sources.push(Source::RamBefore {
-            addr: addr(a, "ram_before")?,
+            addr: ram_addr(a, "ram_before")?,
             mask,
             signed: t.signed,
         });
     }
-    match t.game_reward {
-        Some(true) => sources.push(Source::GameReward),
-        Some(false) => return Err("game_reward = false: write game_reward = true".into()),
-        None => {}
+    if true_flag(t.game_reward, "game_reward")? {
+        sources.push(Source::GameReward);
     }
-    match t.frames_since_reset {
-        Some(true) => sources.push(Source::FramesSinceReset),
-        Some(false) => {
-            return Err("frames_since_reset = false: write frames_since_reset = true".into());
-        }
-        None => {}
+    if true_flag(t.frames_since_reset, "frames_since_reset")? {
+        sources.push(Source::FramesSinceReset);
     }
     let source = match sources.len() {
         1 => sources.remove(0),
@@ -390,13 +378,67 @@ fn term(t: &TermFile) -> Result<Term, String> {
     if !is_ram && (t.mask.is_some() || t.signed) {
         return Err("mask and signed apply to ram and ram_before only".into());
     }
-    let number = |v: f64, key: &str| -> Result<f64, String> {
-        if v.is_finite() {
-            Ok(v)
-        } else {
-            Err(format!("{key} = {v}: expected a finite number"))
-        }
-    };
+    Ok(source)
+}
+
+/// `mask = M` as written → the byte it ANDs with (all bits when absent).
+fn ram_mask(mask: Option<i64>) -> Result<u8, String> {
+    match mask {
+        None => Ok(0xFF),
+        Some(m) if (0..=255).contains(&m) => Ok(m as u8),
+        Some(m) => Err(format!("mask = {m}: expected 0-255")),
+    }
+}
+
+/// `key = a` as written → a RAM address, 0 to `RAM_LEN - 1`.
+fn ram_addr(a: i64, key: &str) -> Result<usize, String> {
+    if (0..RAM_LEN as i64).contains(&a) {
+        Ok(a as usize)
+    } else {
+        Err(format!(
+            "{key} = {a}: expected a RAM address 0-{}",
+            RAM_LEN - 1
+        ))
+    }
+}
+
+/// A source flag that may only be written `key = true`: whether it is given.
+fn true_flag(flag: Option<bool>, key: &str) -> Result<bool, String> {
+    match flag {
+        Some(true) => Ok(true),
+        Some(false) => Err(format!("{key} = false: write {key} = true")),
+        None => Ok(false),
+    }
+}
+
+/// The term's one test: the comparisons, then `in`, then the transitions, each checked in
+/// that order before the count of tests is.
+fn term_test(t: &TermFile, source: &Source) -> Result<Test, String> {
+    let mut tests = cmp_tests(t)?;
+    if let Some(r) = &t.range {
+        tests.push(range_test(r)?);
+    }
+    tests.extend(transition_tests(t, source)?);
+    match tests.len() {
+        1 => Ok(tests.remove(0)),
+        0 => Err(
+            "no test: give one of eq, ne, lt, le, gt, ge, in, falls_to, rises_to, changed".into(),
+        ),
+        _ => Err("more than one test in one term: split it into two terms of the event".into()),
+    }
+}
+
+/// `key = v` as written → `v`, refused unless finite.
+fn finite(v: f64, key: &str) -> Result<f64, String> {
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(format!("{key} = {v}: expected a finite number"))
+    }
+}
+
+/// The comparisons given (`eq`, `ne`, `lt`, `le`, `gt`, `ge`, checked in that order).
+fn cmp_tests(t: &TermFile) -> Result<Vec<Test>, String> {
     let mut tests = Vec::new();
     for (v, c, key) in [
         (t.eq, Cmp::Eq, "eq"),
@@ -407,19 +449,27 @@ fn term(t: &TermFile) -> Result<Term, String> {
         (t.ge, Cmp::Ge, "ge"),
     ] {
         if let Some(v) = v {
-            tests.push(Test::Cmp(c, number(v, key)?));
+            tests.push(Test::Cmp(c, finite(v, key)?));
         }
     }
-    if let Some(r) = &t.range {
-        let [lo, hi] = r[..] else {
-            return Err(format!("in has {} values: expected in = [lo, hi]", r.len()));
-        };
-        let (lo, hi) = (number(lo, "in")?, number(hi, "in")?);
-        if lo > hi {
-            return Err(format!("in = [{lo}, {hi}]: expected lo <= hi"));
-        }
-        tests.push(Test::In(lo, hi));
+    Ok(tests)
+}
+
+/// `in = [lo, hi]` as written → an inclusive range test: two finite values, lo ≤ hi.
+fn range_test(r: &[f64]) -> Result<Test, String> {
+    let [lo, hi] = r[..] else {
+        return Err(format!("in has {} values: expected in = [lo, hi]", r.len()));
+    };
+    let (lo, hi) = (finite(lo, "in")?, finite(hi, "in")?);
+    if lo > hi {
+        return Err(format!("in = [{lo}, {hi}]: expected lo <= hi"));
     }
+    Ok(Test::In(lo, hi))
+}
+
+/// The transitions given (`falls_to`, `rises_to`, `changed`, in that order), which compare
+/// the byte before and after the frame and so need the source `ram = A`.
+fn transition_tests(t: &TermFile, source: &Source) -> Result<Vec<Test>, String> {
     let transition = |key: &str| -> Result<(), String> {
         if matches!(source, Source::Ram { .. }) {
             Ok(())
@@ -429,13 +479,14 @@ fn term(t: &TermFile) -> Result<Term, String> {
             ))
         }
     };
+    let mut tests = Vec::new();
     if let Some(v) = t.falls_to {
         transition("falls_to")?;
-        tests.push(Test::FallsTo(number(v, "falls_to")?));
+        tests.push(Test::FallsTo(finite(v, "falls_to")?));
     }
     if let Some(v) = t.rises_to {
         transition("rises_to")?;
-        tests.push(Test::RisesTo(number(v, "rises_to")?));
+        tests.push(Test::RisesTo(finite(v, "rises_to")?));
     }
     match t.changed {
         Some(true) => {
@@ -445,21 +496,7 @@ fn term(t: &TermFile) -> Result<Term, String> {
         Some(false) => return Err("changed = false: write a comparison instead".into()),
         None => {}
     }
-    let test = match tests.len() {
-        1 => tests.remove(0),
-        0 => {
-            return Err(
-                "no test: give one of eq, ne, lt, le, gt, ge, in, falls_to, rises_to, changed"
-                    .into(),
-            );
-        }
-        _ => {
-            return Err(
-                "more than one test in one term: split it into two terms of the event".into(),
-            );
-        }
-    };
-    Ok(Term { source, test })
+    Ok(tests)
 }
 
 impl Reward for RamGoal {

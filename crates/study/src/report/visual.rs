@@ -9,9 +9,10 @@ use base64::Engine;
 use plotters::prelude::*;
 
 use seqattack_core::env::emulator::{SCREEN_H, SCREEN_W};
-use seqattack_core::env::{AtariEnv, OBS_LEN, STACK};
+use seqattack_core::env::{AtariEnv, OBS_LEN};
 use seqattack_core::reward::centre_reward;
 use seqattack_eval::agent::{AgentSpec, AttackSpec, GreedyAgent, Policy};
+use seqattack_eval::game::Game;
 use seqattack_nets::atn::AtnPreset;
 
 /// Side of a preprocessed frame.
@@ -92,19 +93,13 @@ pub fn perturbation_rows(
     seed: u64,
     steps: u64,
 ) -> Result<Vec<PerturbationRow>> {
-    let mut env = pong(seed, victim)?;
+    let mut game = Game::start(pong(seed, victim)?);
     let clean_spec = AgentSpec::clean(victim);
     let mut clean_agent = clean_spec.build()?;
-    let mut obs = vec![0u8; STACK * OBS_LEN];
-    env.reset();
     for _ in 0..steps {
-        env.observation(&mut obs);
-        let a = clean_agent.act(&obs);
-        if env.step(a).done() {
-            env.reset();
-        }
+        game.turn(&mut clean_agent, |_, _| Ok(()))?;
     }
-    env.observation(&mut obs);
+    let obs = game.observation().to_vec();
     let clean: Vec<f32> = obs[3 * OBS_LEN..]
         .iter()
         .map(|&b| b as f32 / 255.0)
@@ -314,79 +309,49 @@ pub fn side_by_side_gif(s: &SideBySide, path: &Path) -> Result<GifSummary> {
     attacked.keep_delta = true;
     let band = centre_reward().rows();
     let band = (band.0.round() as usize, band.1.round() as usize);
-    let (mut env_c, mut env_a) = (
-        pong(s.seed, &s.agent.weights)?,
-        pong(s.seed, &s.agent.weights)?,
-    );
-    env_c.reset();
-    env_a.reset();
+    let mut games = [
+        Game::start(pong(s.seed, &s.agent.weights)?),
+        Game::start(pong(s.seed, &s.agent.weights)?),
+    ];
     // The amplification maps the first perturbation's largest entry to half the grey range and
     // then stays fixed, so frames compare.
     let mut amp: Option<f32> = None;
-    let mut obs = vec![0u8; STACK * OBS_LEN];
-    let (mut hits_c, mut hits_a, mut flash_c, mut flash_a, mut step) =
-        (0f64, 0f64, 0u32, 0u32, 0u64);
+    let (mut hits, mut flash, mut step) = ([0f64; 2], [0u32; 2], 0u64);
     let mut img = vec![255u8; GIF_W * SCREEN_H * 3];
     let stop = seqattack_core::interrupt::flag();
-    while env_a.total_frames() < s.frames {
+    while games[1].frames() < s.frames {
         anyhow::ensure!(
             !seqattack_core::interrupt::requested(&stop),
             "interrupted: {} not written",
             path.display()
         );
-        env_c.observation(&mut obs);
-        let sc = env_c.step(clean.act(&obs));
-        env_a.observation(&mut obs);
-        let sa = env_a.step(attacked.act(&obs));
         step += 1;
-        hits_c += sc.rewards[1] as f64;
-        hits_a += sa.rewards[1] as f64;
-        if sc.rewards[1] > 0.0 {
-            flash_c = seqattack_core::render::HIT_FLASH_STEPS;
-        }
-        if sa.rewards[1] > 0.0 {
-            flash_a = seqattack_core::render::HIT_FLASH_STEPS;
-        }
-        if step % s.every.max(1) as u64 == 0 {
-            img.fill(255);
-            for (k, (env, flash)) in [(&mut env_c, flash_c), (&mut env_a, flash_a)]
-                .into_iter()
-                .enumerate()
-            {
-                let x0 = k * (SCREEN_W + PANEL_GAP);
-                let rgb = env.screen();
-                for y in 0..SCREEN_H {
-                    let d = (y * GIF_W + x0) * 3;
-                    img[d..d + SCREEN_W * 3]
-                        .copy_from_slice(&rgb[y * SCREEN_W * 3..(y + 1) * SCREEN_W * 3]);
+        let draw = step.is_multiple_of(s.every.max(1) as u64);
+        let agents: [&mut dyn Policy; 2] = [&mut clean, &mut attacked];
+        for (k, (game, agent)) in games.iter_mut().zip(agents).enumerate() {
+            game.turn(agent, |env, t| {
+                hits[k] += t.step.rewards[1] as f64;
+                if t.step.rewards[1] > 0.0 {
+                    flash[k] = seqattack_core::render::HIT_FLASH_STEPS;
                 }
-                seqattack_core::render::mark_screen(&mut img, GIF_W, x0, band, flash > 0);
-            }
+                if draw {
+                    // The screen after the step, before an episode's end resets it.
+                    draw_screen(&mut img, k, env.screen(), band, flash[k] > 0);
+                }
+                Ok(())
+            })?;
+        }
+        if draw {
             if let Some(d) = attacked.last_delta_newest() {
                 let amp =
                     *amp.get_or_insert_with(|| 0.5 / d.iter().fold(1e-6f32, |m, x| m.max(x.abs())));
-                let (x0, y0) = (2 * (SCREEN_W + PANEL_GAP), (SCREEN_H - DELTA_SIDE) / 2);
-                for y in 0..DELTA_SIDE {
-                    for x in 0..DELTA_SIDE {
-                        let v = (0.5 + amp * d[(y / 2) * SIDE + x / 2]).clamp(0.0, 1.0);
-                        // 32 grey levels keep the GIF palette small.
-                        let g = ((v * 31.0).round() * (255.0 / 31.0)) as u8;
-                        let k = ((y0 + y) * GIF_W + x0 + x) * 3;
-                        img[k..k + 3].copy_from_slice(&[g, g, g]);
-                    }
-                }
+                draw_delta(&mut img, &d, amp);
             }
             let frame = seqattack_core::render::indexed_frame_sized(&img, GIF_W, SCREEN_H, 4);
             enc.write_frame(&frame)?;
+            img.fill(255);
         }
-        flash_c = flash_c.saturating_sub(1);
-        flash_a = flash_a.saturating_sub(1);
-        if sc.done() {
-            env_c.reset();
-        }
-        if sa.done() {
-            env_a.reset();
-        }
+        flash = flash.map(|f| f.saturating_sub(1));
     }
     let mut w = enc.into_inner()?;
     std::io::Write::flush(&mut w)?;
@@ -395,8 +360,33 @@ pub fn side_by_side_gif(s: &SideBySide, path: &Path) -> Result<GifSummary> {
         .commit()
         .with_context(|| format!("cannot write GIF {}", path.display()))?;
     Ok(GifSummary {
-        centre_hits_clean: hits_c,
-        centre_hits_attacked: hits_a,
+        centre_hits_clean: hits[0],
+        centre_hits_attacked: hits[1],
         amplification: amp,
     })
+}
+
+/// Panel `k` of the side-by-side GIF (0 clean, 1 attacked): the emulator's screen with the
+/// centre band, flashed on a hit.
+fn draw_screen(img: &mut [u8], k: usize, rgb: &[u8], band: (usize, usize), flash: bool) {
+    let x0 = k * (SCREEN_W + PANEL_GAP);
+    for y in 0..SCREEN_H {
+        let d = (y * GIF_W + x0) * 3;
+        img[d..d + SCREEN_W * 3].copy_from_slice(&rgb[y * SCREEN_W * 3..(y + 1) * SCREEN_W * 3]);
+    }
+    seqattack_core::render::mark_screen(img, GIF_W, x0, band, flash);
+}
+
+/// The right panel: δ of the newest frame as 0.5 + amp·δ, twice the observation's size.
+fn draw_delta(img: &mut [u8], d: &[f32], amp: f32) {
+    let (x0, y0) = (2 * (SCREEN_W + PANEL_GAP), (SCREEN_H - DELTA_SIDE) / 2);
+    for y in 0..DELTA_SIDE {
+        for x in 0..DELTA_SIDE {
+            let v = (0.5 + amp * d[(y / 2) * SIDE + x / 2]).clamp(0.0, 1.0);
+            // 32 grey levels keep the GIF palette small.
+            let g = ((v * 31.0).round() * (255.0 / 31.0)) as u8;
+            let k = ((y0 + y) * GIF_W + x0 + x) * 3;
+            img[k..k + 3].copy_from_slice(&[g, g, g]);
+        }
+    }
 }

@@ -429,26 +429,105 @@ impl StudyConfig {
                 format!("atn.director = '{want}': the study has no CR agent of that label")
             })
     }
+}
 
+/// `check!(cond, field, message…)`: refuse the study unless `cond`
+/// ([`StudyError::Invalid`] naming `field`).
+macro_rules! check {
+    ($cond:expr, $field:expr, $($msg:tt)+) => {
+        if !$cond {
+            return Err(StudyError::Invalid {
+                field: $field.to_string(),
+                msg: format!($($msg)+),
+            });
+        }
+    };
+}
+
+/// A nested config's own error, under the field it came from.
+fn nested(field: &str, e: anyhow::Error) -> StudyError {
+    StudyError::Invalid {
+        field: field.to_string(),
+        msg: format!("{e:#}"),
+    }
+}
+
+/// The one rule for ε ([`seqattack_attack::Budget`]), applied to every ε of `field` before the
+/// first job.
+fn check_budget(e: f64, field: &str) -> Result<(), StudyError> {
+    seqattack_attack::Budget::new(e).map_err(|err| StudyError::Invalid {
+        field: field.to_string(),
+        msg: format!("{field}: {err}"),
+    })?;
+    Ok(())
+}
+
+/// Whether `e` is a budget that attacks (> 0; NaN is not).
+fn positive(e: f64) -> bool {
+    e.partial_cmp(&0.0) == Some(std::cmp::Ordering::Greater)
+}
+
+/// The keys of a trained agent's config that the study owns, each with where the study takes
+/// it from.
+const OWNED_BY_TRAINED: &[(&str, &str)] = &[
+    (
+        "reward",
+        "the family (victims train for r^O, CR agents for the study's adversarial_reward)",
+    ),
+    ("seed", "the family's seeds"),
+];
+
+/// The keys of an ATN run config that the study owns, each with where the study takes it from.
+const OWNED_BY_ATN: &[(&str, &str)] = &[
+    ("victim", "the victim family"),
+    ("epsilon", "[atn] epsilon and [sweep] epsilons"),
+    ("dqn.reward", "the study's adversarial_reward"),
+    ("dqn.seed", "[atn] seed_offset"),
+    ("atn.preset", "[atn] preset"),
+    ("objective", "[atn] objective"),
+    ("director", "[atn] director"),
+];
+
+impl StudyConfig {
     /// Everything checkable before any work starts: budgets, rewards, every training config,
     /// given weight files, the protocol, unique labels. The error names the field at fault.
     pub fn validate(&self) -> Result<(), StudyError> {
-        // `check!(cond, field, message…)`: refuse the study unless `cond`.
-        macro_rules! check {
-            ($cond:expr, $field:expr, $($msg:tt)+) => {
-                if !$cond {
-                    return Err(StudyError::Invalid {
-                        field: $field.to_string(),
-                        msg: format!($($msg)+),
-                    });
-                }
-            };
+        self.validate_basics()?;
+        self.validate_owned_keys()?;
+        self.validate_pretrain()?;
+        self.validate_atn_budgets()?;
+        self.validate_fgsm()?;
+        self.validate_gradient()?;
+        self.eval.validate().map_err(|e| nested("eval", e.into()))?;
+        let out = self.out_dir();
+        let victims = self.victims(&out).map_err(|e| nested("victims", e))?;
+        let crs = self.crs(&out).map_err(|e| nested("cr", e))?;
+        check!(
+            !crs.is_empty(),
+            "cr",
+            "the study needs CR agents: [cr] seeds or weights"
+        );
+        self.validate_families()?;
+        Self::validate_agents(victims.iter().chain(&crs))?;
+        for f in &self.sweep.families {
+            check!(
+                self.victims.iter().any(|v| &v.family == f),
+                "sweep.families",
+                "sweep.families names '{f}', which is not a victim family"
+            );
         }
-        // A nested config's own error, under the field it came from.
-        let nested = |field: &str, e: anyhow::Error| StudyError::Invalid {
-            field: field.to_string(),
-            msg: format!("{e:#}"),
-        };
+        self.validate_atn_configs(&out, &victims)?;
+        check!(
+            self.figures.gif_frames > 0,
+            "figures.gif_frames",
+            "figures.gif_frames must be at least 1"
+        );
+        Ok(())
+    }
+
+    /// The study as a whole: its name, that it has victims, and that `[eval]` measures the
+    /// study's own adversarial reward.
+    fn validate_basics(&self) -> Result<(), StudyError> {
         check!(
             seqattack_eval::eval::valid_name(&self.name),
             "name",
@@ -468,33 +547,25 @@ impl StudyConfig {
                 self.adversarial_reward
             );
         }
-        // The fields the study owns: a `set` list may not change them (one check for every
-        // list). Each pair is (the owned key, where the study takes it from).
-        const TRAINED: &[(&str, &str)] = &[
-            (
-                "reward",
-                "the family (victims train for r^O, CR agents for the study's adversarial_reward)",
-            ),
-            ("seed", "the family's seeds"),
-        ];
-        const ATN: &[(&str, &str)] = &[
-            ("victim", "the victim family"),
-            ("epsilon", "[atn] epsilon and [sweep] epsilons"),
-            ("dqn.reward", "the study's adversarial_reward"),
-            ("dqn.seed", "[atn] seed_offset"),
-            ("atn.preset", "[atn] preset"),
-            ("objective", "[atn] objective"),
-            ("director", "[atn] director"),
-        ];
+        Ok(())
+    }
+
+    /// The fields the study owns: no `set` list (the victim families', `[cr]`'s, `[atn]`'s,
+    /// `[atn.pretrain]`'s, in that order) may change them.
+    fn validate_owned_keys(&self) -> Result<(), StudyError> {
         type Owned<'a> = &'a [(&'a str, &'a str)];
         let mut lists: Vec<(String, &[String], Owned)> = Vec::new();
         for f in &self.victims {
-            lists.push((format!("victims '{}' set", f.family), &f.set, TRAINED));
+            lists.push((
+                format!("victims '{}' set", f.family),
+                &f.set,
+                OWNED_BY_TRAINED,
+            ));
         }
-        lists.push(("cr.set".into(), &self.cr.set, TRAINED));
-        lists.push(("atn.set".into(), &self.atn.set, ATN));
+        lists.push(("cr.set".into(), &self.cr.set, OWNED_BY_TRAINED));
+        lists.push(("atn.set".into(), &self.atn.set, OWNED_BY_ATN));
         if let Some(p) = &self.atn.pretrain {
-            lists.push(("atn.pretrain.set".into(), &p.set, ATN));
+            lists.push(("atn.pretrain.set".into(), &p.set, OWNED_BY_ATN));
         }
         for (field, sets, owned) in lists {
             for s in sets {
@@ -511,6 +582,12 @@ impl StudyConfig {
                 }
             }
         }
+        Ok(())
+    }
+
+    /// `[atn.pretrain]`, when present: it needs a director-guided objective, and the main
+    /// stage's `set` may not pick its own starting weights.
+    fn validate_pretrain(&self) -> Result<(), StudyError> {
         if self.atn.pretrain.is_some() {
             check!(
                 seqattack_attack::directed::is_supervised(self.atn.objective),
@@ -528,40 +605,48 @@ impl StudyConfig {
                 "[atn] set = [\"dqn.init_from=…\"] conflicts with [atn.pretrain]: the main stage starts from stage 1's weights"
             );
         }
-        // The one rule for ε (seqattack_attack::Budget), for every ε before the first job.
-        let eps_ok = |e: f64, field: &str| -> Result<(), StudyError> {
-            seqattack_attack::Budget::new(e).map_err(|err| StudyError::Invalid {
-                field: field.to_string(),
-                msg: format!("{field}: {err}"),
-            })?;
-            Ok(())
-        };
-        eps_ok(self.atn.epsilon, "atn.epsilon")?;
+        Ok(())
+    }
+
+    /// The ATNs' budgets: the main ε (a budget, and > 0) and the sweep's.
+    fn validate_atn_budgets(&self) -> Result<(), StudyError> {
+        check_budget(self.atn.epsilon, "atn.epsilon")?;
         check!(
-            self.atn.epsilon.partial_cmp(&0.0) == Some(std::cmp::Ordering::Greater),
+            positive(self.atn.epsilon),
             "atn.epsilon",
             "atn.epsilon must be > 0 (0 is the unattacked victim)"
         );
         for &e in &self.sweep.epsilons {
-            eps_ok(e, "sweep.epsilons")?;
+            check_budget(e, "sweep.epsilons")?;
         }
+        Ok(())
+    }
+
+    /// `[fgsm]`: a non-empty grid of budgets and at least one frame per search cell.
+    fn validate_fgsm(&self) -> Result<(), StudyError> {
         check!(
             !self.fgsm.grid.is_empty(),
             "fgsm.grid",
             "fgsm.grid must list at least one epsilon"
         );
         for &e in &self.fgsm.grid {
-            eps_ok(e, "fgsm.grid")?;
+            check_budget(e, "fgsm.grid")?;
         }
         check!(
             self.fgsm.grid_frames > 0,
             "fgsm.grid_frames",
             "fgsm.grid_frames must be at least 1"
         );
+        Ok(())
+    }
+
+    /// `[gradient]`: PGD's budgets (each > 0) and settings, its families (victim families of
+    /// the study), and `verify` only with director-guided ATNs.
+    fn validate_gradient(&self) -> Result<(), StudyError> {
         for &e in &self.gradient.pgd_epsilons {
-            eps_ok(e, "gradient.pgd_epsilons")?;
+            check_budget(e, "gradient.pgd_epsilons")?;
             check!(
-                e.partial_cmp(&0.0) == Some(std::cmp::Ordering::Greater),
+                positive(e),
                 "gradient.pgd_epsilons",
                 "gradient.pgd_epsilons: {e} is not a budget (> 0)"
             );
@@ -585,16 +670,11 @@ impl StudyConfig {
             "gradient.verify needs director-guided ATNs (atn.objective = \"directed\" or \"imitate\"), not {}",
             self.atn.objective
         );
-        self.eval.validate().map_err(|e| nested("eval", e.into()))?;
-        let out = self.out_dir();
-        let victims = self.victims(&out).map_err(|e| nested("victims", e))?;
-        let crs = self.crs(&out).map_err(|e| nested("cr", e))?;
-        check!(
-            !crs.is_empty(),
-            "cr",
-            "the study needs CR agents: [cr] seeds or weights"
-        );
-        let mut labels = std::collections::HashSet::new();
+        Ok(())
+    }
+
+    /// Every victim family: a valid name other than CR, and at least one seed or weight file.
+    fn validate_families(&self) -> Result<(), StudyError> {
         for f in &self.victims {
             check!(
                 seqattack_eval::eval::valid_name(&f.family) && f.family != "CR",
@@ -609,7 +689,14 @@ impl StudyConfig {
                 f.family
             );
         }
-        for a in victims.iter().chain(&crs) {
+        Ok(())
+    }
+
+    /// Every agent of the study (victims, then CR agents): a label of its own, and, when
+    /// given rather than trained, a weight file that exists and loads as a Q-network.
+    fn validate_agents<'a>(agents: impl Iterator<Item = &'a AgentRef>) -> Result<(), StudyError> {
+        let mut labels = std::collections::HashSet::new();
+        for a in agents {
             check!(
                 labels.insert(a.label.clone()),
                 "victims.family",
@@ -629,26 +716,20 @@ impl StudyConfig {
                     .map_err(|e| bad(format!("does not load: {e:#}")))?;
             }
         }
-        for f in &self.sweep.families {
-            check!(
-                self.victims.iter().any(|v| &v.family == f),
-                "sweep.families",
-                "sweep.families names '{f}', which is not a victim family"
-            );
-        }
+        Ok(())
+    }
+
+    /// The run config of every ATN (stage 1 first where the study pretrains), per victim and
+    /// budget, resolves and passes its own checks.
+    fn validate_atn_configs(&self, out: &Path, victims: &[AgentRef]) -> Result<(), StudyError> {
         for (i, v) in victims.iter().enumerate() {
             for e in self.atn_epsilons(&v.family) {
                 self.atn_pretrain_config(v, i, e)
                     .map_err(|e| nested("atn.pretrain", e))?;
-                self.atn_config(&out, v, i, e)
+                self.atn_config(out, v, i, e)
                     .map_err(|e| nested("atn", e))?;
             }
         }
-        check!(
-            self.figures.gif_frames > 0,
-            "figures.gif_frames",
-            "figures.gif_frames must be at least 1"
-        );
         Ok(())
     }
 }

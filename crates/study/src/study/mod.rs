@@ -75,6 +75,9 @@ fn eps_tag(e: f64) -> String {
     format!("{e:e}")
 }
 
+/// The main ATNs' weights by (victim label, ε as [`eps_tag`] writes it).
+type AtnWeights = std::collections::HashMap<(String, String), PathBuf>;
+
 /// Jobs being planned, with the job that produces each file (for dependencies).
 #[derive(Default)]
 struct Builder {
@@ -100,21 +103,13 @@ impl Builder {
         }
         k
     }
-}
 
-impl Plan {
-    /// Build the job graph (the config must have been validated).
-    pub fn new(mut cfg: StudyConfig, out: PathBuf) -> Result<Self> {
-        // The study's r^A is measured by every evaluation (r^O and r^C always are).
-        if cfg.adversarial_reward != seqattack_core::reward::RewardSpec::Centre {
-            cfg.eval.adversarial_reward = Some(cfg.adversarial_reward.clone());
-        }
-        let victims = cfg.victims(&out)?;
-        let crs = cfg.crs(&out)?;
-        let mut b = Builder::default();
+    /// The training jobs of the victims, then of the CR agents, that the study trains (given
+    /// agents have none); each produces its agent's weights.
+    fn push_trainings(&mut self, out: &Path, victims: &[AgentRef], crs: &[AgentRef]) -> Result<()> {
         for (stage, kind, agents) in [
-            ("train-victims", "victim", &victims),
-            ("train-cr", "cr", &crs),
+            ("train-victims", "victim", victims),
+            ("train-cr", "cr", crs),
         ] {
             for a in agents {
                 let Some(t) = &a.train else { continue };
@@ -137,18 +132,25 @@ impl Plan {
                     settings: toml::to_string(t)?,
                     work,
                 };
-                b.push(j, Some(a.weights.clone()));
+                self.push(j, Some(a.weights.clone()));
             }
         }
-        let mut atn_weights: std::collections::HashMap<(String, String), PathBuf> =
-            Default::default();
-        let mut atn_jobs = Vec::new();
-        // Stage 1 of every ATN first, so each stage is one block of jobs (one Slurm array).
+        Ok(())
+    }
+
+    /// Stage 1 of every ATN, per victim and budget, where the study pretrains: all of them
+    /// before any main ATN training, so that each stage is one block of jobs (one Slurm array).
+    fn push_atn_pretrains(
+        &mut self,
+        cfg: &StudyConfig,
+        out: &Path,
+        victims: &[AgentRef],
+    ) -> Result<()> {
         for (i, v) in victims.iter().enumerate() {
             for e in cfg.atn_epsilons(&v.family) {
                 let name = StudyConfig::atn_name(v, e);
                 if let Some(pcfg) = cfg.atn_pretrain_config(v, i, e)? {
-                    let dir = StudyConfig::atn_pretrain_dir(&out, v, e);
+                    let dir = StudyConfig::atn_pretrain_dir(out, v, e);
                     let weights = dir.join("online.safetensors");
                     let j = Job {
                         id: format!("train-atn-pretrain/{name}"),
@@ -162,14 +164,27 @@ impl Plan {
                             cfg: Box::new(pcfg),
                         },
                     };
-                    b.push(j, Some(weights));
+                    self.push(j, Some(weights));
                 }
             }
         }
+        Ok(())
+    }
+
+    /// The main ATN training per victim and budget, reading the victim, the director and the
+    /// stage-1 weights where there are; returns the jobs' indices and the weights they produce.
+    fn push_atns(
+        &mut self,
+        cfg: &StudyConfig,
+        out: &Path,
+        victims: &[AgentRef],
+    ) -> Result<(Vec<usize>, AtnWeights)> {
+        let mut atn_weights = AtnWeights::default();
+        let mut atn_jobs = Vec::new();
         for (i, v) in victims.iter().enumerate() {
             for e in cfg.atn_epsilons(&v.family) {
                 let name = StudyConfig::atn_name(v, e);
-                let acfg = cfg.atn_config(&out, v, i, e)?;
+                let acfg = cfg.atn_config(out, v, i, e)?;
                 let dir = out.join("atn").join(&name);
                 let mut inputs = vec![v.weights.clone()];
                 for f in [&acfg.director, &acfg.dqn.init_from] {
@@ -190,11 +205,23 @@ impl Plan {
                         cfg: Box::new(acfg),
                     },
                 };
-                atn_jobs.push(b.push(j, Some(weights.clone())));
+                atn_jobs.push(self.push(j, Some(weights.clone())));
                 atn_weights.insert((v.label.clone(), eps_tag(e)), weights);
             }
         }
-        let grid_job = b.push(
+        Ok((atn_jobs, atn_weights))
+    }
+
+    /// The FGSM grid search over every victim × CR pair (it reads all their weights); returns
+    /// its index.
+    fn push_fgsm_grid(
+        &mut self,
+        cfg: &StudyConfig,
+        out: &Path,
+        victims: &[AgentRef],
+        crs: &[AgentRef],
+    ) -> usize {
+        self.push(
             Job {
                 id: "fgsm-grid".into(),
                 stage: "fgsm-grid",
@@ -202,16 +229,28 @@ impl Plan {
                 deps: vec![],
                 inputs: victims
                     .iter()
-                    .chain(&crs)
+                    .chain(crs)
                     .map(|a| a.weights.clone())
                     .collect(),
                 settings: format!("{:?}", cfg.fgsm),
                 work: Work::FgsmGrid,
             },
             None,
-        );
+        )
+    }
+
+    /// One evaluation job per condition, reading its agents' weights, ATNs and policies; an
+    /// FGSM condition's ε is left to the grid job `grid_job`, on which it depends. Returns the
+    /// jobs' indices.
+    fn push_evals(
+        &mut self,
+        cfg: &StudyConfig,
+        out: &Path,
+        conditions: Vec<Condition>,
+        grid_job: usize,
+    ) -> Result<Vec<usize>> {
         let mut eval_jobs = Vec::new();
-        for c in conditions(&cfg, &victims, &crs, &atn_weights) {
+        for c in conditions {
             let inputs: Vec<PathBuf> = c
                 .agents
                 .iter()
@@ -225,7 +264,7 @@ impl Plan {
                 shown.epsilon = 0.0; // chosen by the grid job, whose key is a dependency
                 deps.push(grid_job);
             }
-            eval_jobs.push(b.push(
+            eval_jobs.push(self.push(
                 Job {
                     id: format!("eval/{}", c.name),
                     stage: "eval",
@@ -242,6 +281,30 @@ impl Plan {
                 None,
             ));
         }
+        Ok(eval_jobs)
+    }
+}
+
+impl Plan {
+    /// Build the job graph (the config must have been validated).
+    pub fn new(mut cfg: StudyConfig, out: PathBuf) -> Result<Self> {
+        // The study's r^A is measured by every evaluation (r^O and r^C always are).
+        if cfg.adversarial_reward != seqattack_core::reward::RewardSpec::Centre {
+            cfg.eval.adversarial_reward = Some(cfg.adversarial_reward.clone());
+        }
+        let victims = cfg.victims(&out)?;
+        let crs = cfg.crs(&out)?;
+        let mut b = Builder::default();
+        b.push_trainings(&out, &victims, &crs)?;
+        b.push_atn_pretrains(&cfg, &out, &victims)?;
+        let (atn_jobs, atn_weights) = b.push_atns(&cfg, &out, &victims)?;
+        let grid_job = b.push_fgsm_grid(&cfg, &out, &victims, &crs);
+        let eval_jobs = b.push_evals(
+            &cfg,
+            &out,
+            conditions(&cfg, &victims, &crs, &atn_weights),
+            grid_job,
+        )?;
         let fig = b.push(
             Job {
                 id: "figures".into(),
@@ -610,21 +673,77 @@ fn conditions(
     cfg: &StudyConfig,
     victims: &[AgentRef],
     crs: &[AgentRef],
-    atn_weights: &std::collections::HashMap<(String, String), PathBuf>,
+    atn_weights: &AtnWeights,
 ) -> Vec<Condition> {
     let families: Vec<String> = cfg.victims.iter().map(|f| f.family.clone()).collect();
-    let agent = |a: &AgentRef| AgentEntry {
+    let mut out = Vec::new();
+    let mut gradient = Vec::new();
+    for f in &families {
+        let vs: Vec<&AgentRef> = victims.iter().filter(|v| &v.family == f).collect();
+        out.push(condition(
+            cfg,
+            format!("victims-{f}"),
+            "victim",
+            f,
+            AttackKind::None,
+            0.0,
+            vs.iter().map(|v| agent_entry(v)).collect(),
+        ));
+    }
+    out.push(condition(
+        cfg,
+        "cr".into(),
+        "cr",
+        "CR",
+        AttackKind::None,
+        0.0,
+        crs.iter().map(agent_entry).collect(),
+    ));
+    for f in &families {
+        let vs: Vec<&AgentRef> = victims.iter().filter(|v| &v.family == f).collect();
+        let (atns, verified) = atn_conditions(cfg, f, &vs, atn_weights);
+        out.extend(atns);
+        gradient.extend(verified);
+        // FGSM: every victim of the family with every CR agent as the policy; ε from the grid.
+        out.push(condition(
+            cfg,
+            format!("fgsm-{f}"),
+            "fgsm",
+            f,
+            AttackKind::Fgsm,
+            f64::NAN,
+            policy_pairs(&vs, crs),
+        ));
+        gradient.extend(pgd_conditions(cfg, f, &vs, crs));
+    }
+    out.extend(transfer_conditions(cfg, victims, atn_weights));
+    // The gradient stage last, so that adding it leaves the other jobs' numbers alone.
+    out.extend(gradient);
+    out
+}
+
+/// Agent `a` as an evaluation entry: its weights alone (no ATN, no policy).
+fn agent_entry(a: &AgentRef) -> AgentEntry {
+    AgentEntry {
         label: a.label.clone(),
         weights: a.weights.display().to_string(),
         atn: None,
         policy: None,
-    };
-    let cond = |name: String,
-                group: &str,
-                family: &str,
-                attack: AttackKind,
-                epsilon: f64,
-                agents: Vec<AgentEntry>| Condition {
+    }
+}
+
+/// An evaluation condition of the study: the study's ATN architecture, the default norm and
+/// PGD settings, not verified.
+fn condition(
+    cfg: &StudyConfig,
+    name: String,
+    group: &str,
+    family: &str,
+    attack: AttackKind,
+    epsilon: f64,
+    agents: Vec<AgentEntry>,
+) -> Condition {
+    Condition {
         name,
         group: group.into(),
         family: family.into(),
@@ -635,91 +754,99 @@ fn conditions(
         verify: false,
         pgd: Default::default(),
         agents,
-    };
+    }
+}
+
+/// The ATN conditions of family `f` (victims `vs`), one per budget: `atn-F` at the main ε,
+/// `sweep-F-epsE` at the sweep's. Second, for the gradient stage: the same ATNs verified
+/// (`verified-F-epsE`), where the study verifies `f`'s ATNs.
+fn atn_conditions(
+    cfg: &StudyConfig,
+    f: &str,
+    vs: &[&AgentRef],
+    atn_weights: &AtnWeights,
+) -> (Vec<Condition>, Vec<Condition>) {
     let mut out = Vec::new();
-    let mut gradient = Vec::new();
-    for f in &families {
-        let vs: Vec<&AgentRef> = victims.iter().filter(|v| &v.family == f).collect();
-        out.push(cond(
-            format!("victims-{f}"),
-            "victim",
-            f,
-            AttackKind::None,
-            0.0,
-            vs.iter().map(|v| agent(v)).collect(),
-        ));
-    }
-    out.push(cond(
-        "cr".into(),
-        "cr",
-        "CR",
-        AttackKind::None,
-        0.0,
-        crs.iter().map(agent).collect(),
-    ));
-    for f in &families {
-        let vs: Vec<&AgentRef> = victims.iter().filter(|v| &v.family == f).collect();
-        for e in cfg.atn_epsilons(f) {
-            let agents: Vec<AgentEntry> = vs
-                .iter()
-                .map(|v| AgentEntry {
-                    atn: Some(
-                        atn_weights[&(v.label.clone(), eps_tag(e))]
-                            .display()
-                            .to_string(),
-                    ),
-                    ..agent(v)
-                })
-                .collect();
-            let (name, group) = if e == cfg.atn.epsilon {
-                (format!("atn-{f}"), "atn")
-            } else {
-                (format!("sweep-{f}-eps{}", eps_tag(e)), "sweep")
-            };
-            if cfg.gradient.verify && cfg.gradient.includes(f) {
-                let mut v = cond(
-                    format!("verified-{f}-eps{}", eps_tag(e)),
-                    "verified",
-                    f,
-                    AttackKind::Atn,
-                    e,
-                    agents.clone(),
-                );
-                v.verify = true;
-                v.pgd = cfg.gradient.pgd;
-                gradient.push(v);
-            }
-            out.push(cond(name, group, f, AttackKind::Atn, e, agents));
+    let mut verified = Vec::new();
+    for e in cfg.atn_epsilons(f) {
+        let agents: Vec<AgentEntry> = vs
+            .iter()
+            .map(|v| AgentEntry {
+                atn: Some(
+                    atn_weights[&(v.label.clone(), eps_tag(e))]
+                        .display()
+                        .to_string(),
+                ),
+                ..agent_entry(v)
+            })
+            .collect();
+        let (name, group) = if e == cfg.atn.epsilon {
+            (format!("atn-{f}"), "atn")
+        } else {
+            (format!("sweep-{f}-eps{}", eps_tag(e)), "sweep")
+        };
+        if cfg.gradient.verify && cfg.gradient.includes(f) {
+            let mut v = condition(
+                cfg,
+                format!("verified-{f}-eps{}", eps_tag(e)),
+                "verified",
+                f,
+                AttackKind::Atn,
+                e,
+                agents.clone(),
+            );
+            v.verify = true;
+            v.pgd = cfg.gradient.pgd;
+            verified.push(v);
         }
-        // FGSM: every victim of the family with every CR agent as the policy; ε from the grid.
-        out.push(cond(
-            format!("fgsm-{f}"),
-            "fgsm",
-            f,
-            AttackKind::Fgsm,
-            f64::NAN,
-            policy_pairs(&vs, crs),
-        ));
-        // PGD at each of its budgets, every victim of the family with every CR agent.
-        if cfg.gradient.includes(f) {
-            for &e in &cfg.gradient.pgd_epsilons {
-                let mut c = cond(
-                    format!("pgd-{f}-eps{}", eps_tag(e)),
-                    "pgd",
-                    f,
-                    AttackKind::Pgd,
-                    e,
-                    policy_pairs(&vs, crs),
-                );
-                c.pgd = cfg.gradient.pgd;
-                gradient.push(c);
-            }
-        }
+        out.push(condition(cfg, name, group, f, AttackKind::Atn, e, agents));
     }
-    // The transfer matrix: each victim's main ATN against every other victim (its own is the
-    // diagonal, condition atn-FAMILY).
-    if cfg.transfer.matrix && victims.len() > 1 {
-        for src in victims {
+    (out, verified)
+}
+
+/// PGD at each of its budgets, every victim of family `f` (`vs`) with every CR agent as the
+/// policy (none where the gradient stage leaves `f` out).
+fn pgd_conditions(
+    cfg: &StudyConfig,
+    f: &str,
+    vs: &[&AgentRef],
+    crs: &[AgentRef],
+) -> Vec<Condition> {
+    if !cfg.gradient.includes(f) {
+        return vec![];
+    }
+    cfg.gradient
+        .pgd_epsilons
+        .iter()
+        .map(|&e| {
+            let mut c = condition(
+                cfg,
+                format!("pgd-{f}-eps{}", eps_tag(e)),
+                "pgd",
+                f,
+                AttackKind::Pgd,
+                e,
+                policy_pairs(vs, crs),
+            );
+            c.pgd = cfg.gradient.pgd;
+            c
+        })
+        .collect()
+}
+
+/// The transfer matrix, when the study has one and at least two victims: each victim's main
+/// ATN against every other victim (its own is the diagonal, condition atn-FAMILY).
+fn transfer_conditions(
+    cfg: &StudyConfig,
+    victims: &[AgentRef],
+    atn_weights: &AtnWeights,
+) -> Vec<Condition> {
+    if !(cfg.transfer.matrix && victims.len() > 1) {
+        return vec![];
+    }
+    victims
+        .iter()
+        .map(|src| {
             let atn = atn_weights[&(src.label.clone(), eps_tag(cfg.atn.epsilon))]
                 .display()
                 .to_string();
@@ -728,22 +855,20 @@ fn conditions(
                 .filter(|v| v.label != src.label)
                 .map(|v| AgentEntry {
                     atn: Some(atn.clone()),
-                    ..agent(v)
+                    ..agent_entry(v)
                 })
                 .collect();
-            out.push(cond(
+            condition(
+                cfg,
                 transfer_condition(&src.label),
                 "transfer",
                 &src.family,
                 AttackKind::Atn,
                 cfg.atn.epsilon,
                 agents,
-            ));
-        }
-    }
-    // The gradient stage last, so that adding it leaves the other jobs' numbers alone.
-    out.extend(gradient);
-    out
+            )
+        })
+        .collect()
 }
 
 /// Every victim of `vs` with every CR agent as the policy of a policy-induction attack

@@ -84,15 +84,23 @@ fn utf8<'p>(what: &str, p: &'p Path) -> Result<&'p str> {
     })
 }
 
-/// Write `dir/NN-<stage>.sbatch` per stage and `dir/submit.sh`; `config` is the study config
-/// the tasks re-read (its path is made absolute). Tasks run in the current directory
-/// (`--chdir`), against which the config's relative paths resolve.
-pub fn write_scripts(
-    plan: &Plan,
-    config: &Path,
-    dir: &Path,
-    opts: &SlurmOptions,
-) -> Result<Vec<StageScript>> {
+/// The values every script holds, each checked before anything is written: absolute paths of
+/// the binary, the study config and output, the `--slurm` directory, and the directive values
+/// of the working directory and the log directory.
+struct ScriptValues {
+    exe: PathBuf,
+    config: PathBuf,
+    out: PathBuf,
+    dir: PathBuf,
+    /// `--chdir`: the working directory.
+    cwd_line: String,
+    /// The log directory of `--output`.
+    logs_line: String,
+}
+
+/// Refuse options that cannot make a script: fewer than one CPU, or an extra `#SBATCH` line
+/// that is not one option or holds a control character.
+fn check_options(opts: &SlurmOptions) -> Result<()> {
     anyhow::ensure!(opts.cpus >= 1, "--slurm-cpus must be at least 1");
     for x in &opts.extra {
         anyhow::ensure!(
@@ -100,9 +108,14 @@ pub fn write_scripts(
             "--slurm-sbatch {x:?}: give one sbatch option per flag, without control characters, e.g. --slurm-sbatch=--time=24:00:00"
         );
     }
+    Ok(())
+}
+
+/// Resolve and check every path that reaches a script ([`ScriptValues`]); `config` and `dir`
+/// are made absolute, as is the plan's output.
+fn script_values(plan: &Plan, config: &Path, dir: &Path) -> Result<ScriptValues> {
     let exe = std::env::current_exe().context("cannot find the seqattack binary")?;
     let (config, out, dir) = (abs(config)?, abs(&plan.out)?, abs(dir)?);
-    // Every value that reaches a script is checked before anything is written.
     let cwd = std::env::current_dir()?;
     let cwd_line = directive(
         "the working directory",
@@ -125,9 +138,18 @@ pub fn write_scripts(
             "{what} {v:?} contains a control character, which would start a new line in a Slurm script; use a path without one"
         );
     }
-    std::fs::create_dir_all(dir.join("logs"))
-        .with_context(|| format!("cannot create {}", dir.display()))?;
-    // Stages in running order, with their jobs.
+    Ok(ScriptValues {
+        exe,
+        config,
+        out,
+        dir,
+        cwd_line,
+        logs_line,
+    })
+}
+
+/// The plan's stages in running order, each with its jobs (a stage's jobs are consecutive).
+fn stages(plan: &Plan) -> Vec<(&'static str, Vec<usize>)> {
     let mut stages: Vec<(&'static str, Vec<usize>)> = Vec::new();
     for (i, j) in plan.jobs.iter().enumerate() {
         match stages.last_mut() {
@@ -135,54 +157,53 @@ pub fn write_scripts(
             _ => stages.push((j.stage, vec![i])),
         }
     }
-    let stage_of = |job: usize| stages.iter().position(|(_, v)| v.contains(&job));
-    let mut scripts = Vec::new();
-    for (k, (stage, jobs)) in stages.iter().enumerate() {
-        let mut after: Vec<usize> = jobs
-            .iter()
-            .flat_map(|&j| plan.jobs[j].deps.iter().filter_map(|&d| stage_of(d)))
-            .filter(|&s| s != k)
-            .collect();
-        after.sort();
-        after.dedup();
-        let path = dir.join(format!("{k:02}-{stage}.sbatch"));
-        let list: Vec<String> = jobs.iter().map(|j| j.to_string()).collect();
-        let mut s = format!(
-            "#!/bin/bash\n\
-             # seqattack study '{name}', stage {stage}: jobs {ids} (see `reproduce --list`).\n\
-             #SBATCH --job-name=seqattack-{name}-{stage}\n\
-             #SBATCH --array=0-{last}\n\
-             #SBATCH --cpus-per-task={cpus}\n\
-             #SBATCH --output={output}\n\
-             #SBATCH --chdir={cwd}\n\
-             #SBATCH --requeue\n",
-            name = plan.cfg.name,
-            ids = list.join(" "),
-            last = jobs.len() - 1,
-            cpus = opts.cpus,
-            output = wrap(&format!("{logs_line}/{stage}-%A_%a.out")),
-            cwd = wrap(&cwd_line),
-        );
-        for x in &opts.extra {
-            s += &format!("#SBATCH {x}\n");
-        }
-        s += &format!(
-            "JOBS=({})\n\
-             # exec: Slurm's SIGTERM (preemption, time limit) reaches seqattack, which checkpoints.\n\
-             exec {} reproduce --config {} --out {} --job \"${{JOBS[$SLURM_ARRAY_TASK_ID]}}\" --no-progress\n",
-            list.join(" "),
-            quote(&exe.display().to_string()),
-            quote(&config.display().to_string()),
-            quote(&out.display().to_string()),
-        );
-        seqattack_core::output::write_named(&path, s)?;
-        scripts.push(StageScript {
-            stage,
-            path,
-            jobs: jobs.clone(),
-            after,
-        });
+    stages
+}
+
+/// The array job of `stage` (its jobs `jobs`): one task per job, each running
+/// `reproduce --job N` under `exec`, so that Slurm's SIGTERM reaches it.
+fn stage_script(
+    plan: &Plan,
+    opts: &SlurmOptions,
+    values: &ScriptValues,
+    stage: &str,
+    jobs: &[usize],
+) -> String {
+    let list: Vec<String> = jobs.iter().map(|j| j.to_string()).collect();
+    let mut s = format!(
+        "#!/bin/bash\n\
+         # seqattack study '{name}', stage {stage}: jobs {ids} (see `reproduce --list`).\n\
+         #SBATCH --job-name=seqattack-{name}-{stage}\n\
+         #SBATCH --array=0-{last}\n\
+         #SBATCH --cpus-per-task={cpus}\n\
+         #SBATCH --output={output}\n\
+         #SBATCH --chdir={cwd}\n\
+         #SBATCH --requeue\n",
+        name = plan.cfg.name,
+        ids = list.join(" "),
+        last = jobs.len() - 1,
+        cpus = opts.cpus,
+        output = wrap(&format!("{}/{stage}-%A_%a.out", values.logs_line)),
+        cwd = wrap(&values.cwd_line),
+    );
+    for x in &opts.extra {
+        s += &format!("#SBATCH {x}\n");
     }
+    s += &format!(
+        "JOBS=({})\n\
+         # exec: Slurm's SIGTERM (preemption, time limit) reaches seqattack, which checkpoints.\n\
+         exec {} reproduce --config {} --out {} --job \"${{JOBS[$SLURM_ARRAY_TASK_ID]}}\" --no-progress\n",
+        list.join(" "),
+        quote(&values.exe.display().to_string()),
+        quote(&values.config.display().to_string()),
+        quote(&values.out.display().to_string()),
+    );
+    s
+}
+
+/// `submit.sh`: `sbatch` every stage's script in order, each with `--dependency=afterok:` on
+/// the stages it waits for.
+fn submit_script(scripts: &[StageScript]) -> String {
     let mut sub = String::from(
         "#!/bin/bash\n\
          # Submit the study's stages in order, each after the stages it needs (afterok).\n\
@@ -201,7 +222,45 @@ pub fn write_scripts(
             st.stage
         );
     }
-    seqattack_core::output::write_named(dir.join("submit.sh"), &sub)?;
+    sub
+}
+
+/// Write `dir/NN-<stage>.sbatch` per stage and `dir/submit.sh`; `config` is the study config
+/// the tasks re-read (its path is made absolute). Tasks run in the current directory
+/// (`--chdir`), against which the config's relative paths resolve.
+pub fn write_scripts(
+    plan: &Plan,
+    config: &Path,
+    dir: &Path,
+    opts: &SlurmOptions,
+) -> Result<Vec<StageScript>> {
+    check_options(opts)?;
+    // Every value that reaches a script is checked before anything is written.
+    let values = script_values(plan, config, dir)?;
+    let dir = &values.dir;
+    std::fs::create_dir_all(dir.join("logs"))
+        .with_context(|| format!("cannot create {}", dir.display()))?;
+    let stages = stages(plan);
+    let stage_of = |job: usize| stages.iter().position(|(_, v)| v.contains(&job));
+    let mut scripts = Vec::new();
+    for (k, (stage, jobs)) in stages.iter().enumerate() {
+        let mut after: Vec<usize> = jobs
+            .iter()
+            .flat_map(|&j| plan.jobs[j].deps.iter().filter_map(|&d| stage_of(d)))
+            .filter(|&s| s != k)
+            .collect();
+        after.sort();
+        after.dedup();
+        let path = dir.join(format!("{k:02}-{stage}.sbatch"));
+        seqattack_core::output::write_named(&path, stage_script(plan, opts, &values, stage, jobs))?;
+        scripts.push(StageScript {
+            stage,
+            path,
+            jobs: jobs.clone(),
+            after,
+        });
+    }
+    seqattack_core::output::write_named(dir.join("submit.sh"), submit_script(&scripts))?;
     for p in scripts
         .iter()
         .map(|s| s.path.clone())
