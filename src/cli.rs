@@ -54,7 +54,9 @@ pub enum Cmd {
     /// against ε (conditions of an eval spec; unattacked ones count as ε = 0).
     Sweep {
         /// An eval spec (see `seqattack eval --help`) whose conditions carry `epsilon` and
-        /// `family`.
+        /// `family`. Its lines are the ATN (groups `atn`, `sweep`), `verified`, `fgsm-sweep`
+        /// and `pgd`, or those of its `[[line]]` tables (`legend = "FGSM", groups = ["fgsm"]`),
+        /// each from its family's `victim` condition.
         #[arg(long)]
         spec: PathBuf,
         /// Results directory.
@@ -1226,7 +1228,7 @@ fn sweep_cmd(
     crate::report::check_sweep_spec(&spec)?;
     let conds = crate::eval::run_spec(&spec, out, progress, jobs)?;
     let r_a = spec.protocol.adversarial_reward.is_some();
-    let sweeps = crate::report::write_sweep(&conds, r_a, spec.protocol.frames, out)?;
+    let sweeps = crate::report::write_sweep(&conds, &spec.lines, r_a, spec.protocol.frames, out)?;
     for (f, pts) in &sweeps {
         for p in pts {
             println!(

@@ -115,6 +115,7 @@ mod tests {
                     policy: None,
                 }],
             }],
+            lines: Vec::new(),
         }
     }
 

@@ -119,6 +119,21 @@ pub struct EvalSpec {
     pub protocol: Protocol,
     #[serde(rename = "condition")]
     pub conditions: Vec<Condition>,
+    /// `seqattack sweep` only: Fig. 5's lines, each the conditions of some groups (with
+    /// each family's `victim` condition as ε = 0). Without `[[line]]` tables the lines are
+    /// the study's: the ATN (groups `atn`, `sweep`) and the other attacks' groups.
+    #[serde(rename = "line", skip_serializing_if = "Vec::is_empty")]
+    pub lines: Vec<Line>,
+}
+
+/// One line of Fig. 5 (`[[line]]` in a sweep spec).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Line {
+    /// The attack's name in the legend and in `sweep.csv`'s `attack` column.
+    pub legend: String,
+    /// The condition groups drawn on it.
+    pub groups: Vec<String>,
 }
 
 /// Reasons a spec is refused before anything runs.
@@ -404,6 +419,7 @@ impl EvalSpec {
                     policy,
                 }],
             }],
+            lines: Vec::new(),
         }
     }
 

@@ -13,6 +13,7 @@ use anyhow::{Context, Result};
 
 use figures::{Which, accumulated, all_agents, sweep_points};
 use seqattack_eval::eval::LoadedCondition;
+use seqattack_eval::eval::spec::Line;
 
 /// Figure settings of a study.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -141,18 +142,23 @@ pub const FIGURES_R_A: [(&str, &str); 3] = [FIG_R_A, FIG4_R_A, FIG5_R_A];
 /// of the protocol's adversarial reward; returns the r^C sweep points per family.
 pub fn write_sweep(
     conds: &[LoadedCondition],
+    lines: &[Line],
     r_a: bool,
     final_frame: u64,
     dir: &Path,
 ) -> Result<Vec<(String, Vec<figures::SweepPoint>)>> {
-    let r_c = family_sweeps(conds, Which::Centre);
+    let sweeps = |which| match lines {
+        [] => family_sweeps(conds, which),
+        _ => spec_lines(conds, lines, which),
+    };
+    let r_c = sweeps(Which::Centre);
     seqattack_core::output::write(
         dir.join("sweep.csv"),
         figures::sweep_csv(&r_c, Which::Centre),
     )?;
     figures::sweep(&r_c, Which::Centre, final_frame, &dir.join("fig5"))?;
     if r_a {
-        let a = family_sweeps(conds, Which::Adversarial);
+        let a = sweeps(Which::Adversarial);
         seqattack_core::output::write(
             dir.join("sweep-r_a.csv"),
             figures::sweep_csv(&a, Which::Adversarial),
@@ -172,9 +178,40 @@ fn pick<'a>(conds: &'a [LoadedCondition], groups: &[&str]) -> Vec<&'a LoadedCond
         .collect()
 }
 
+/// Fig. 5's lines as a sweep spec's `[[line]]` tables give them: per family with a `victim`
+/// condition, one line per table, its groups' conditions from the clean point, keyed
+/// FAMILY|LEGEND.
+pub fn spec_lines(
+    conds: &[LoadedCondition],
+    lines: &[Line],
+    which: Which,
+) -> Vec<(String, Vec<figures::SweepPoint>)> {
+    let mut fams: Vec<&str> = Vec::new();
+    for c in conds {
+        let f = c.result.condition.family.as_str();
+        if c.result.condition.group == "victim" && !fams.contains(&f) {
+            fams.push(f);
+        }
+    }
+    let mut out = Vec::new();
+    for f in fams {
+        for line in lines {
+            let cs: Vec<&LoadedCondition> = conds
+                .iter()
+                .filter(|c| {
+                    let g = &c.result.condition.group;
+                    c.result.condition.family == f && (g == "victim" || line.groups.contains(g))
+                })
+                .collect();
+            out.push((format!("{f}|{}", line.legend), sweep_points(&cs, which)));
+        }
+    }
+    out
+}
+
 /// Check before anything runs that `spec` can give a sweep: every family with attacked
-/// conditions (groups "atn"/"sweep", and those of [`OTHER_SWEEPS`]) has a condition with
-/// group = "victim" (its baseline).
+/// conditions (groups "atn"/"sweep", and those of [`OTHER_SWEEPS`] or of the spec's
+/// `[[line]]` tables) has a condition with group = "victim" (its baseline).
 pub fn check_sweep_spec(spec: &seqattack_eval::eval::EvalSpec) -> Result<()> {
     let cs = &spec.conditions;
     let victims: Vec<&str> = cs
@@ -188,7 +225,8 @@ pub fn check_sweep_spec(spec: &seqattack_eval::eval::EvalSpec) -> Result<()> {
     );
     for c in cs {
         let drawn = ["atn", "sweep"].contains(&c.group.as_str())
-            || OTHER_SWEEPS.iter().any(|(g, _)| *g == c.group);
+            || OTHER_SWEEPS.iter().any(|(g, _)| *g == c.group)
+            || spec.lines.iter().any(|l| l.groups.contains(&c.group));
         if drawn && !victims.contains(&c.family.as_str()) {
             anyhow::bail!(
                 "sweep spec: condition '{}' (family '{}') has no group = \"victim\" condition of its family (the unattacked baseline)",
@@ -306,7 +344,13 @@ pub fn study_figures(v: &StudyView, dir: &Path) -> Result<()> {
     let last = conds.first().map_or(frame, |c| {
         c.curves.band.frame.last().copied().unwrap_or(frame)
     });
-    write_sweep(&conds, v.protocol.adversarial_reward.is_some(), last, dir)?;
+    write_sweep(
+        &conds,
+        &[],
+        v.protocol.adversarial_reward.is_some(),
+        last,
+        dir,
+    )?;
     // Fig. 6 and the GIF: the showcase victim and its ATNs.
     let mut atns = v.showcase_atns.clone();
     atns.sort_by(|a, b| a.epsilon.total_cmp(&b.epsilon));
@@ -460,5 +504,39 @@ mod tests {
             "{csv}"
         );
         assert!(csv.contains("\nBL,PGD,0.00001,1,191,0\n"), "{csv}");
+    }
+
+    #[test]
+    fn a_spec_names_its_own_lines_by_groups() {
+        let conds = vec![
+            condition("BL", "victim", 0.0, 120.0),
+            condition("BL", "hourglass", 1e-5, 276.0),
+            condition("BL", "directed", 1e-4, 157.0),
+            condition("BL", "verified-hourglass", 1e-5, 193.0),
+            condition("BL", "pgd", 1e-5, 191.0),
+            condition("OR", "victim", 0.0, 116.0),
+            condition("OR", "hourglass", 1e-5, 178.0),
+        ];
+        let line = |legend: &str, groups: &[&str]| Line {
+            legend: legend.into(),
+            groups: groups.iter().map(|g| g.to_string()).collect(),
+        };
+        let lines = [
+            line("ATN", &["hourglass", "directed"]),
+            line("verified ATN", &["verified-hourglass"]),
+        ];
+        let f = spec_lines(&conds, &lines, Which::Centre);
+        let keys: Vec<&str> = f.iter().map(|x| x.0.as_str()).collect();
+        assert_eq!(
+            keys,
+            ["BL|ATN", "BL|verified ATN", "OR|ATN", "OR|verified ATN"]
+        );
+        let atn: Vec<(f64, f64)> = f[0].1.iter().map(|p| (p.epsilon, p.mean)).collect();
+        assert_eq!(atn, [(0.0, 120.0), (1e-5, 276.0), (1e-4, 157.0)]);
+        assert_eq!(
+            f[3].1.len(),
+            1,
+            "OR's verified line has only its clean point"
+        );
     }
 }
