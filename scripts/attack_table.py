@@ -31,7 +31,7 @@ def main():
         print(f"| {os.path.basename(d.rstrip('/'))} | {agent} | {s['r_o_mean']:.1f} | **{s['r_c_mean']:.1f}** ({per}) | "
               f"{s['r_c_mean'] / clean[agent]:.2f} | {pct(s.get('success_rate_mean'))} | "
               f"{pct(s.get('refined_share'))} | {num(s.get('grad_steps_mean'), '{:.2f}')} | "
-              f"{num(s.get('attack_ms_mean'), '{:.2f}')} | {s['delta_linf_max']:.4f} | "
+              f"{num(s.get('attack_ms_mean'), '{:.2f}')} | {num(s.get('delta_linf_max'), '{:.4f}')} | "
               f"{', '.join(stalled) or '–'} |")
 
 
