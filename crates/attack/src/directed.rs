@@ -2,7 +2,8 @@
 //! the same network the FGSM baseline uses as its policy DQN, paper §5.1.3) decides which
 //! action the victim should take; an ATN makes the frozen victim take it.
 //!
-//! Two objectives share one training loop ([`seqattack_rl::train::supervised::train_supervised`]):
+//! Two objectives share one learner (`train::supervised::SupervisedLearner` in `seqattack-rl`,
+//! run by its one training loop):
 //! - `imitate` (Baluja & Fischer's original ATN objective, with targets from the director):
 //!   g_θ(x) is trained so that the victim's output on the perturbed input picks the director's
 //!   action a_D(x), [`imitation_loss`] with a* = a_D(x);
@@ -381,7 +382,8 @@ fn opt_zero(params: &[Tensor]) {
     }
 }
 
-/// Whether `objective` is trained by [`seqattack_rl::train::supervised::train_supervised`].
+/// Whether `objective` is trained by the supervised learner (`train::supervised` in
+/// `seqattack-rl`).
 pub fn is_supervised(objective: Objective) -> bool {
     matches!(objective, Objective::Imitate | Objective::Directed)
 }
