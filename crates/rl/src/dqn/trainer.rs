@@ -49,6 +49,8 @@ pub struct TdLearner<'a, E: TrainEnv> {
     online: Box<dyn QFunction>,
     target: Box<dyn QFunction>,
     params: Vec<(String, Tensor)>,
+    /// The same parameters without names, as Adam and the update take them.
+    tensors: Vec<Tensor>,
     opt: Adam,
     replay: ReplayBuffer,
     env: E,
@@ -187,6 +189,7 @@ impl<'a, E: TrainEnv> TdLearner<'a, E> {
             online,
             target,
             params,
+            tensors,
             opt,
             replay,
             env,
@@ -314,11 +317,10 @@ impl<E: TrainEnv> Learner for TdLearner<'_, E> {
         let beta = self.beta(step);
         self.replay
             .sample(self.cfg.batch_size, beta, rng, &mut self.batch);
-        let tensors: Vec<Tensor> = self.params.iter().map(|(_, t)| t.shallow_clone()).collect();
         let nets = TdNets {
             online: self.online.as_ref(),
             target: self.target.as_ref(),
-            params: &tensors,
+            params: &self.tensors,
         };
         let out = learn_step(&nets, &mut self.opt, &self.batch, &self.cfg, self.device)?;
         if out.loss.is_finite() {

@@ -322,10 +322,7 @@ impl SupervisedLearner {
 
 /// A share as the logs write it (six decimals; empty without any sample).
 fn share(v: f64, n: u64) -> String {
-    match n {
-        0 => String::new(),
-        n => format!("{:.6}", v / n as f64),
-    }
+    fmt6(if n == 0 { f64::NAN } else { v / n as f64 })
 }
 
 impl Learner for SupervisedLearner {
