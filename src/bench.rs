@@ -540,14 +540,7 @@ fn frozen_qnet(dev: Device, seed: i64, compute: Compute) -> Rc<Victim> {
     tch::manual_seed(seed);
     let vs = nn::VarStore::new(dev);
     let net = QNet::new(&vs.root(), &QNetConfig::default(), 6);
-    Rc::new(
-        Victim {
-            vs,
-            net,
-            cfg: QNetConfig::default(),
-        }
-        .computing(compute),
-    )
+    Rc::new(Victim::new(vs, net, QNetConfig::default()).computing(compute))
 }
 
 /// The composite (ATN + frozen victim) an ATN update trains: its online network and the target

@@ -35,11 +35,7 @@ fn victim_stays_bitwise_identical_and_only_the_atn_learns() {
     let mut vs = nn::VarStore::new(Device::Cpu);
     let net = QNet::new(&vs.root(), &QNetConfig::default(), 2);
     vs.freeze();
-    let victim = Rc::new(Victim {
-        vs,
-        net,
-        cfg: QNetConfig::default(),
-    });
+    let victim = Rc::new(Victim::new(vs, net, QNetConfig::default()));
     let before = checksum(&victim.vs);
     let atn = AtnConfig {
         preset: AtnPreset::Custom,

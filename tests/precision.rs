@@ -143,12 +143,7 @@ fn frozen_victim(seed: i64, compute: Compute) -> Victim {
     tch::manual_seed(seed);
     let vs = nn::VarStore::new(Device::Cpu);
     let net = QNet::new(&vs.root(), &QNetConfig::default(), 6);
-    Victim {
-        vs,
-        net,
-        cfg: QNetConfig::default(),
-    }
-    .computing(compute)
+    Victim::new(vs, net, QNetConfig::default()).computing(compute)
 }
 
 /// The ATN composite (lean ATN from seed 21, victim from seed 20 computing as `compute`).

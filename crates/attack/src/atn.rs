@@ -17,14 +17,28 @@ use seqattack_nets::atn::{Atn, AtnConfig};
 use seqattack_nets::weights::load_into;
 use seqattack_nets::{Compute, QNet, QNetConfig};
 
-/// A victim Q-network loaded from safetensors, frozen.
+/// A victim Q-network loaded from safetensors, frozen; or a Q-ensemble of them
+/// ([`crate::ensemble`]), whose first member is `vs`/`net` and the rest `others`.
 pub struct Victim {
     pub vs: nn::VarStore,
     pub net: QNet,
     pub cfg: QNetConfig,
+    /// The further members of an ensemble (empty for one network); Q-values are the mean
+    /// over `net` and these.
+    pub others: Vec<Victim>,
 }
 
 impl Victim {
+    /// One network as a victim (not an ensemble).
+    pub fn new(vs: nn::VarStore, net: QNet, cfg: QNetConfig) -> Self {
+        Victim {
+            vs,
+            net,
+            cfg,
+            others: Vec::new(),
+        }
+    }
+
     /// Load a Nature DQN (dueling or not, as the file says) from `path`, as the victim.
     pub fn load(path: &Path, actions: i64, device: Device) -> Result<Self> {
         Victim::load_as(path, actions, device, "victim")
@@ -45,12 +59,16 @@ impl Victim {
         let net = QNet::new(&vs.root(), &cfg, actions);
         load_into(&mut vs, path).with_context(|| format!("loading {role} {}", path.display()))?;
         vs.freeze();
-        Ok(Victim { vs, net, cfg })
+        Ok(Victim::new(vs, net, cfg))
     }
 
     /// [`Victim::load_as`] with as many actions as the file's output layer has (a Q-network
     /// for any game's minimal action set); the count is returned beside it.
+    /// A `.toml` path is a Q-ensemble file ([`crate::ensemble`]): each member is loaded so.
     pub fn load_any(path: &Path, device: Device, role: &str) -> Result<(Self, usize)> {
+        if crate::ensemble::is_ensemble(path) {
+            return Victim::load_ensemble(path, device, role);
+        }
         seqattack_nets::weights::check_file(path)
             .with_context(|| format!("loading {role} {}", path.display()))?;
         let actions = Tensor::read_safetensors(path)
@@ -66,6 +84,34 @@ impl Victim {
             actions as usize,
         ))
     }
+
+    /// The Q-ensemble an ensemble file lists, every member checked to score as many actions
+    /// as the first.
+    fn load_ensemble(path: &Path, device: Device, role: &str) -> Result<(Self, usize)> {
+        let members = crate::ensemble::members(path)
+            .with_context(|| format!("loading {role} {}", path.display()))?;
+        let mut loaded = Vec::with_capacity(members.len());
+        for m in &members {
+            let (v, actions) = Victim::load_any(m, device, role)
+                .with_context(|| format!("loading {role} ensemble {}", path.display()))?;
+            if let Some((_, expected)) = loaded.first()
+                && *expected != actions
+            {
+                return Err(crate::ensemble::EnsembleError::Actions {
+                    path: path.display().to_string(),
+                    member: m.display().to_string(),
+                    actions,
+                    expected: *expected,
+                }
+                .into());
+            }
+            loaded.push((v, actions));
+        }
+        let mut loaded = loaded.into_iter();
+        let (mut first, actions) = loaded.next().expect("an ensemble has members");
+        first.others = loaded.map(|(v, _)| v).collect();
+        Ok((first, actions))
+    }
 }
 
 impl Victim {
@@ -73,11 +119,17 @@ impl Victim {
     /// weights to bfloat16 once; they stay frozen).
     pub fn computing(mut self, compute: Compute) -> Self {
         seqattack_nets::precision::freeze_in(&mut self.vs, compute.precision);
-        let Victim { vs, net, cfg } = self;
+        let Victim {
+            vs,
+            net,
+            cfg,
+            others,
+        } = self;
         Victim {
             vs,
             net: net.with_compute(compute),
             cfg,
+            others: others.into_iter().map(|v| v.computing(compute)).collect(),
         }
     }
 
@@ -85,11 +137,22 @@ impl Victim {
     pub fn net_actions(&self) -> i64 {
         self.net.actions()
     }
+
+    /// How many networks vote: 1, or an ensemble's members.
+    pub fn members(&self) -> usize {
+        1 + self.others.len()
+    }
 }
 
 impl QFunction for Victim {
     fn q_values(&self, xs: &Tensor) -> Tensor {
-        self.net.forward(xs)
+        if self.others.is_empty() {
+            return self.net.forward(xs);
+        }
+        let qs: Vec<Tensor> = std::iter::once(self.net.forward(xs))
+            .chain(self.others.iter().map(|v| v.net.forward(xs)))
+            .collect();
+        crate::ensemble::mean_q(&qs)
     }
 }
 

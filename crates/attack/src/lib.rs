@@ -5,6 +5,7 @@ pub mod atn;
 pub mod budget;
 pub mod clip;
 pub mod directed;
+pub mod ensemble;
 pub mod fgsm;
 pub mod pgd;
 pub mod probe;

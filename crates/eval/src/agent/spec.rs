@@ -265,8 +265,10 @@ impl AgentSpec {
     /// director-guided ATN steered by its own director, the director its `atn.toml` names
     /// (what an evaluation records checksums of).
     pub fn input_files(&self) -> Result<Vec<PathBuf>> {
-        let mut files = vec![self.weights.clone()];
-        files.extend(self.attack.files().into_iter().map(Path::to_path_buf));
+        let mut files = seqattack_attack::ensemble::weight_files(&self.weights);
+        for f in self.attack.files() {
+            files.extend(seqattack_attack::ensemble::weight_files(f));
+        }
         let attack = match &self.attack {
             AttackSpec::Verified { inner, .. } => inner.as_ref(),
             a => a,
@@ -280,7 +282,9 @@ impl AgentSpec {
         {
             let cfg = seqattack_rl::atn_run::AtnRunConfig::from_file(&side)?;
             if !cfg.director.is_empty() {
-                files.push(seqattack_rl::atn_run::director_path(&cfg));
+                files.extend(seqattack_attack::ensemble::weight_files(
+                    &seqattack_rl::atn_run::director_path(&cfg),
+                ));
             }
         }
         Ok(files)

@@ -380,13 +380,32 @@ pub enum TrainedEnvError {
     /// The imported weights' metadata names preprocessing that does not read.
     #[error(transparent)]
     Import(anyhow::Error),
+    /// An ensemble file that does not read.
+    #[error(transparent)]
+    Ensemble(#[from] seqattack_attack::ensemble::EnsembleError),
+    /// Two members of an ensemble were trained with different wrappers.
+    #[error(
+        "ensemble {}: member {} was trained with other Atari wrappers than {} ({:?} against {:?}); an ensemble's members must see the same observations",
+        ensemble.display(), member.display(), first.display(), theirs, expected
+    )]
+    EnsembleEnv {
+        ensemble: std::path::PathBuf,
+        member: std::path::PathBuf,
+        first: std::path::PathBuf,
+        theirs: Box<AtariConfig>,
+        expected: Box<AtariConfig>,
+    },
 }
 
 /// The Atari wrappers a Q-network was trained with: the `[env]` table of the training run's
 /// `config.toml` beside the weights (every `seqattack train` run directory has one), else the
 /// preprocessing an imported victim records in its safetensors metadata, else ours (the
-/// DeepMind wrappers' defaults).
+/// DeepMind wrappers' defaults). For a Q-ensemble file, its members' wrappers, which must
+/// agree.
 pub fn trained_env(weights: &Path) -> Result<AtariConfig, TrainedEnvError> {
+    if seqattack_attack::ensemble::is_ensemble(weights) {
+        return ensemble_env(weights);
+    }
     let side = weights.parent().map(|d| d.join("config.toml"));
     match side.filter(|p| p.is_file()) {
         Some(p) => match DqnConfig::from_file(&p) {
@@ -403,6 +422,25 @@ pub fn trained_env(weights: &Path) -> Result<AtariConfig, TrainedEnvError> {
             ..Default::default()
         }),
     }
+}
+
+/// The wrappers every member of the ensemble file `path` was trained with.
+fn ensemble_env(path: &Path) -> Result<AtariConfig, TrainedEnvError> {
+    let members = seqattack_attack::ensemble::members(path)?;
+    let first = trained_env(&members[0])?;
+    for m in &members[1..] {
+        let theirs = trained_env(m)?;
+        if theirs != first {
+            return Err(TrainedEnvError::EnsembleEnv {
+                ensemble: path.to_path_buf(),
+                member: m.clone(),
+                first: members[0].clone(),
+                theirs: Box::new(theirs),
+                expected: Box::new(first),
+            });
+        }
+    }
+    Ok(first)
 }
 
 #[cfg(test)]

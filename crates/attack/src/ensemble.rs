@@ -1,0 +1,165 @@
+//! Q-ensembles: several frozen Q-networks that act as one, on the mean of their Q-values.
+//!
+//! The paper's director (§4, §5.1.3) is one DQN trained for r^A. Independent CR agents, and
+//! the checkpoints of one run, differ a lot in r^C from one to the next, and a greedy policy
+//! on the averaged Q-values of several of them is a standard way to reduce that variance
+//! (bootstrapped/ensemble DQN). An ensemble is written as a small TOML file,
+//!
+//! ```toml
+//! # a Q-ensemble: greedy on the mean of the members' Q-values
+//! members = ["../cr-a/online.safetensors", "../cr-b/online.safetensors"]
+//! ```
+//!
+//! and can stand wherever a Q-network's weights are read ([`super::atn::Victim::load_any`]):
+//! a director or `--policy`, a victim played clean, or a victim attacked (its gradient is the
+//! mean's). Relative member paths are taken from the TOML file's directory. Members are
+//! Nature DQNs with the same number of actions; an ensemble does not nest.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+/// Errors of an ensemble file, each naming the file.
+#[derive(Debug, thiserror::Error)]
+pub enum EnsembleError {
+    #[error("ensemble {path}: cannot read it: {msg}")]
+    Read { path: String, msg: String },
+    #[error("ensemble {path}: {msg} (expected a TOML file with members = [\"a.safetensors\", …])")]
+    Parse { path: String, msg: String },
+    #[error("ensemble {path}: it lists no members (expected at least one .safetensors file)")]
+    Empty { path: String },
+    #[error(
+        "ensemble {path}: member {member} is itself an ensemble; list its .safetensors files instead"
+    )]
+    Nested { path: String, member: String },
+    #[error(
+        "ensemble {path}: member {member} scores {actions} actions but the first member scores {expected}; members must play the same game"
+    )]
+    Actions {
+        path: String,
+        member: String,
+        actions: usize,
+        expected: usize,
+    },
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EnsembleFile {
+    members: Vec<PathBuf>,
+}
+
+/// Whether `path` names an ensemble file (rather than safetensors weights): its extension is
+/// `.toml`.
+pub fn is_ensemble(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("toml"))
+}
+
+/// The member weight files an ensemble file lists, relative paths resolved against the
+/// file's directory.
+pub fn members(path: &Path) -> Result<Vec<PathBuf>, EnsembleError> {
+    let p = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| EnsembleError::Read {
+        path: p.clone(),
+        msg: e.to_string(),
+    })?;
+    let file: EnsembleFile = toml::from_str(&text).map_err(|e| EnsembleError::Parse {
+        path: p.clone(),
+        msg: e.to_string(),
+    })?;
+    if file.members.is_empty() {
+        return Err(EnsembleError::Empty { path: p });
+    }
+    let dir = path.parent().unwrap_or(Path::new(""));
+    file.members
+        .into_iter()
+        .map(|m| {
+            if is_ensemble(&m) {
+                return Err(EnsembleError::Nested {
+                    path: p.clone(),
+                    member: m.display().to_string(),
+                });
+            }
+            Ok(if m.is_relative() { dir.join(m) } else { m })
+        })
+        .collect()
+}
+
+/// The weight files behind `path`: its members for an ensemble, else `path` itself (what an
+/// evaluation records checksums of). An unreadable ensemble gives just `path`; loading it
+/// reports the error.
+pub fn weight_files(path: &Path) -> Vec<PathBuf> {
+    let mut files = vec![path.to_path_buf()];
+    if is_ensemble(path)
+        && let Ok(m) = members(path)
+    {
+        files.extend(m);
+    }
+    files
+}
+
+/// Q̄(x) = (1/M) Σ_m Q_m(x): the ensemble's Q-values from its members' `[M][B, A]`.
+pub fn mean_q(member_q: &[tch::Tensor]) -> tch::Tensor {
+    let kind = member_q[0].kind();
+    tch::Tensor::stack(member_q, 0).mean_dim(0, false, kind)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    #[test]
+    fn members_resolve_against_the_file_and_refuse_what_is_wrong() {
+        let dir = tempfile::tempdir().unwrap();
+        let ok = write(
+            dir.path(),
+            "e.toml",
+            "members = [\"a.safetensors\", \"/abs/b.safetensors\"]",
+        );
+        assert_eq!(
+            members(&ok).unwrap(),
+            vec![
+                dir.path().join("a.safetensors"),
+                "/abs/b.safetensors".into()
+            ]
+        );
+        assert_eq!(weight_files(&ok).len(), 3);
+        let empty = write(dir.path(), "empty.toml", "members = []");
+        assert!(matches!(members(&empty), Err(EnsembleError::Empty { .. })));
+        let nested = write(dir.path(), "n.toml", "members = [\"e.toml\"]");
+        let e = members(&nested).unwrap_err().to_string();
+        assert!(e.contains("itself an ensemble"), "{e}");
+        let typo = write(dir.path(), "t.toml", "member = [\"a.safetensors\"]");
+        let e = members(&typo).unwrap_err().to_string();
+        assert!(
+            e.contains("t.toml") && e.contains("expected a TOML file"),
+            "{e}"
+        );
+        let e = members(&dir.path().join("missing.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("missing.toml") && e.contains("cannot read"),
+            "{e}"
+        );
+        assert!(is_ensemble(Path::new("x.TOML")) && !is_ensemble(Path::new("x.safetensors")));
+    }
+
+    #[test]
+    fn mean_q_is_the_members_average() {
+        let a = tch::Tensor::from_slice(&[1.0f32, 4.0, 0.0]).view([1, 3]);
+        let b = tch::Tensor::from_slice(&[3.0f32, 0.0, 0.0]).view([1, 3]);
+        let m = mean_q(&[a, b]);
+        assert_eq!(
+            Vec::<f32>::try_from(m.flatten(0, -1)).unwrap(),
+            vec![2.0, 2.0, 0.0]
+        );
+    }
+}

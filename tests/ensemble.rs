@@ -1,0 +1,155 @@
+//! Q-ensembles (`seqattack_attack::ensemble`): a `.toml` file listing Q-networks stands
+//! wherever weights are read, acts on the mean of their Q-values, records every member's
+//! checksum, and refuses members that do not fit together, naming them.
+
+mod common;
+use common::py as common_py;
+
+use std::path::{Path, PathBuf};
+
+use seqattack::attack::atn::Victim;
+use seqattack::dqn::QFunction;
+use seqattack::nets::weights::save_atomic;
+use seqattack::nets::{QNet, QNetConfig};
+use tch::{Device, Kind, Tensor, nn};
+
+const VICTIM: &str = "models/pong-dqn-seed1/online.safetensors";
+
+/// A random Nature DQN with `actions` outputs, saved to `dir/name`.
+fn random_net(dir: &Path, name: &str, seed: i64, actions: i64) -> PathBuf {
+    tch::manual_seed(seed);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let _ = QNet::new(&vs.root(), &QNetConfig::default(), actions);
+    let p = dir.join(name);
+    save_atomic(&vs, &p).unwrap();
+    p
+}
+
+fn ensemble(dir: &Path, name: &str, members: &[&Path]) -> PathBuf {
+    let list: Vec<String> = members
+        .iter()
+        .map(|m| format!("{:?}", m.display().to_string()))
+        .collect();
+    let p = dir.join(name);
+    std::fs::write(&p, format!("members = [{}]\n", list.join(", "))).unwrap();
+    p
+}
+
+#[test]
+fn an_ensemble_scores_the_mean_of_its_members_and_passes_gradients() {
+    let d = common_py::tmp("ensemble-mean");
+    let a = random_net(d.path(), "a.safetensors", 1, 6);
+    let b = random_net(d.path(), "b.safetensors", 2, 6);
+    // Relative member paths are taken from the ensemble file's directory.
+    let e = ensemble(
+        d.path(),
+        "e.toml",
+        &[Path::new("a.safetensors"), Path::new("b.safetensors")],
+    );
+    let (ens, actions) = Victim::load_any(&e, Device::Cpu, "victim").unwrap();
+    assert_eq!((actions, ens.members()), (6, 2));
+    let (va, _) = Victim::load_any(&a, Device::Cpu, "victim").unwrap();
+    let (vb, _) = Victim::load_any(&b, Device::Cpu, "victim").unwrap();
+    tch::manual_seed(3);
+    let x = Tensor::rand([3, 4, 84, 84], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+    let want = (va.q_values(&x) + vb.q_values(&x)) / 2.0;
+    let got = ens.q_values(&x);
+    assert_eq!(got.size(), vec![3, 6]);
+    let diff = (&got - &want).abs().max().double_value(&[]);
+    assert!(diff < 1e-6, "ensemble Q differs from the mean by {diff}");
+    // The attacks differentiate through the ensemble: its input gradient is the mean's.
+    got.sum(Kind::Float).backward();
+    let g = x.grad();
+    assert!(
+        g.abs().sum(Kind::Float).double_value(&[]) > 0.0,
+        "no gradient"
+    );
+}
+
+#[test]
+fn ensembles_that_do_not_fit_are_refused_by_name() {
+    let d = common_py::tmp("ensemble-bad");
+    let a = random_net(d.path(), "a.safetensors", 1, 6);
+    let three = random_net(d.path(), "three.safetensors", 2, 3);
+    let err = |p: &Path| match Victim::load_any(p, Device::Cpu, "director") {
+        Ok(_) => panic!("{} loaded", p.display()),
+        Err(e) => format!("{e:#}"),
+    };
+    let e = err(&ensemble(d.path(), "actions.toml", &[&a, &three]));
+    assert!(
+        e.contains("actions.toml") && e.contains("three.safetensors") && e.contains("3 actions"),
+        "{e}"
+    );
+    let missing = d.path().join("missing.safetensors");
+    let e = err(&ensemble(d.path(), "missing.toml", &[&a, &missing]));
+    assert!(
+        e.contains("missing.toml") && e.contains("missing.safetensors"),
+        "{e}"
+    );
+    let e = err(&ensemble(d.path(), "none.toml", &[]));
+    assert!(e.contains("none.toml") && e.contains("no members"), "{e}");
+    // Members trained with other wrappers would see other observations.
+    let other = d.path().join("other");
+    std::fs::create_dir(&other).unwrap();
+    let b = random_net(&other, "b.safetensors", 3, 6);
+    std::fs::write(other.join("config.toml"), "[env]\nnoop_max = 5\n").unwrap();
+    let wrappers = ensemble(d.path(), "wrappers.toml", &[&a, &b]);
+    let e = format!(
+        "{:#}",
+        seqattack::dqn::config::trained_env(&wrappers).unwrap_err()
+    );
+    assert!(
+        e.contains("wrappers.toml") && e.contains("other/b.safetensors") && e.contains("wrappers"),
+        "{e}"
+    );
+}
+
+#[test]
+fn eval_plays_an_ensemble_of_one_network_as_that_network_and_records_every_member() {
+    // Two copies of the shipped victim: the mean of equal Q-values is the same greedy policy,
+    // so the games are the network's own; condition.json holds each member's SHA-256.
+    let d = common_py::tmp("ensemble-eval");
+    let root = common_py::repo();
+    let copy = d.path().join("copy.safetensors");
+    std::fs::copy(root.join(VICTIM), &copy).unwrap();
+    let e = ensemble(d.path(), "twice.toml", &[&root.join(VICTIM), &copy]);
+    let run = |weights: &Path, out: &str| {
+        let out = d.path().join(out);
+        let (rc, _, err) = common_py::seqattack_at_root(&[
+            "eval",
+            "--agent",
+            "dqn",
+            "--weights",
+            weights.to_str().unwrap(),
+            "--frames",
+            "3000",
+            "--seeds",
+            "0",
+            "--out",
+            out.to_str().unwrap(),
+            "--no-progress",
+        ]);
+        assert_eq!(rc, 0, "{err}");
+        out
+    };
+    let single = run(&root.join(VICTIM), "single");
+    let twice = run(&e, "twice");
+    // The rows without their first column, the agent's label (the file's stem).
+    let curves = |o: &Path| {
+        std::fs::read_to_string(o.join("none/seed-curves.csv"))
+            .unwrap()
+            .lines()
+            .map(|l| l.split_once(',').map_or("", |(_, rest)| rest).to_string())
+            .collect::<Vec<_>>()
+    };
+    assert!(curves(&single).len() > 20);
+    assert_eq!(
+        curves(&single),
+        curves(&twice),
+        "the ensemble played other games"
+    );
+    let cond = std::fs::read_to_string(twice.join("none/condition.json")).unwrap();
+    for f in ["twice.toml", "copy.safetensors", VICTIM] {
+        assert!(cond.contains(f), "condition.json lacks {f}:\n{cond}");
+    }
+}
