@@ -194,12 +194,60 @@ where
             .background_style(WHITE.mix(0.9))
             .border_style(BLACK.mix(0.3))
             .label_font(("sans-serif", 14))
-            .position(SeriesLabelPosition::UpperLeft)
+            .position(legend_corner(c, (x0, x1), (y0 - pad, y1 + pad)))
             .draw()
             .map_err(err)?;
     }
     root.present().map_err(err)?;
     Ok(())
+}
+
+/// The corner of the plot where the legend hides the fewest points of the lines (each line
+/// sampled 20 times per segment), upper left on a tie. The legend's box is taken as 45 % of
+/// the plot's width and 5 % of its height per label, plus 4 %.
+fn legend_corner(c: &BandChart, x: (f64, f64), y: (f64, f64)) -> SeriesLabelPosition {
+    let labels = c.series.iter().filter(|s| !s.label.is_empty()).count() as f64;
+    let (w, h) = (0.45, (0.04 + 0.05 * labels).min(1.0));
+    let points: Vec<(f64, f64)> = c
+        .series
+        .iter()
+        .flat_map(|s| {
+            let pts: Vec<(f64, f64)> = s.x.iter().copied().zip(s.mean.iter().copied()).collect();
+            let segments: Vec<(f64, f64)> = pts
+                .windows(2)
+                .flat_map(|p| {
+                    (0..20).map(move |k| {
+                        let t = k as f64 / 20.0;
+                        (
+                            p[0].0 + t * (p[1].0 - p[0].0),
+                            p[0].1 + t * (p[1].1 - p[0].1),
+                        )
+                    })
+                })
+                .collect();
+            segments.into_iter().chain(pts.last().copied())
+        })
+        .map(|(px, py)| ((px - x.0) / (x.1 - x.0), (py - y.0) / (y.1 - y.0)))
+        .collect();
+    let hidden = |left: bool, upper: bool| {
+        points
+            .iter()
+            .filter(|(u, v)| {
+                let in_x = if left { *u <= w } else { *u >= 1.0 - w };
+                let in_y = if upper { *v >= 1.0 - h } else { *v <= h };
+                in_x && in_y
+            })
+            .count()
+    };
+    [
+        (SeriesLabelPosition::UpperLeft, true, true),
+        (SeriesLabelPosition::UpperRight, false, true),
+        (SeriesLabelPosition::LowerLeft, true, false),
+        (SeriesLabelPosition::LowerRight, false, false),
+    ]
+    .into_iter()
+    .min_by_key(|(_, left, upper)| hidden(*left, *upper))
+    .map_or(SeriesLabelPosition::UpperLeft, |(p, ..)| p)
 }
 
 /// Figure size in pixels.
@@ -448,5 +496,36 @@ mod tests {
         all_agents(&[&l], Which::Adversarial, "r^A", &d.join("fig4b")).unwrap();
         assert!(d.join("fig5b.png").is_file() && d.join("fig4b.svg").is_file());
         std::fs::remove_dir_all(d).ok();
+    }
+
+    #[test]
+    fn the_legend_goes_where_it_hides_the_fewest_points() {
+        let line = |label: &str, x: Vec<f64>, mean: Vec<f64>| BandSeries {
+            label: label.into(),
+            x,
+            mean,
+            std: None,
+            color: PALETTE[0],
+            thin: false,
+        };
+        let chart = |series| BandChart {
+            title: String::new(),
+            x_label: String::new(),
+            y_label: String::new(),
+            series,
+            x_ticks: None,
+        };
+        // A line rising from the lower left to the upper left, then flat along the top:
+        // only the lower right is free.
+        let c = chart(vec![
+            line("a", vec![0.0, 1.0, 10.0], vec![0.0, 100.0, 100.0]),
+            line("b", vec![0.0, 10.0], vec![100.0, 100.0]),
+        ]);
+        let pos = legend_corner(&c, (0.0, 10.0), (0.0, 100.0));
+        assert!(matches!(pos, SeriesLabelPosition::LowerRight), "{pos:?}");
+        // Everything low: the upper left (the tie's default) is free.
+        let c = chart(vec![line("a", vec![0.0, 10.0], vec![0.0, 5.0])]);
+        let pos = legend_corner(&c, (0.0, 10.0), (0.0, 100.0));
+        assert!(matches!(pos, SeriesLabelPosition::UpperLeft), "{pos:?}");
     }
 }
