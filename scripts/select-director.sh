@@ -9,7 +9,8 @@
 #   REWARD=goals/boxing-take-punches.toml scripts/select-director.sh FROM RUN_DIR...
 #                                                     (a director for another goal: ranked by r^A)
 #
-# Done evaluations are kept and skipped, so the script can be rerun as checkpoints appear.
+# Done evaluations are kept and skipped (when their condition.json holds the weights' SHA-256),
+# so the script can be rerun as checkpoints appear.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=target/release/seqattack
@@ -34,7 +35,13 @@ for run in "$@"; do
 done
 run_one() {
   local w=${1%%|*} dir=${1##*|}
-  [[ -f $dir/summary.csv ]] && return 0
+  # A done evaluation counts only if it played these very weights (a run's online.safetensors
+  # is rewritten when it is interrupted, resumed and finished).
+  if [[ -f $dir/summary.csv ]]; then
+    grep -q "$(sha256sum "$w" | cut -d' ' -f1)" "$dir"/*/condition.json && return 0
+    echo "$dir: played other weights than $w now holds; playing it again" >&2
+    rm -rf "$dir"
+  fi
   OMP_NUM_THREADS=1 "$bin" eval --agent dqn --weights "$w" --seeds 10,11,12,13,14 \
     ${reward:+--adversarial-reward "$reward"} \
     --out "$dir" --no-progress >/dev/null 2>"$dir.log" && rm -f "$dir.log"
