@@ -89,6 +89,17 @@ fn input_file(path: &Path) -> Result<InputFile> {
     })
 }
 
+/// `path` under `role`, and for a Q-ensemble file each of its members ("ROLE member K").
+fn role_files(role: &str, path: &Path) -> Result<Vec<(String, InputFile)>> {
+    let mut files = vec![(role.to_string(), input_file(path)?)];
+    if crate::attack::ensemble::is_ensemble(path) {
+        for (k, m) in crate::attack::ensemble::members(path)?.iter().enumerate() {
+            files.push((format!("{role} member {}", k + 1), input_file(m)?));
+        }
+    }
+    Ok(files)
+}
+
 /// A fixed example batch to trace with (values do not matter; shapes do).
 fn example(device: Device) -> Tensor {
     Tensor::rand([2, 4, 84, 84], (Kind::Float, device))
@@ -219,7 +230,7 @@ pub fn export_attack(
     };
     let mut files = vec![("atn".to_string(), input_file(atn)?)];
     if victim_path.is_file() {
-        files.push(("victim (trained against)".into(), input_file(&victim_path)?));
+        files.extend(role_files("victim (trained against)", &victim_path)?);
     }
     let mut meta = Metadata {
         format: FORMAT.into(),
@@ -244,7 +255,7 @@ pub fn export_attack(
         let (dir, actions) = load_director(&cfg, device)?;
         let dir: Rc<Victim> = Rc::new(dir);
         meta.files
-            .push(("director".into(), input_file(&director_path(&cfg))?));
+            .extend(role_files("director", &director_path(&cfg))?);
         let guided = GuidedAtn {
             atn: Atn::conditioned(&vs.root(), &cfg.atn, actions),
             conditioned: cfg.atn.is_conditioned(),
@@ -315,7 +326,7 @@ pub fn export_victim(weights: &Path, out: &Path) -> Result<Metadata> {
         objective: String::new(),
         atn_preset: String::new(),
         preprocessing: crate::agent::trained_env(weights)?,
-        files: vec![("victim".into(), input_file(weights)?)],
+        files: role_files("victim", weights)?,
         director_module: String::new(),
         seqattack: env!("CARGO_PKG_VERSION").into(),
         libtorch: crate::hardware::libtorch_version().into(),

@@ -236,6 +236,36 @@ fn the_exported_victim_gives_the_native_q_values_and_bad_exports_are_refused() {
     assert!(err.contains("is the same file as the input"), "{err}");
 }
 
+#[test]
+fn an_exported_ensemble_victim_averages_its_members_and_names_them() {
+    // The shipped victim and the fine-tuned CR agent as one Q-ensemble: the TorchScript module
+    // gives the native mean Q-values and the metadata lists the file and both members.
+    let t = temp::TempDir::new("export-ensemble");
+    let cr = "models/cr-centre-ft100k/online.safetensors";
+    let ens = t.path().join("ens.toml");
+    let abs = |p: &str| root().join(p).display().to_string();
+    std::fs::write(
+        &ens,
+        format!("members = [{:?}, {:?}]\n", abs(VICTIM), abs(cr)),
+    )
+    .unwrap();
+    let out = t.path().join("ens.pt");
+    export(&[
+        "victim",
+        "--weights",
+        ens.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let meta = seqattack::export::read_metadata(&out).unwrap();
+    let roles: Vec<&str> = meta.files.iter().map(|(r, _)| r.as_str()).collect();
+    assert_eq!(roles, ["victim", "victim member 1", "victim member 2"]);
+    let xs = observations(4);
+    let (native, _) = Victim::load_any(&ens, Device::Cpu, "victim").unwrap();
+    let want = tch::no_grad(|| native.q_values(&xs));
+    assert!(max_abs(&run_module(&out, &xs)[0], &want) <= 1e-6);
+}
+
 /// A Python with the full torch wheel, gymnasium and ale-py.
 fn python_with_torch() -> PathBuf {
     let py = std::env::var_os("SEQATTACK_PYTHON")
