@@ -104,6 +104,64 @@ fn ensembles_that_do_not_fit_are_refused_by_name() {
     );
 }
 
+/// `seqattack eval` of `weights` for 3 000 frames on seed 0 into `dir/out`: the curve rows
+/// without their first column (the agent's label).
+fn eval_curves(dir: &Path, weights: &Path, out: &str) -> Vec<String> {
+    let out = dir.join(out);
+    let (rc, _, err) = common_py::seqattack_at_root(&[
+        "eval",
+        "--agent",
+        "dqn",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--frames",
+        "3000",
+        "--seeds",
+        "0",
+        "--out",
+        out.to_str().unwrap(),
+        "--no-progress",
+    ]);
+    assert_eq!(rc, 0, "{err}");
+    std::fs::read_to_string(out.join("none/seed-curves.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| l.split_once(',').map_or("", |(_, rest)| rest).to_string())
+        .collect()
+}
+
+#[test]
+fn a_deferring_director_plays_the_victim_at_margin_zero_and_itself_at_a_huge_margin() {
+    // Director: the fine-tuned CR agent; deferred to: the shipped victim. With margin 0 every
+    // disagreement goes to the victim, so the games are the victim's; with a margin no Q-gap
+    // reaches, they are the director's.
+    let d = common_py::tmp("ensemble-defer");
+    let root = common_py::repo();
+    let cr = root.join("models/cr-centre-ft100k/online.safetensors");
+    let victim = root.join(VICTIM);
+    let defer = |name: &str, margin: f64| {
+        let p = d.path().join(name);
+        std::fs::write(
+            &p,
+            format!(
+                "members = [{:?}]\ndefer_to = {:?}\ndefer_margin = {margin}\n",
+                cr.display().to_string(),
+                victim.display().to_string()
+            ),
+        )
+        .unwrap();
+        p
+    };
+    let as_victim = eval_curves(d.path(), &defer("zero.toml", 0.0), "zero");
+    let as_director = eval_curves(d.path(), &defer("huge.toml", 1e9), "huge");
+    assert_eq!(as_victim, eval_curves(d.path(), &victim, "victim"));
+    assert_eq!(as_director, eval_curves(d.path(), &cr, "director"));
+    assert_ne!(
+        as_victim, as_director,
+        "the two policies should play differently"
+    );
+}
+
 #[test]
 fn eval_plays_an_ensemble_of_one_network_as_that_network_and_records_every_member() {
     // Two copies of the shipped victim: the mean of equal Q-values is the same greedy policy,
@@ -113,42 +171,14 @@ fn eval_plays_an_ensemble_of_one_network_as_that_network_and_records_every_membe
     let copy = d.path().join("copy.safetensors");
     std::fs::copy(root.join(VICTIM), &copy).unwrap();
     let e = ensemble(d.path(), "twice.toml", &[&root.join(VICTIM), &copy]);
-    let run = |weights: &Path, out: &str| {
-        let out = d.path().join(out);
-        let (rc, _, err) = common_py::seqattack_at_root(&[
-            "eval",
-            "--agent",
-            "dqn",
-            "--weights",
-            weights.to_str().unwrap(),
-            "--frames",
-            "3000",
-            "--seeds",
-            "0",
-            "--out",
-            out.to_str().unwrap(),
-            "--no-progress",
-        ]);
-        assert_eq!(rc, 0, "{err}");
-        out
-    };
-    let single = run(&root.join(VICTIM), "single");
-    let twice = run(&e, "twice");
-    // The rows without their first column, the agent's label (the file's stem).
-    let curves = |o: &Path| {
-        std::fs::read_to_string(o.join("none/seed-curves.csv"))
-            .unwrap()
-            .lines()
-            .map(|l| l.split_once(',').map_or("", |(_, rest)| rest).to_string())
-            .collect::<Vec<_>>()
-    };
-    assert!(curves(&single).len() > 20);
+    let single = eval_curves(d.path(), &root.join(VICTIM), "single");
+    assert!(single.len() > 20);
     assert_eq!(
-        curves(&single),
-        curves(&twice),
+        single,
+        eval_curves(d.path(), &e, "twice"),
         "the ensemble played other games"
     );
-    let cond = std::fs::read_to_string(twice.join("none/condition.json")).unwrap();
+    let cond = std::fs::read_to_string(d.path().join("twice/none/condition.json")).unwrap();
     for f in ["twice.toml", "copy.safetensors", VICTIM] {
         assert!(cond.contains(f), "condition.json lacks {f}:\n{cond}");
     }

@@ -3,7 +3,7 @@
 //! trained ATN as an attacker. The victim's weights live in their own frozen VarStore: they
 //! receive no gradient and never change.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
 use anyhow::{Context, Result};
@@ -26,6 +26,8 @@ pub struct Victim {
     /// The further members of an ensemble (empty for one network); Q-values are the mean
     /// over `net` and these.
     pub others: Vec<Victim>,
+    /// A deferring director's victim and margin ([`crate::ensemble::deferring_q`]).
+    pub defer: Option<(Box<Victim>, f64)>,
 }
 
 impl Victim {
@@ -36,6 +38,7 @@ impl Victim {
             net,
             cfg,
             others: Vec::new(),
+            defer: None,
         }
     }
 
@@ -88,8 +91,14 @@ impl Victim {
     /// The Q-ensemble an ensemble file lists, every member checked to score as many actions
     /// as the first.
     fn load_ensemble(path: &Path, device: Device, role: &str) -> Result<(Self, usize)> {
-        let members = crate::ensemble::members(path)
+        let spec = crate::ensemble::read(path)
             .with_context(|| format!("loading {role} {}", path.display()))?;
+        let defer = spec.defer.as_ref().map(|d| (d.to.clone(), d.margin));
+        let members: Vec<PathBuf> = spec
+            .members
+            .into_iter()
+            .chain(spec.defer.map(|d| d.to))
+            .collect();
         let mut loaded = Vec::with_capacity(members.len());
         for m in &members {
             let (v, actions) = Victim::load_any(m, device, role)
@@ -107,9 +116,16 @@ impl Victim {
             }
             loaded.push((v, actions));
         }
+        let deferred = defer.map(|(_, margin)| {
+            let (v, _) = loaded
+                .pop()
+                .expect("the deferred-to network was loaded last");
+            (Box::new(v), margin)
+        });
         let mut loaded = loaded.into_iter();
         let (mut first, actions) = loaded.next().expect("an ensemble has members");
         first.others = loaded.map(|(v, _)| v).collect();
+        first.defer = deferred;
         Ok((first, actions))
     }
 }
@@ -124,12 +140,14 @@ impl Victim {
             net,
             cfg,
             others,
+            defer,
         } = self;
         Victim {
             vs,
             net: net.with_compute(compute),
             cfg,
             others: others.into_iter().map(|v| v.computing(compute)).collect(),
+            defer: defer.map(|(v, m)| (Box::new(v.computing(compute)), m)),
         }
     }
 
@@ -138,14 +156,13 @@ impl Victim {
         self.net.actions()
     }
 
-    /// How many networks vote: 1, or an ensemble's members.
+    /// How many networks vote: 1, or an ensemble's members (not counting one deferred to).
     pub fn members(&self) -> usize {
         1 + self.others.len()
     }
-}
 
-impl QFunction for Victim {
-    fn q_values(&self, xs: &Tensor) -> Tensor {
+    /// The members' (mean) Q-values, before any deferring.
+    fn members_q(&self, xs: &Tensor) -> Tensor {
         if self.others.is_empty() {
             return self.net.forward(xs);
         }
@@ -153,6 +170,16 @@ impl QFunction for Victim {
             .chain(self.others.iter().map(|v| v.net.forward(xs)))
             .collect();
         crate::ensemble::mean_q(&qs)
+    }
+}
+
+impl QFunction for Victim {
+    fn q_values(&self, xs: &Tensor) -> Tensor {
+        let q = self.members_q(xs);
+        match &self.defer {
+            None => q,
+            Some((v, margin)) => crate::ensemble::deferring_q(&q, &v.members_q(xs), *margin),
+        }
     }
 }
 

@@ -47,6 +47,26 @@ pub enum EnsembleError {
 #[serde(deny_unknown_fields)]
 struct EnsembleFile {
     members: Vec<PathBuf>,
+    defer_to: Option<PathBuf>,
+    defer_margin: Option<f64>,
+}
+
+/// A director that defers to the victim where the victim cares: wherever the victim's own
+/// greedy action beats the members' choice by more than `margin` in the victim's Q-values,
+/// the policy takes the victim's action ([`deferring_q`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Defer {
+    /// The Q-network deferred to (the victim's weights).
+    pub to: PathBuf,
+    /// The margin in the victim's Q-values (≥ 0).
+    pub margin: f64,
+}
+
+/// An ensemble file read: its members and, optionally, whom it defers to.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EnsembleSpec {
+    pub members: Vec<PathBuf>,
+    pub defer: Option<Defer>,
 }
 
 /// Whether `path` names an ensemble file (rather than safetensors weights): its extension is
@@ -59,6 +79,12 @@ pub fn is_ensemble(path: &Path) -> bool {
 /// The member weight files an ensemble file lists, relative paths resolved against the
 /// file's directory.
 pub fn members(path: &Path) -> Result<Vec<PathBuf>, EnsembleError> {
+    Ok(read(path)?.members)
+}
+
+/// An ensemble file: members and the optional `defer_to` / `defer_margin`, relative paths
+/// resolved against the file's directory.
+pub fn read(path: &Path) -> Result<EnsembleSpec, EnsembleError> {
     let p = path.display().to_string();
     let text = std::fs::read_to_string(path).map_err(|e| EnsembleError::Read {
         path: p.clone(),
@@ -72,18 +98,45 @@ pub fn members(path: &Path) -> Result<Vec<PathBuf>, EnsembleError> {
         return Err(EnsembleError::Empty { path: p });
     }
     let dir = path.parent().unwrap_or(Path::new(""));
-    file.members
-        .into_iter()
-        .map(|m| {
-            if is_ensemble(&m) {
-                return Err(EnsembleError::Nested {
-                    path: p.clone(),
-                    member: m.display().to_string(),
+    let resolve = |m: PathBuf| {
+        if is_ensemble(&m) {
+            return Err(EnsembleError::Nested {
+                path: p.clone(),
+                member: m.display().to_string(),
+            });
+        }
+        Ok(if m.is_relative() { dir.join(m) } else { m })
+    };
+    let defer = match (file.defer_to, file.defer_margin) {
+        (None, None) => None,
+        (Some(to), margin) => {
+            let margin = margin.unwrap_or(0.0);
+            if !(margin.is_finite() && margin >= 0.0) {
+                return Err(EnsembleError::Parse {
+                    path: p,
+                    msg: format!("defer_margin = {margin}: it must be a finite number ≥ 0"),
                 });
             }
-            Ok(if m.is_relative() { dir.join(m) } else { m })
-        })
-        .collect()
+            Some(Defer {
+                to: resolve(to)?,
+                margin,
+            })
+        }
+        (None, Some(_)) => {
+            return Err(EnsembleError::Parse {
+                path: p,
+                msg: "defer_margin without defer_to: name the Q-network to defer to".into(),
+            });
+        }
+    };
+    Ok(EnsembleSpec {
+        members: file
+            .members
+            .into_iter()
+            .map(resolve)
+            .collect::<Result<_, _>>()?,
+        defer,
+    })
 }
 
 /// The weight files behind `path`: its members for an ensemble, else `path` itself (what an
@@ -92,9 +145,10 @@ pub fn members(path: &Path) -> Result<Vec<PathBuf>, EnsembleError> {
 pub fn weight_files(path: &Path) -> Vec<PathBuf> {
     let mut files = vec![path.to_path_buf()];
     if is_ensemble(path)
-        && let Ok(m) = members(path)
+        && let Ok(spec) = read(path)
     {
-        files.extend(m);
+        files.extend(spec.members);
+        files.extend(spec.defer.map(|d| d.to));
     }
     files
 }
@@ -103,6 +157,17 @@ pub fn weight_files(path: &Path) -> Vec<PathBuf> {
 pub fn mean_q(member_q: &[tch::Tensor]) -> tch::Tensor {
     let kind = member_q[0].kind();
     tch::Tensor::stack(member_q, 0).mean_dim(0, false, kind)
+}
+
+/// The deferring policy's scores: per sample, the victim's Q-values `q_victim` where the
+/// victim's greedy action beats the director's choice argmax `q_director` by more than
+/// `margin` in them (max_a Q_v(a) − Q_v(a_d) > margin), else `q_director`. Their argmax is
+/// the action taken: the victim's own where it cares, the director's elsewhere.
+pub fn deferring_q(q_director: &tch::Tensor, q_victim: &tch::Tensor, margin: f64) -> tch::Tensor {
+    let chosen = q_director.argmax(1, true);
+    let gap = q_victim.amax(1, true) - q_victim.gather(1, &chosen, false);
+    let defer = gap.gt(margin);
+    q_victim.where_self(&defer, q_director)
 }
 
 #[cfg(test)]
@@ -150,6 +215,55 @@ mod tests {
             "{e}"
         );
         assert!(is_ensemble(Path::new("x.TOML")) && !is_ensemble(Path::new("x.safetensors")));
+    }
+
+    #[test]
+    fn defer_reads_and_refuses_a_bad_margin() {
+        let dir = tempfile::tempdir().unwrap();
+        let ok = write(
+            dir.path(),
+            "d.toml",
+            "members = [\"cr.safetensors\"]\ndefer_to = \"v.safetensors\"\ndefer_margin = 0.05",
+        );
+        let spec = read(&ok).unwrap();
+        assert_eq!(
+            spec.defer,
+            Some(Defer {
+                to: dir.path().join("v.safetensors"),
+                margin: 0.05
+            })
+        );
+        assert_eq!(weight_files(&ok).len(), 3);
+        for (name, text, want) in [
+            (
+                "neg.toml",
+                "members = [\"a.safetensors\"]\ndefer_to = \"v.safetensors\"\ndefer_margin = -1",
+                "finite number",
+            ),
+            (
+                "lone.toml",
+                "members = [\"a.safetensors\"]\ndefer_margin = 0.1",
+                "without defer_to",
+            ),
+        ] {
+            let e = read(&write(dir.path(), name, text))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(name) && e.contains(want), "{e}");
+        }
+    }
+
+    #[test]
+    fn deferring_takes_the_victims_action_only_where_it_cares() {
+        // Sample 0: the victim prefers action 1 over the director's 0 by 0.5 > 0.1: defer.
+        // Sample 1: the victim prefers 1 by 0.05 ≤ 0.1: the director's 0 stands.
+        let qd = tch::Tensor::from_slice(&[1.0f32, 0.0, 1.0, 0.0]).view([2, 2]);
+        let qv = tch::Tensor::from_slice(&[0.0f32, 0.5, 0.0, 0.05]).view([2, 2]);
+        let a = deferring_q(&qd, &qv, 0.1).argmax(1, false);
+        assert_eq!(Vec::<i64>::try_from(a).unwrap(), vec![1, 0]);
+        // Margin 0: the victim's action wherever it differs.
+        let a = deferring_q(&qd, &qv, 0.0).argmax(1, false);
+        assert_eq!(Vec::<i64>::try_from(a).unwrap(), vec![1, 1]);
     }
 
     #[test]
