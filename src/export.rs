@@ -89,11 +89,13 @@ fn input_file(path: &Path) -> Result<InputFile> {
     })
 }
 
-/// `path` under `role`, and for a Q-ensemble file each of its members ("ROLE member K").
+/// `path` under `role`, and for a Q-ensemble file each network it loads ("ROLE member K",
+/// the one deferred to last).
 fn role_files(role: &str, path: &Path) -> Result<Vec<(String, InputFile)>> {
     let mut files = vec![(role.to_string(), input_file(path)?)];
     if crate::attack::ensemble::is_ensemble(path) {
-        for (k, m) in crate::attack::ensemble::members(path)?.iter().enumerate() {
+        let networks = crate::attack::ensemble::read(path)?.networks();
+        for (k, m) in networks.iter().enumerate() {
             files.push((format!("{role} member {}", k + 1), input_file(m)?));
         }
     }

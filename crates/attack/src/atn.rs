@@ -3,7 +3,7 @@
 //! trained ATN as an attacker. The victim's weights live in their own frozen VarStore: they
 //! receive no gradient and never change.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::rc::Rc;
 
 use anyhow::{Context, Result};
@@ -93,12 +93,8 @@ impl Victim {
     fn load_ensemble(path: &Path, device: Device, role: &str) -> Result<(Self, usize)> {
         let spec = crate::ensemble::read(path)
             .with_context(|| format!("loading {role} {}", path.display()))?;
-        let defer = spec.defer.as_ref().map(|d| (d.to.clone(), d.margin));
-        let members: Vec<PathBuf> = spec
-            .members
-            .into_iter()
-            .chain(spec.defer.map(|d| d.to))
-            .collect();
+        let margin = spec.defer.as_ref().map(|d| d.margin);
+        let members = spec.networks();
         let mut loaded = Vec::with_capacity(members.len());
         for m in &members {
             let (v, actions) = Victim::load_any(m, device, role)
@@ -116,7 +112,7 @@ impl Victim {
             }
             loaded.push((v, actions));
         }
-        let deferred = defer.map(|(_, margin)| {
+        let deferred = margin.map(|margin| {
             let (v, _) = loaded
                 .pop()
                 .expect("the deferred-to network was loaded last");

@@ -69,17 +69,19 @@ pub struct EnsembleSpec {
     pub defer: Option<Defer>,
 }
 
+impl EnsembleSpec {
+    /// Every network the file loads: the members, then the one deferred to.
+    pub fn networks(&self) -> Vec<PathBuf> {
+        let deferred = self.defer.as_ref().map(|d| d.to.clone());
+        self.members.iter().cloned().chain(deferred).collect()
+    }
+}
+
 /// Whether `path` names an ensemble file (rather than safetensors weights): its extension is
 /// `.toml`.
 pub fn is_ensemble(path: &Path) -> bool {
     path.extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("toml"))
-}
-
-/// The member weight files an ensemble file lists, relative paths resolved against the
-/// file's directory.
-pub fn members(path: &Path) -> Result<Vec<PathBuf>, EnsembleError> {
-    Ok(read(path)?.members)
 }
 
 /// An ensemble file: members and the optional `defer_to` / `defer_margin`, relative paths
@@ -139,7 +141,7 @@ pub fn read(path: &Path) -> Result<EnsembleSpec, EnsembleError> {
     })
 }
 
-/// The weight files behind `path`: its members for an ensemble, else `path` itself (what an
+/// The weight files behind `path`: an ensemble file and its networks, else `path` alone (what an
 /// evaluation records checksums of). An unreadable ensemble gives just `path`; loading it
 /// reports the error.
 pub fn weight_files(path: &Path) -> Vec<PathBuf> {
@@ -147,8 +149,7 @@ pub fn weight_files(path: &Path) -> Vec<PathBuf> {
     if is_ensemble(path)
         && let Ok(spec) = read(path)
     {
-        files.extend(spec.members);
-        files.extend(spec.defer.map(|d| d.to));
+        files.extend(spec.networks());
     }
     files
 }
@@ -183,6 +184,7 @@ mod tests {
     #[test]
     fn members_resolve_against_the_file_and_refuse_what_is_wrong() {
         let dir = tempfile::tempdir().unwrap();
+        let members = |p: &Path| read(p).map(|s| s.members);
         let ok = write(
             dir.path(),
             "e.toml",

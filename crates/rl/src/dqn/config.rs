@@ -426,12 +426,7 @@ pub fn trained_env(weights: &Path) -> Result<AtariConfig, TrainedEnvError> {
 
 /// The wrappers every member of the ensemble file `path` was trained with.
 fn ensemble_env(path: &Path) -> Result<AtariConfig, TrainedEnvError> {
-    let spec = seqattack_attack::ensemble::read(path)?;
-    let members: Vec<std::path::PathBuf> = spec
-        .members
-        .into_iter()
-        .chain(spec.defer.map(|d| d.to))
-        .collect();
+    let members = seqattack_attack::ensemble::read(path)?.networks();
     let first = trained_env(&members[0])?;
     for m in &members[1..] {
         let theirs = trained_env(m)?;
