@@ -183,3 +183,45 @@ fn eval_plays_an_ensemble_of_one_network_as_that_network_and_records_every_membe
         assert!(cond.contains(f), "condition.json lacks {f}:\n{cond}");
     }
 }
+
+#[test]
+fn the_victim_checksum_covers_every_member_and_the_deferred_to_network() {
+    let d = common_py::tmp("ensemble-checksum");
+    let a = random_net(d.path(), "a.safetensors", 1, 6);
+    random_net(d.path(), "b.safetensors", 2, 6);
+    random_net(d.path(), "v.safetensors", 4, 6);
+    let e = ensemble(
+        d.path(),
+        "e.toml",
+        &[Path::new("a.safetensors"), Path::new("b.safetensors")],
+    );
+    let deferring = d.path().join("d.toml");
+    std::fs::write(
+        &deferring,
+        "members = [\"a.safetensors\"]\ndefer_to = \"v.safetensors\"\ndefer_margin = 0.5\n",
+    )
+    .unwrap();
+    let sum = |p: &Path| {
+        Victim::load_any(p, Device::Cpu, "victim")
+            .unwrap()
+            .0
+            .checksum()
+    };
+    let (ens0, def0) = (sum(&e), sum(&deferring));
+    assert_eq!(ens0, sum(&e), "the checksum is a function of the weights");
+    assert_ne!(ens0, sum(&a), "a second member changes the checksum");
+    // Changing only the second member, or only the deferred-to victim, changes it.
+    random_net(d.path(), "b.safetensors", 3, 6);
+    assert_ne!(sum(&e), ens0);
+    random_net(d.path(), "v.safetensors", 5, 6);
+    assert_ne!(sum(&deferring), def0);
+    // And a changed weight inside a loaded second member is seen without reloading.
+    let (v, _) = Victim::load_any(&e, Device::Cpu, "victim").unwrap();
+    let before = v.checksum();
+    tch::no_grad(|| {
+        for (_, mut t) in v.others[0].vs.variables() {
+            let _ = t.g_add_scalar_(1.0);
+        }
+    });
+    assert_ne!(v.checksum(), before);
+}

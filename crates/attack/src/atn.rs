@@ -127,6 +127,22 @@ impl Victim {
 }
 
 impl Victim {
+    /// One checksum over every network this victim computes with: `net`, the further ensemble
+    /// members and a deferring director's victim ([`seqattack_nets::weights::checksum`] of
+    /// each, combined in that order), so a trainer can prove all of them unchanged.
+    pub fn checksum(&self) -> u32 {
+        let mut h = crc32fast::Hasher::new();
+        h.update(&seqattack_nets::weights::checksum(&self.vs).to_le_bytes());
+        for o in &self.others {
+            h.update(&o.checksum().to_le_bytes());
+        }
+        if let Some((d, margin)) = &self.defer {
+            h.update(&d.checksum().to_le_bytes());
+            h.update(&margin.to_le_bytes());
+        }
+        h.finalize()
+    }
+
     /// The same frozen victim computing in `compute` (for a trainer: `bf16` converts its
     /// weights to bfloat16 once; they stay frozen).
     pub fn computing(mut self, compute: Compute) -> Self {

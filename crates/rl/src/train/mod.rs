@@ -171,7 +171,7 @@ pub fn train_atn_pong(
     let victim = Rc::new(
         Victim::load(Path::new(&cfg.victim), env.num_actions() as i64, device)?.computing(compute),
     );
-    let before = seqattack_nets::weights::checksum(&victim.vs);
+    let before = victim.checksum();
     write_settings(run_dir, &cfg)?;
     let radius = Budget::new(cfg.epsilon)?.radius();
     let build = objective_builder(
@@ -184,7 +184,7 @@ pub fn train_atn_pong(
     let mut trainer = Trainer::new(cfg.dqn.clone(), run_dir, env, idx, &build, resume)?;
     trainer.stop_on(seqattack_core::interrupt::flag());
     let out = trainer.run(None, progress)?;
-    if seqattack_nets::weights::checksum(&victim.vs) != before {
+    if victim.checksum() != before {
         return Err(TrainRunError::VictimChanged);
     }
     Ok(out)

@@ -508,12 +508,12 @@ pub fn train_supervised(
 ) -> Result<TrainOutcome> {
     let d = &cfg.dqn;
     let learner = SupervisedLearner::new(cfg, resume, states)?;
-    let before = seqattack_nets::weights::checksum(&learner.victim.vs);
+    let before = learner.victim.checksum();
     let rng = ChaCha8Rng::seed_from_u64(d.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0xA7);
     let mut run = TrainingLoop::start(learner, run_dir, Cadence::of(d), rng, resume)?;
     run.stop_on(seqattack_core::interrupt::flag());
     let out = run.run(None, progress)?;
-    if seqattack_nets::weights::checksum(&run.learner.victim.vs) != before {
+    if run.learner.victim.checksum() != before {
         return Err(TrainRunError::VictimChanged);
     }
     Ok(out)
