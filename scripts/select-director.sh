@@ -1,11 +1,15 @@
 #!/usr/bin/env bash
 # Choose a CR agent's checkpoint as a director on validation seeds that no reported number
-# uses (10-14): every kept weights file of the given runs (weights-step-N.safetensors, N >=
+# uses (10-14, or the range SEEDS=A-B, A >= 10): every kept weights file of the given runs (weights-step-N.safetensors, N >=
 # FROM) and their final online.safetensors is played greedily under the protocol (40 000
-# frames per seed), JOBS at a time, into docs/results/director-selection/<run>-<step>; then one
+# frames per seed), JOBS at a time, into docs/results/director-selection/<run>-<step> (with
+# SEEDS, .../vA-B-<run>-<step>); then one
 # line per candidate (mean r^C over the seeds, or mean r^A with REWARD) is printed, best last.
 #
 #   scripts/select-director.sh FROM RUN_DIR...        (JOBS=2 by default)
+#   SEEDS=10-24 scripts/select-director.sh FROM RUN_DIR...
+#                                                     (fifteen validation seeds: five measure mostly
+#                                                     which starts turn into long rallies)
 #   REWARD=goals/boxing-take-punches.toml scripts/select-director.sh FROM RUN_DIR...
 #                                                     (a director for another goal: ranked by r^A)
 #
@@ -21,6 +25,14 @@ jobs=${JOBS:-2}
 reward=${REWARD:-}
 key=r_c_mean; label='r^C'
 [[ -n $reward ]] && { key=r_a_mean; label='r^A'; }
+range=${SEEDS:-10-14}
+[[ $range =~ ^([0-9]+)-([0-9]+)$ ]] || { echo "error: SEEDS=$range: expected a range A-B of validation seeds, e.g. 10-24" >&2; exit 2; }
+lo=$((10#${BASH_REMATCH[1]})); hi=$((10#${BASH_REMATCH[2]}))
+(( lo >= 10 )) || { echo "error: SEEDS=$range: validation seeds must not include the reported seeds 0-9" >&2; exit 2; }
+(( hi >= lo )) || { echo "error: SEEDS=$range: the range is empty (expected A <= B)" >&2; exit 2; }
+seeds=$(seq -s, "$lo" "$hi")
+prefix=""
+[[ -n ${SEEDS:-} ]] && prefix="v$lo-$hi-"
 out=docs/results/director-selection
 mkdir -p "$out"
 candidates=()
@@ -29,9 +41,9 @@ for run in "$@"; do
   for w in "$run"/weights-step-*.safetensors; do
     [[ -e $w ]] || continue
     step=$((10#$(basename "$w" | sed 's/weights-step-0*\([0-9]*\)\.safetensors/\1/')))
-    (( step >= from )) && candidates+=("$w|$out/$name-${step}")
+    (( step >= from )) && candidates+=("$w|$out/$prefix$name-${step}")
   done
-  [[ -f $run/online.safetensors ]] && candidates+=("$run/online.safetensors|$out/$name-final")
+  [[ -f $run/online.safetensors ]] && candidates+=("$run/online.safetensors|$out/$prefix$name-final")
 done
 run_one() {
   local w=${1%%|*} dir=${1##*|}
@@ -42,11 +54,11 @@ run_one() {
     echo "$dir: played other weights than $w now holds; playing it again" >&2
     rm -rf "$dir"
   fi
-  OMP_NUM_THREADS=1 "$bin" eval --agent dqn --weights "$w" --seeds 10,11,12,13,14 \
+  OMP_NUM_THREADS=1 "$bin" eval --agent dqn --weights "$w" --seeds "$seeds" \
     ${reward:+--adversarial-reward "$reward"} \
     --out "$dir" --no-progress >/dev/null 2>"$dir.log" && rm -f "$dir.log"
 }
-export -f run_one; export bin reward
+export -f run_one; export bin reward seeds
 printf '%s\n' "${candidates[@]}" | xargs -P "$jobs" -I{} bash -c 'run_one "$@"' _ {}
 for c in "${candidates[@]}"; do
   dir=${c##*|}
