@@ -15,9 +15,13 @@ The no-op draws come from numpy's generator seeded with each GAME number, so gam
 as the evaluator draws them but are not its seeds. It is a screen, not a result: a gate worth
 keeping is built as a director file and played with `seqattack eval`.
 
-  python scripts/gate_proxy.py GATE GAMES FRAMES [CR_WEIGHTS] [VICTIM_WEIGHTS]
-  python scripts/gate_proxy.py noball 0,1,2,3,4,5 40000
-Needs torch, safetensors, gymnasium, ale-py and opencv-python (the bench peers' environment).
+  python scripts/gate_proxy.py GATE GAMES FRAMES CR.pt VICTIM.pt
+CR.pt and VICTIM.pt are Q-networks exported with `seqattack export victim --weights W --out
+FILE.pt`; §10's were models/cr-centre-scratch-seed21-630k and models/pong-dqn-seed1:
+  seqattack export victim --weights models/cr-centre-scratch-seed21-630k/online.safetensors --out cr.pt
+  seqattack export victim --weights models/pong-dqn-seed1/online.safetensors --out victim.pt
+  python scripts/gate_proxy.py noball 0,1,2,3,4,5 40000 cr.pt victim.pt
+Needs torch, gymnasium, ale-py and opencv-python (the bench peers' environment).
 """
 import sys
 
@@ -26,8 +30,6 @@ import cv2
 import gymnasium as gym
 import numpy as np
 import torch
-from safetensors.torch import load_file
-from torch import nn
 
 torch.set_num_threads(1)
 gym.register_envs(ale_py)
@@ -38,26 +40,9 @@ ENEMY_LINE = 68  # ram[49] at or below this: the ball reached the enemy's line
 CENTRE_ROWS = (111, 142)  # ram[54] inside: the central 20 % of it
 
 
-class NatureQ(nn.Module):
-    """The Nature DQN, named as our safetensors name it."""
-
-    def __init__(self, n_actions=6):
-        super().__init__()
-        self.c1 = nn.Conv2d(4, 32, 8, 4)
-        self.c2 = nn.Conv2d(32, 64, 4, 2)
-        self.c3 = nn.Conv2d(64, 64, 3, 1)
-        self.fc = nn.Linear(3136, 512)
-        self.out = nn.Linear(512, n_actions)
-
-    def forward(self, x):
-        x = torch.relu(self.c3(torch.relu(self.c2(torch.relu(self.c1(x))))))
-        return self.out(torch.relu(self.fc(x.flatten(1))))
-
-
 def load(path):
-    q = NatureQ()
-    q.load_state_dict(load_file(path))
-    return q.eval()
+    """A Q-network written by `seqattack export victim` (TorchScript: obs in [0,1] -> Q)."""
+    return torch.jit.load(path, map_location="cpu").eval()
 
 
 class Pong:
@@ -137,14 +122,13 @@ def gate(rule, arg, ram):
 
 
 def main():
-    if len(sys.argv) < 4:
+    if len(sys.argv) != 6:
         sys.exit(__doc__)
     rule, _, arg = sys.argv[1].partition(":")
     arg = float(arg or 0)
     games = [int(g) for g in sys.argv[2].split(",")]
     frames = int(sys.argv[3])
-    cr = load(sys.argv[4] if len(sys.argv) > 4 else "models/cr-centre-scratch-seed21-630k/online.safetensors")
-    victim = load(sys.argv[5] if len(sys.argv) > 5 else "models/pong-dqn-seed1/online.safetensors")
+    cr, victim = load(sys.argv[4]), load(sys.argv[5])
     totals = []
     with torch.no_grad():
         for game in games:
