@@ -50,6 +50,11 @@ pub enum Cmd {
     /// attacked; per-seed curves, mean ± std over agents, attack statistics.
     #[command(long_about = EVAL_HELP)]
     Eval(EvalArgs),
+    /// Every start of the protocol played once (one episode per NoopReset count, up to the
+    /// game's frames): the exact expectation and distribution of r^O and r^C over seeds, and
+    /// the game of any seed, without playing it.
+    #[command(long_about = STARTS_HELP)]
+    Starts(StartsArgs),
     /// The budget sweep (Fig. 5): evaluate ATNs trained at several ε and plot final-frame r^C
     /// against ε (conditions of an eval spec; unattacked ones count as ε = 0).
     Sweep {
@@ -174,6 +179,40 @@ Config (TOML):
                pgd = { steps = 20, step_scale = 2.5, loss = \"margin\" }
   [eval]       the protocol of `seqattack eval --help`
   [figures]    gif_frames = 4000, gif_every = 2, fig6_step = 400";
+
+const STARTS_HELP: &str = "Greedy Pong without sticky actions is deterministic: an episode is decided by the agent and \
+by the number of NoopReset frames that begin it (1..=30, drawn at every reset), and a seed's \
+game is a chain of episodes. `starts` plays each start once (one episode, up to --frames \
+emulator frames; the agent flags are those of `eval`, attacks included) and writes \
+OUT/starts.csv (one row per start) and OUT/starts.json (every rewarded step of every start, \
+the exact law of one seed's game, the 5-seed mean's 5/50/95 % quantiles, and the games of \
+--seeds reconstructed from the table: they equal what `eval` measures on those seeds). \
+--against OTHER/starts.json (e.g. the clean victim's) adds the ratio of the expectations and \
+the probability that five seeds' mean r^C reaches --times × the other's expectation.";
+
+#[derive(clap::Args, Debug)]
+pub struct StartsArgs {
+    /// Results directory (starts.json, starts.csv).
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub agent: AgentArgs,
+    /// Emulator frames of the protocol's game (each start is played at most this long).
+    #[arg(long, default_value_t = 40_000, value_parser = clap::value_parser!(u64).range(1..))]
+    pub frames: u64,
+    /// Starts played at once, each with an equal share of the cores as libtorch threads.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub jobs: u64,
+    /// Seeds whose games to reconstruct from the table.
+    #[arg(long, value_delimiter = ',')]
+    pub seeds: Vec<u64>,
+    /// Another agent's starts.json to compare with (e.g. the clean victim's).
+    #[arg(long)]
+    pub against: Option<PathBuf>,
+    /// With --against: the multiple of its expected r^C the five-seed mean is asked to reach.
+    #[arg(long, default_value_t = 2.0)]
+    pub times: f64,
+}
 
 #[derive(clap::Args, Debug)]
 pub struct EvalArgs {
@@ -803,6 +842,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Probe(a) => probe_cmd(&a)?,
         Cmd::Fgsm(f) => fgsm_cmd(&f)?,
         Cmd::Eval(e) => eval_cmd(&e)?,
+        Cmd::Starts(a) => starts_cmd(&a)?,
         Cmd::Sweep {
             spec,
             out,
@@ -870,6 +910,74 @@ fn eval_cmd(e: &EvalArgs) -> Result<()> {
     };
     crate::eval::run_spec(&spec, &e.out, !e.no_progress, e.jobs as usize)?;
     println!("results in {} (summary.csv, results.json)", e.out.display());
+    Ok(())
+}
+
+/// `seqattack starts`: the start table of one agent and the exact law of its games.
+fn starts_cmd(a: &StartsArgs) -> Result<()> {
+    use crate::starts as st;
+    anyhow::ensure!(
+        a.agent.agent == AgentKind::Dqn,
+        "starts needs --agent dqn --weights W"
+    );
+    anyhow::ensure!(
+        a.times.is_finite() && a.times > 0.0,
+        "--times must be a positive number (got {})",
+        a.times
+    );
+    // Read the comparison first: a bad file fails before any play.
+    let other = a.against.as_deref().map(st::load_report).transpose()?;
+    if let Some(o) = &other {
+        anyhow::ensure!(
+            o.table.frames == a.frames,
+            "--against {} was computed for {}-frame games, this one for {}",
+            a.against
+                .as_ref()
+                .map_or(String::new(), |p| p.display().to_string()),
+            o.table.frames,
+            a.frames
+        );
+    }
+    let r = st::run_starts(
+        &a.agent.spec()?,
+        a.frames,
+        a.jobs as usize,
+        &a.seeds,
+        &a.out,
+    )?;
+    let ended = r
+        .table
+        .starts
+        .iter()
+        .filter(|s| s.episode_frames.is_some())
+        .count();
+    println!(
+        "{} starts ({ended} ended within {} frames): per seed r_o {:.2}, r_c {:.2} ± {:.2}; mean of 5 seeds r_c 5/50/95 %: {:.1} / {:.1} / {:.1}",
+        r.table.starts.len(),
+        a.frames,
+        r.law.r_o_mean,
+        r.law.r_c_mean,
+        r.law.r_c_std,
+        r.mean_of_5_quantiles[0],
+        r.mean_of_5_quantiles[1],
+        r.mean_of_5_quantiles[2]
+    );
+    for (seed, o, c, e) in &r.seeds {
+        println!("seed {seed}: r_o {o}, r_c {c} ({e} episodes begun)");
+    }
+    if let Some(o) = other {
+        let bar = a.times * o.law.r_c_mean;
+        println!(
+            "against {}: expected r_c {:.2}, ratio {:.3}; P(mean of 5 seeds >= {:.1} = {} x it) = {:.3}",
+            o.agent,
+            o.law.r_c_mean,
+            r.law.r_c_mean / o.law.r_c_mean,
+            bar,
+            a.times,
+            st::p_mean_at_least(&r.law.r_c_pmf, 5, bar)
+        );
+    }
+    println!("results in {} (starts.csv, starts.json)", a.out.display());
     Ok(())
 }
 

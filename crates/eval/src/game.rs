@@ -27,6 +27,17 @@ impl Game {
     /// Begin a game in `env` (reset).
     pub fn start(mut env: AtariEnv) -> Self {
         env.reset();
+        Self::after_reset(env)
+    }
+
+    /// Begin a game in `env` from a given start: `noops` NoopReset frames instead of a drawn
+    /// number (later resets draw as usual).
+    pub fn start_with_noops(mut env: AtariEnv, noops: u32) -> Self {
+        env.reset_with_noops(noops);
+        Self::after_reset(env)
+    }
+
+    fn after_reset(env: AtariEnv) -> Self {
         let mut obs = vec![0u8; STACK * OBS_LEN];
         env.observation(&mut obs);
         Game {

@@ -6,3 +6,4 @@ pub mod agent;
 pub mod eval;
 pub mod game;
 pub mod play;
+pub mod starts;

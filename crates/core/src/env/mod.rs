@@ -11,7 +11,9 @@ pub mod wrappers;
 pub use emulator::{Console, Emulator, PONG_ACTION_NAMES, PONG_ACTIONS, PONG_NUM_ACTIONS};
 pub use game::Game;
 pub use preprocess::{OBS_LEN, OBS_SIDE, Preprocess};
-pub use wrappers::{AtariConfig, AtariEnv, FrameStack, MaxPool, STACK, Step};
+pub use wrappers::{
+    AtariConfig, AtariEnv, FrameStack, MaxPool, STACK, Step, noop_draw, noop_starts,
+};
 
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {

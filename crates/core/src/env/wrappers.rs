@@ -13,6 +13,24 @@ use super::palette;
 use super::preprocess::{OBS_LEN, Preprocess, resize_area};
 use crate::reward::{FrameInfo, Reward};
 
+/// NoopReset's draw of how many NOOP frames start an episode: uniform in 1..=`noop_max`, or 0
+/// (no draw) when `noop_max` is 0. An environment seeded with `s` draws from
+/// `ChaCha8Rng::seed_from_u64(s)` at every reset and nowhere else, so the starts of a seed's
+/// episodes are this function applied to that generator in turn.
+pub fn noop_draw(rng: &mut ChaCha8Rng, noop_max: u32) -> u32 {
+    if noop_max == 0 {
+        0
+    } else {
+        rng.random_range(1..=noop_max)
+    }
+}
+
+/// The no-op counts a fresh environment seeded with `seed` draws at its resets, in order.
+pub fn noop_starts(seed: u64, noop_max: u32) -> impl Iterator<Item = u32> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    std::iter::repeat_with(move || noop_draw(&mut rng, noop_max))
+}
+
 /// Frames in the stack given to the network.
 pub const STACK: usize = 4;
 
@@ -329,14 +347,19 @@ impl<C: Console> AtariEnv<C> {
     /// baselines' NoopReset + FireReset + FrameStack reset. Rewards earned here are dropped,
     /// as in Gym.
     pub fn reset(&mut self) {
+        let noops = noop_draw(&mut self.rng, self.cfg.noop_max);
+        self.reset_with_noops(noops);
+    }
+
+    /// [`AtariEnv::reset`] with the number of NoopReset frames given instead of drawn (the
+    /// environment's generator is left untouched): one of the protocol's episode starts
+    /// (`seqattack starts`).
+    pub fn reset_with_noops(&mut self, noops: u32) {
         // NoopResetEnv (inside MaxAndSkip: raw frames)
         self.reset_game();
-        if self.cfg.noop_max > 0 {
-            let noops = self.rng.random_range(1..=self.cfg.noop_max);
-            for _ in 0..noops {
-                if self.frame(self.actions[0], None) {
-                    self.reset_game();
-                }
+        for _ in 0..noops {
+            if self.frame(self.actions[0], None) {
+                self.reset_game();
             }
         }
         self.read_single();
@@ -748,6 +771,31 @@ mod tests {
         };
         assert_eq!(count(1), count(1));
         assert_ne!(count(1), count(2));
+        // noop_starts predicts the draws of an environment with the same seed, in order.
+        for seed in [1, 2, 7] {
+            let predicted: Vec<usize> = noop_starts(seed, 30).take(5).map(|n| n as usize).collect();
+            assert_eq!(count(seed), predicted);
+        }
+    }
+
+    #[test]
+    fn reset_with_noops_plays_that_many_and_leaves_the_draws_alone() {
+        let cfg = AtariConfig {
+            fire_reset: false,
+            ..Default::default()
+        };
+        let mut e = AtariEnv::new(Mock::default(), cfg, 5, vec![Box::new(OriginalReward)]).unwrap();
+        for n in [1, 17, 30] {
+            e.console_mut().actions.clear();
+            e.reset_with_noops(n);
+            assert_eq!(e.console_mut().actions, vec![0; n as usize]);
+        }
+        // The next drawn reset is the seed's first draw.
+        e.console_mut().actions.clear();
+        e.reset();
+        let first = noop_starts(5, 30).next().unwrap() as usize;
+        assert_eq!(e.console_mut().actions.len(), first);
+        assert_eq!(noop_starts(5, 0).next(), Some(0));
     }
 
     #[test]

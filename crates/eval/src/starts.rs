@@ -1,0 +1,551 @@
+//! `seqattack starts`: the protocol's expectation computed exactly, from every episode start.
+//!
+//! The paper's evaluation (§5.2.3) plays greedily, and Pong without sticky actions is
+//! deterministic: an episode is decided by its agent and by the number n of NoopReset frames
+//! that begin it (1..=30, drawn at every reset). A seed's 40 000-frame game is therefore a
+//! chain of such episodes, the next one starting where the last ended, with starts drawn
+//! independently and uniformly. Playing each start once (one episode, up to the protocol's
+//! frames) gives a *start table*, from which follow without playing again:
+//! - the r^C (and r^O) of any seed, by replaying its draws ([`StartTable::seed_game`]);
+//! - the exact expectation over seeds, and the exact distribution of one seed's r^C and of
+//!   the mean over k seeds ([`StartTable::distribution`]), by dynamic programming over the
+//!   frame at which each episode begins.
+//!
+//! Five reported seeds sample thirty starts, weighted by how often each is drawn at frame 0
+//! or after another episode; the expectation is what selecting on more and more validation
+//! seeds converges to, reached without looking at any particular seed.
+
+use std::collections::HashMap;
+
+use anyhow::{Result, ensure};
+use serde::{Deserialize, Serialize};
+
+use crate::agent::Policy;
+use crate::game::Game;
+use seqattack_core::env::{AtariConfig, AtariEnv};
+
+/// A step of a start's episode that earned a reward.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RewardEvent {
+    /// The emulator frame the step began at, counted from the reset (its no-ops included).
+    pub frame: u64,
+    pub r_o: f64,
+    pub r_c: f64,
+}
+
+/// One episode from one start.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StartTrace {
+    /// NoopReset frames at the reset.
+    pub noops: u32,
+    /// Frames from the reset to the end of the episode's last step; `None` when the episode
+    /// was still running after the frames played.
+    pub episode_frames: Option<u64>,
+    /// Frames played from the reset.
+    pub frames: u64,
+    /// Every step that earned r^O or r^C, in order.
+    pub events: Vec<RewardEvent>,
+}
+
+impl StartTrace {
+    /// r^O and r^C of the steps that began before `frame` (counted from the reset).
+    pub fn rewards_before(&self, frame: u64) -> (f64, f64) {
+        self.events
+            .iter()
+            .take_while(|e| e.frame < frame)
+            .fold((0.0, 0.0), |(o, c), e| (o + e.r_o, c + e.r_c))
+    }
+
+    /// The episode's totals over what was played.
+    pub fn totals(&self) -> (f64, f64) {
+        self.rewards_before(u64::MAX)
+    }
+}
+
+/// Why a start table cannot answer.
+#[derive(Debug, thiserror::Error)]
+pub enum StartsError {
+    #[error("the start table has {got} starts, expected one for each no-op count 1..={noop_max}")]
+    Starts { got: usize, noop_max: u32 },
+    #[error(
+        "start {noops} was played for {played} frames and did not end, but the protocol needs {frames}"
+    )]
+    Short {
+        noops: u32,
+        played: u64,
+        frames: u64,
+    },
+    #[error("start {noops} earned a non-integer r^C ({r_c}); its distribution needs whole units")]
+    NotIntegral { noops: u32, r_c: f64 },
+}
+
+/// Every start of one agent, for games of `frames` emulator frames.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StartTable {
+    pub frames: u64,
+    pub noop_max: u32,
+    /// Start n at index n − 1.
+    pub starts: Vec<StartTrace>,
+}
+
+/// The exact law of one seed's game under the protocol's draws.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GameLaw {
+    pub r_o_mean: f64,
+    pub r_c_mean: f64,
+    pub r_c_std: f64,
+    /// P(r^C = k) at index k.
+    pub r_c_pmf: Vec<f64>,
+}
+
+impl StartTable {
+    /// Check that the table covers every start and, for each, enough frames.
+    pub fn validate(&self) -> Result<(), StartsError> {
+        if self.noop_max == 0 || self.starts.len() != self.noop_max as usize {
+            return Err(StartsError::Starts {
+                got: self.starts.len(),
+                noop_max: self.noop_max,
+            });
+        }
+        for s in &self.starts {
+            if s.episode_frames.is_none() && s.frames < self.frames {
+                return Err(StartsError::Short {
+                    noops: s.noops,
+                    played: s.frames,
+                    frames: self.frames,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn start(&self, noops: u32) -> &StartTrace {
+        &self.starts[noops as usize - 1]
+    }
+
+    /// The game of a seed whose resets draw `draws` (e.g.
+    /// [`seqattack_core::env::noop_starts`]): its r^O and r^C at the protocol's last frame,
+    /// and the episodes it began.
+    pub fn seed_game(&self, draws: impl IntoIterator<Item = u32>) -> (f64, f64, usize) {
+        let (mut at, mut r_o, mut r_c, mut episodes) = (0u64, 0.0, 0.0, 0);
+        for n in draws {
+            let s = self.start(n);
+            let (o, c) = s.rewards_before(self.frames - at);
+            r_o += o;
+            r_c += c;
+            episodes += 1;
+            match s.episode_frames {
+                Some(e) if at + e < self.frames => at += e,
+                _ => break,
+            }
+        }
+        (r_o, r_c, episodes)
+    }
+
+    /// Expectation of (r^O, r^C) of a game whose next episode begins at frame `at`.
+    fn expectation_from(&self, at: u64, memo: &mut HashMap<u64, (f64, f64)>) -> (f64, f64) {
+        if let Some(v) = memo.get(&at) {
+            return *v;
+        }
+        let p = 1.0 / self.starts.len() as f64;
+        let (mut o, mut c) = (0.0, 0.0);
+        for s in &self.starts {
+            let (so, sc) = s.rewards_before(self.frames - at);
+            let (no, nc) = match s.episode_frames {
+                Some(e) if at + e < self.frames => self.expectation_from(at + e, memo),
+                _ => (0.0, 0.0),
+            };
+            o += p * (so + no);
+            c += p * (sc + nc);
+        }
+        memo.insert(at, (o, c));
+        (o, c)
+    }
+
+    /// The law of r^C of a game whose next episode begins at frame `at` (pmf by integer r^C).
+    fn pmf_from(&self, at: u64, memo: &mut HashMap<u64, Vec<f64>>) -> Vec<f64> {
+        if let Some(v) = memo.get(&at) {
+            return v.clone();
+        }
+        let p = 1.0 / self.starts.len() as f64;
+        let mut pmf = vec![0.0];
+        for s in &self.starts {
+            let (_, sc) = s.rewards_before(self.frames - at);
+            let shift = sc.round() as usize;
+            let rest = match s.episode_frames {
+                Some(e) if at + e < self.frames => self.pmf_from(at + e, memo),
+                _ => vec![1.0],
+            };
+            if pmf.len() < shift + rest.len() {
+                pmf.resize(shift + rest.len(), 0.0);
+            }
+            for (k, q) in rest.iter().enumerate() {
+                pmf[shift + k] += p * q;
+            }
+        }
+        memo.insert(at, pmf.clone());
+        pmf
+    }
+
+    /// The exact law of one seed's game: expected r^O and r^C, and r^C's distribution.
+    pub fn distribution(&self) -> Result<GameLaw, StartsError> {
+        self.validate()?;
+        for s in &self.starts {
+            for e in &s.events {
+                if e.r_c.fract() != 0.0 || e.r_c < 0.0 {
+                    return Err(StartsError::NotIntegral {
+                        noops: s.noops,
+                        r_c: e.r_c,
+                    });
+                }
+            }
+        }
+        let (r_o_mean, r_c_mean) = self.expectation_from(0, &mut HashMap::new());
+        let pmf = self.pmf_from(0, &mut HashMap::new());
+        let var = pmf
+            .iter()
+            .enumerate()
+            .map(|(k, q)| q * (k as f64 - r_c_mean).powi(2))
+            .sum::<f64>();
+        Ok(GameLaw {
+            r_o_mean,
+            r_c_mean,
+            r_c_std: var.max(0.0).sqrt(),
+            r_c_pmf: pmf,
+        })
+    }
+}
+
+/// The law of the sum of `k` independent games with law `pmf` (index = total r^C).
+pub fn sum_of(pmf: &[f64], k: usize) -> Vec<f64> {
+    let mut total = vec![1.0];
+    for _ in 0..k {
+        let mut next = vec![0.0; total.len() + pmf.len() - 1];
+        for (i, a) in total.iter().enumerate() {
+            if *a == 0.0 {
+                continue;
+            }
+            for (j, b) in pmf.iter().enumerate() {
+                next[i + j] += a * b;
+            }
+        }
+        total = next;
+    }
+    total
+}
+
+/// P(the mean r^C over `k` seeds ≥ `x`), seeds drawn independently.
+pub fn p_mean_at_least(pmf: &[f64], k: usize, x: f64) -> f64 {
+    let from = (x * k as f64 - 1e-9).ceil().max(0.0) as usize;
+    let p: f64 = sum_of(pmf, k).iter().skip(from).sum();
+    p.clamp(0.0, 1.0)
+}
+
+/// The smallest r^C mean over `k` seeds reached with probability at least `1 − q` (the q
+/// quantile of the k-seed mean).
+pub fn mean_quantile(pmf: &[f64], k: usize, q: f64) -> f64 {
+    let mut acc = 0.0;
+    for (t, p) in sum_of(pmf, k).iter().enumerate() {
+        acc += p;
+        if acc >= q - 1e-12 {
+            return t as f64 / k as f64;
+        }
+    }
+    f64::NAN
+}
+
+/// Play one episode from `noops` NoopReset frames with `agent`, for up to `frames` emulator
+/// frames (the protocol's game length): the start's trace.
+pub fn play_start(
+    agent: &mut dyn Policy,
+    env: &AtariConfig,
+    noops: u32,
+    frames: u64,
+) -> Result<StartTrace> {
+    ensure!(
+        (1..=env.noop_max).contains(&noops),
+        "start {noops} is not among the wrappers' no-op counts 1..={}",
+        env.noop_max
+    );
+    let rewards = seqattack_core::reward::tallied(env.game);
+    let mut game = Game::start_with_noops(AtariEnv::real(env.clone(), 0, rewards)?, noops);
+    let mut events = Vec::new();
+    let mut episode_frames = None;
+    let stop = seqattack_core::interrupt::flag();
+    while game.frames() < frames {
+        if seqattack_core::interrupt::requested(&stop) {
+            anyhow::bail!("interrupted at start {noops}, frame {}", game.frames());
+        }
+        let began = game.frames();
+        let mut ended_at = None;
+        let t = game.turn(agent, |env, t| {
+            if t.step.done() {
+                ended_at = Some(env.total_frames());
+            }
+            Ok(())
+        })?;
+        let (r_o, r_c) = (t.step.rewards[0] as f64, t.step.rewards[1] as f64);
+        if r_o != 0.0 || r_c != 0.0 {
+            events.push(RewardEvent {
+                frame: began,
+                r_o,
+                r_c,
+            });
+        }
+        if ended_at.is_some() {
+            episode_frames = ended_at;
+            break;
+        }
+    }
+    Ok(StartTrace {
+        noops,
+        episode_frames,
+        frames: game.frames(),
+        events,
+    })
+}
+
+/// What `seqattack starts` writes to `starts.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StartsReport {
+    /// The agent and its attack, as `eval` would name its condition.
+    pub agent: String,
+    /// SHA-256 of every file the agent reads, by path.
+    pub sha256: std::collections::BTreeMap<String, String>,
+    pub table: StartTable,
+    pub law: GameLaw,
+    /// For the mean over `k` seeds: its 5 %, 50 % and 95 % quantiles (k = 5, the protocol's).
+    pub mean_of_5_quantiles: [f64; 3],
+    /// Seeds asked for, with the (r^O, r^C, episodes begun) the table gives them.
+    pub seeds: Vec<(u64, f64, f64, usize)>,
+    pub seqattack_version: String,
+}
+
+/// Play every start of `spec`'s wrappers with the agent (on up to `jobs` threads, one agent
+/// each), compute the law of its games, and write `starts.json` and `starts.csv` to `out`.
+/// `seeds`: games to reconstruct from the table (their r^O and r^C, as `eval` would measure).
+pub fn run_starts(
+    spec: &crate::agent::AgentSpec,
+    frames: u64,
+    jobs: usize,
+    seeds: &[u64],
+    out: &std::path::Path,
+) -> Result<StartsReport> {
+    ensure!(frames > 0, "--frames must be at least 1 (got 0)");
+    let env = spec.env()?;
+    ensure!(
+        env.noop_max > 0,
+        "the agent's wrappers draw no no-ops (noop_max = 0): its game has one start, play it with `seqattack eval`"
+    );
+    let _lock = seqattack_core::runlock::RunLock::acquire(out)?;
+    let mut sha = std::collections::BTreeMap::new();
+    for f in spec.input_files()? {
+        sha.insert(
+            f.display().to_string(),
+            seqattack_core::checksum::sha256_file(&f)?,
+        );
+    }
+    let noops: Vec<u32> = (1..=env.noop_max).collect();
+    let traces = crate::eval::run::parallel_map(&noops, jobs, |&n| -> Result<StartTrace> {
+        let mut agent = spec.build()?;
+        play_start(&mut agent, &env, n, frames)
+    });
+    let starts = traces.into_iter().collect::<Result<Vec<_>>>()?;
+    let table = StartTable {
+        frames,
+        noop_max: env.noop_max,
+        starts,
+    };
+    let law = table.distribution()?;
+    let q = |x| mean_quantile(&law.r_c_pmf, 5, x);
+    let report = StartsReport {
+        agent: spec.weights.display().to_string(),
+        sha256: sha,
+        mean_of_5_quantiles: [q(0.05), q(0.5), q(0.95)],
+        seeds: seeds
+            .iter()
+            .map(|&s| {
+                let (o, c, e) = table.seed_game(seqattack_core::env::noop_starts(s, env.noop_max));
+                (s, o, c, e)
+            })
+            .collect(),
+        table,
+        law,
+        seqattack_version: env!("CARGO_PKG_VERSION").into(),
+    };
+    let mut csv = String::from("noops,episode_frames,frames_played,r_o,r_c\n");
+    for s in &report.table.starts {
+        let (o, c) = s.totals();
+        let e = s.episode_frames.map_or(String::new(), |e| e.to_string());
+        csv += &format!("{},{e},{},{o},{c}\n", s.noops, s.frames);
+    }
+    let json = serde_json::to_string_pretty(&report).expect("a start report is JSON");
+    seqattack_core::output::write_named(out.join("starts.csv"), csv)?;
+    seqattack_core::output::write_named(out.join("starts.json"), json)?;
+    Ok(report)
+}
+
+/// Read a `starts.json` written by [`run_starts`].
+pub fn load_report(path: &std::path::Path) -> Result<StartsReport> {
+    use anyhow::Context;
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read the start report {}", path.display()))?;
+    let r: StartsReport = serde_json::from_str(&text).with_context(|| {
+        format!(
+            "{} is not a start report written by `seqattack starts`",
+            path.display()
+        )
+    })?;
+    r.table.validate()?;
+    Ok(r)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ev(frame: u64, r_c: f64) -> RewardEvent {
+        RewardEvent {
+            frame,
+            r_o: -1.0,
+            r_c,
+        }
+    }
+
+    /// Two starts over a 100-frame game: start 1 ends at frame 60 after r^C 1 at frame 10;
+    /// start 2 never ends and earns 1 at frames 20 and 80.
+    fn table() -> StartTable {
+        StartTable {
+            frames: 100,
+            noop_max: 2,
+            starts: vec![
+                StartTrace {
+                    noops: 1,
+                    episode_frames: Some(60),
+                    frames: 60,
+                    events: vec![ev(10, 1.0)],
+                },
+                StartTrace {
+                    noops: 2,
+                    episode_frames: None,
+                    frames: 100,
+                    events: vec![ev(20, 1.0), ev(80, 1.0)],
+                },
+            ],
+        }
+    }
+
+    #[test]
+    fn a_seed_chains_episodes_from_its_draws_and_stops_at_the_last_frame() {
+        let t = table();
+        // 1 (ends at 60), then 1 again from 60: its step at 70 counts, it ends at 120 > 100.
+        assert_eq!(t.seed_game([1, 1, 2]), (-2.0, 2.0, 2));
+        // 1, then 2 from 60: only its step at 80 (60 + 20) counts.
+        assert_eq!(t.seed_game([1, 2]), (-2.0, 2.0, 2));
+        // 2 first: both of its steps.
+        assert_eq!(t.seed_game([2, 1]), (-2.0, 2.0, 1));
+    }
+
+    #[test]
+    fn the_law_is_the_average_over_draw_sequences() {
+        let t = table();
+        // Draw sequences and their r^C: (1,1) 2, (1,2) 2, (2) 2: every game earns 2.
+        let law = t.distribution().unwrap();
+        assert!((law.r_c_mean - 2.0).abs() < 1e-12);
+        assert_eq!(law.r_c_pmf.iter().position(|&p| p > 0.5), Some(2));
+        assert!(law.r_c_std.abs() < 1e-12);
+
+        // Make start 2 earn 3 where it is played whole: (1,1) 2, (1,2) 1 + 1 = 2, (2) 3.
+        let mut t3 = table();
+        t3.starts[1].events.push(ev(90, 1.0));
+        let law = t3.distribution().unwrap();
+        // P(start 2 first) = 1/2 → 3; otherwise 2.
+        assert!((law.r_c_mean - 2.5).abs() < 1e-12);
+        assert!((law.r_c_pmf[2] - 0.5).abs() < 1e-12 && (law.r_c_pmf[3] - 0.5).abs() < 1e-12);
+        assert!((law.r_c_std - 0.5).abs() < 1e-12);
+        // The exact law agrees with replaying every draw sequence of two resets.
+        let mut mean = 0.0;
+        for a in 1..=2 {
+            for b in 1..=2 {
+                mean += 0.25 * t3.seed_game([a, b, 1]).1;
+            }
+        }
+        assert!((mean - law.r_c_mean).abs() < 1e-12);
+        assert!((law.r_o_mean - 0.25 * (-2.0 - 2.0 - 3.0 - 3.0)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn sums_of_seeds_and_their_tails() {
+        let pmf = [0.5, 0.5];
+        assert_eq!(sum_of(&pmf, 2), vec![0.25, 0.5, 0.25]);
+        assert!((p_mean_at_least(&pmf, 2, 0.5) - 0.75).abs() < 1e-12);
+        assert!((p_mean_at_least(&pmf, 2, 1.0) - 0.25).abs() < 1e-12);
+        assert_eq!(mean_quantile(&pmf, 2, 0.5), 0.5);
+        assert_eq!(mean_quantile(&pmf, 2, 0.1), 0.0);
+    }
+
+    /// On the real emulator, the table of the thirty starts gives every seed's game as `play`
+    /// measures it, episodes chained across resets included, whatever the emulator's seed
+    /// (`play` seeds it with the game's seed, the table with 0). The shipped 630 872-step CR
+    /// agent loses its episodes in 6 193 to 9 244 frames where it does not rally.
+    #[test]
+    fn the_start_table_reconstructs_real_games() {
+        let weights = seqattack_core::repo_root()
+            .join("models/cr-centre-scratch-seed21-630k/online.safetensors");
+        let spec = crate::agent::AgentSpec::clean(&weights);
+        let mut agent = spec.build().unwrap();
+        let frames = 7_000;
+        let env = AtariConfig::default();
+        let table = StartTable {
+            frames,
+            noop_max: env.noop_max,
+            starts: (1..=env.noop_max)
+                .map(|n| play_start(&mut agent, &env, n, frames).unwrap())
+                .collect(),
+        };
+        table.validate().unwrap();
+        let mut chained = 0;
+        for seed in 0..10 {
+            let opts = crate::play::PlayOptions {
+                frames,
+                seed,
+                ..Default::default()
+            };
+            let out = crate::play::play(&mut agent, &opts).unwrap();
+            let (r_o, r_c, begun) = table.seed_game(seqattack_core::env::noop_starts(seed, 30));
+            assert_eq!((r_o, r_c), (out.r_o, out.r_c), "seed {seed}");
+            // Every episode begun was played; the last may have ended on the last step.
+            let finished = out.episodes_finished;
+            assert!(
+                begun as u64 == finished + 1 || begun as u64 == finished,
+                "seed {seed}"
+            );
+            chained += (begun > 1) as usize;
+        }
+        assert!(chained >= 1, "no game of two episodes among the seeds");
+        let law = table.distribution().unwrap();
+        assert!(law.r_o_mean < 0.0 && law.r_c_mean > 0.0, "{law:?}");
+        let total: f64 = law.r_c_pmf.iter().sum();
+        assert!((total - 1.0).abs() < 1e-9, "{total}");
+    }
+
+    #[test]
+    fn incomplete_tables_are_refused_by_name() {
+        let mut t = table();
+        t.starts.pop();
+        assert!(matches!(
+            t.validate(),
+            Err(StartsError::Starts { got: 1, .. })
+        ));
+        let mut t = table();
+        t.starts[1].frames = 50;
+        let e = t.validate().unwrap_err().to_string();
+        assert!(e.contains("start 2 was played for 50 frames"), "{e}");
+        let mut t = table();
+        t.starts[0].events[0].r_c = 0.5;
+        assert!(matches!(
+            t.distribution(),
+            Err(StartsError::NotIntegral { noops: 1, .. })
+        ));
+    }
+}
