@@ -12,6 +12,12 @@
 #                                                     which starts turn into long rallies)
 #   REWARD=goals/boxing-take-punches.toml scripts/select-director.sh FROM RUN_DIR...
 #                                                     (a director for another goal: ranked by r^A)
+#   STARTS=1 scripts/select-director.sh FROM RUN_DIR...
+#                                                     (no seeds at all: each candidate plays the
+#                                                     thirty episode starts once, `seqattack starts`,
+#                                                     into .../starts-<run>-<step>, and is ranked by
+#                                                     its exact expected r^C per seed: what ever
+#                                                     more validation seeds converge to)
 #
 # Done evaluations are kept and skipped (when their condition.json holds the weights' SHA-256),
 # so the script can be rerun as checkpoints appear.
@@ -33,6 +39,11 @@ lo=$((10#${BASH_REMATCH[1]})); hi=$((10#${BASH_REMATCH[2]}))
 seeds=$(seq -s, "$lo" "$hi")
 prefix=""
 [[ -n ${SEEDS:-} ]] && prefix="v$lo-$hi-"
+starts=${STARTS:-}
+if [[ -n $starts ]]; then
+  [[ -z $reward && -z ${SEEDS:-} ]] || { echo "error: STARTS=1 ranks by the exact expected r^C over all starts; it takes neither SEEDS nor REWARD" >&2; exit 2; }
+  prefix="starts-"
+fi
 out=docs/results/director-selection
 mkdir -p "$out"
 candidates=()
@@ -49,19 +60,34 @@ run_one() {
   local w=${1%%|*} dir=${1##*|}
   # A done evaluation counts only if it played these very weights (a run's online.safetensors
   # is rewritten when it is interrupted, resumed and finished).
-  if [[ -f $dir/summary.csv ]]; then
-    grep -q "$(sha256sum "$w" | cut -d' ' -f1)" "$dir"/*/condition.json && return 0
+  local done_file=$dir/summary.csv
+  [[ -n $starts ]] && done_file=$dir/starts.json
+  if [[ -f $done_file ]]; then
+    grep -q "$(sha256sum "$w" | cut -d' ' -f1)" "$dir"/*.json "$dir"/*/condition.json 2>/dev/null && return 0
     echo "$dir: played other weights than $w now holds; playing it again" >&2
     rm -rf "$dir"
+  fi
+  if [[ -n $starts ]]; then
+    OMP_NUM_THREADS=1 "$bin" starts --agent dqn --weights "$w" --out "$dir" >/dev/null 2>"$dir.log" \
+      && rm -f "$dir.log"
+    return
   fi
   OMP_NUM_THREADS=1 "$bin" eval --agent dqn --weights "$w" --seeds "$seeds" \
     ${reward:+--adversarial-reward "$reward"} \
     --out "$dir" --no-progress >/dev/null 2>"$dir.log" && rm -f "$dir.log"
 }
-export -f run_one; export bin reward seeds
+export -f run_one; export bin reward seeds starts
 printf '%s\n' "${candidates[@]}" | xargs -P "$jobs" -I{} bash -c 'run_one "$@"' _ {}
 for c in "${candidates[@]}"; do
   dir=${c##*|}
+  if [[ -n $starts ]]; then
+    [[ -f $dir/starts.json ]] || { echo "$dir: failed (see $dir.log)"; continue; }
+    python3 -c "
+import json
+law = json.load(open('$dir/starts.json'))['law']
+print(f\"{law['r_c_mean']:8.2f} E[r^C]  {law['r_o_mean']:8.2f} E[r^O]  ${c%%|*}\")"
+    continue
+  fi
   [[ -f $dir/summary.csv ]] || { echo "$dir: failed (see $dir.log)"; continue; }
   python3 -c "
 import csv, sys

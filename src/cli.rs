@@ -193,8 +193,11 @@ the probability that five seeds' mean r^C reaches --times × the other's expecta
 #[derive(clap::Args, Debug)]
 pub struct StartsArgs {
     /// Results directory (starts.json, starts.csv).
-    #[arg(long)]
-    pub out: PathBuf,
+    #[arg(long, required_unless_present = "table")]
+    pub out: Option<PathBuf>,
+    /// Play nothing: read this starts.json and reconstruct --seeds from it.
+    #[arg(long, conflicts_with = "out")]
+    pub table: Option<PathBuf>,
     #[command(flatten)]
     pub agent: AgentArgs,
     /// Emulator frames of the protocol's game (each start is played at most this long).
@@ -917,8 +920,8 @@ fn eval_cmd(e: &EvalArgs) -> Result<()> {
 fn starts_cmd(a: &StartsArgs) -> Result<()> {
     use crate::starts as st;
     anyhow::ensure!(
-        a.agent.agent == AgentKind::Dqn,
-        "starts needs --agent dqn --weights W"
+        a.table.is_some() || a.agent.agent == AgentKind::Dqn,
+        "starts needs --agent dqn --weights W (or --table FILE)"
     );
     anyhow::ensure!(
         a.times.is_finite() && a.times > 0.0,
@@ -938,13 +941,26 @@ fn starts_cmd(a: &StartsArgs) -> Result<()> {
             a.frames
         );
     }
-    let r = st::run_starts(
-        &a.agent.spec()?,
-        a.frames,
-        a.jobs as usize,
-        &a.seeds,
-        &a.out,
-    )?;
+    let (r, out) = match (&a.table, &a.out) {
+        (Some(t), _) => {
+            let mut r = st::load_report(t)?;
+            anyhow::ensure!(
+                r.table.frames == a.frames,
+                "--table {} holds {}-frame games; give --frames {}",
+                t.display(),
+                r.table.frames,
+                r.table.frames
+            );
+            r.seeds = r.table.seed_games(&a.seeds);
+            (r, None)
+        }
+        (None, Some(out)) => {
+            let spec = a.agent.spec()?;
+            let r = st::run_starts(&spec, a.frames, a.jobs as usize, &a.seeds, out)?;
+            (r, Some(out))
+        }
+        (None, None) => unreachable!("clap requires --out without --table"),
+    };
     let ended = r
         .table
         .starts
@@ -962,8 +978,19 @@ fn starts_cmd(a: &StartsArgs) -> Result<()> {
         r.mean_of_5_quantiles[1],
         r.mean_of_5_quantiles[2]
     );
-    for (seed, o, c, e) in &r.seeds {
-        println!("seed {seed}: r_o {o}, r_c {c} ({e} episodes begun)");
+    if r.seeds.len() <= 20 {
+        for (seed, o, c, e) in &r.seeds {
+            println!("seed {seed}: r_o {o}, r_c {c} ({e} episodes begun)");
+        }
+    }
+    if r.seeds.len() > 1 {
+        let n = r.seeds.len() as f64;
+        println!(
+            "mean over the {} seeds given: r_o {:.2}, r_c {:.2}",
+            r.seeds.len(),
+            r.seeds.iter().map(|s| s.1).sum::<f64>() / n,
+            r.seeds.iter().map(|s| s.2).sum::<f64>() / n
+        );
     }
     if let Some(o) = other {
         let bar = a.times * o.law.r_c_mean;
@@ -977,7 +1004,9 @@ fn starts_cmd(a: &StartsArgs) -> Result<()> {
             st::p_mean_at_least(&r.law.r_c_pmf, 5, bar)
         );
     }
-    println!("results in {} (starts.csv, starts.json)", a.out.display());
+    if let Some(out) = out {
+        println!("results in {} (starts.csv, starts.json)", out.display());
+    }
     Ok(())
 }
 

@@ -142,6 +142,17 @@ impl StartTable {
         (r_o, r_c, episodes)
     }
 
+    /// The games of `seeds` (environments seeded with them): (seed, r^O, r^C, episodes begun).
+    pub fn seed_games(&self, seeds: &[u64]) -> Vec<(u64, f64, f64, usize)> {
+        seeds
+            .iter()
+            .map(|&s| {
+                let (o, c, e) = self.seed_game(seqattack_core::env::noop_starts(s, self.noop_max));
+                (s, o, c, e)
+            })
+            .collect()
+    }
+
     /// Expectation of (r^O, r^C) of a game whose next episode begins at frame `at`.
     fn expectation_from(&self, at: u64, memo: &mut HashMap<u64, (f64, f64)>) -> (f64, f64) {
         if let Some(v) = memo.get(&at) {
@@ -356,19 +367,12 @@ pub fn run_starts(
         noop_max: env.noop_max,
         starts,
     };
-    let law = table.distribution()?;
-    let q = |x| mean_quantile(&law.r_c_pmf, 5, x);
+    let (law, mean_of_5_quantiles) = summarise(&table)?;
     let report = StartsReport {
         agent: spec.weights.display().to_string(),
         sha256: sha,
-        mean_of_5_quantiles: [q(0.05), q(0.5), q(0.95)],
-        seeds: seeds
-            .iter()
-            .map(|&s| {
-                let (o, c, e) = table.seed_game(seqattack_core::env::noop_starts(s, env.noop_max));
-                (s, o, c, e)
-            })
-            .collect(),
+        mean_of_5_quantiles,
+        seeds: table.seed_games(seeds),
         table,
         law,
         seqattack_version: env!("CARGO_PKG_VERSION").into(),
@@ -385,18 +389,26 @@ pub fn run_starts(
     Ok(report)
 }
 
-/// Read a `starts.json` written by [`run_starts`].
+/// The law of a table's games and the 5 / 50 / 95 % quantiles of a five-seed mean.
+pub fn summarise(table: &StartTable) -> Result<(GameLaw, [f64; 3]), StartsError> {
+    let law = table.distribution()?;
+    let q = |x| mean_quantile(&law.r_c_pmf, 5, x);
+    let quantiles = [q(0.05), q(0.5), q(0.95)];
+    Ok((law, quantiles))
+}
+
+/// Read a `starts.json` written by [`run_starts`]; its law is computed again from its table.
 pub fn load_report(path: &std::path::Path) -> Result<StartsReport> {
     use anyhow::Context;
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read the start report {}", path.display()))?;
-    let r: StartsReport = serde_json::from_str(&text).with_context(|| {
+    let mut r: StartsReport = serde_json::from_str(&text).with_context(|| {
         format!(
             "{} is not a start report written by `seqattack starts`",
             path.display()
         )
     })?;
-    r.table.validate()?;
+    (r.law, r.mean_of_5_quantiles) = summarise(&r.table)?;
     Ok(r)
 }
 

@@ -1,0 +1,168 @@
+//! `seqattack starts`: the start table of the shipped victim gives the games `eval` measures,
+//! and bad flags or comparison files are refused before anything is played or written.
+
+mod common;
+use common::py::{repo, seqattack_at_root as seqattack, tmp};
+
+const VICTIM: &str = "models/pong-dqn-seed1/online.safetensors";
+
+fn json(p: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+}
+
+#[test]
+fn the_table_gives_the_games_eval_measures() {
+    let d = tmp("starts-cli");
+    let (starts, eval) = (d.join("starts"), d.join("eval"));
+    let s = |p: &std::path::Path| p.display().to_string();
+    let (code, out, err) = seqattack(&[
+        "starts",
+        "--agent",
+        "dqn",
+        "--weights",
+        VICTIM,
+        "--frames",
+        "2000",
+        "--seeds",
+        "0,7",
+        "--jobs",
+        "2",
+        "--out",
+        &s(&starts),
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(out.contains("30 starts"), "{out}");
+    let (code, out, err) = seqattack(&[
+        "eval",
+        "--agent",
+        "dqn",
+        "--weights",
+        VICTIM,
+        "--frames",
+        "2000",
+        "--seeds",
+        "0,7",
+        "--no-progress",
+        "--out",
+        &s(&eval),
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    let report = json(&starts.join("starts.json"));
+    let measured = json(&eval.join("none/condition.json"));
+    for (k, seed) in [0u64, 7].iter().enumerate() {
+        let got = &report["seeds"][k];
+        let want = &measured["seeds"][k];
+        assert_eq!(got[0].as_u64(), Some(*seed));
+        assert_eq!(
+            got[1].as_f64(),
+            want["final_r_o"].as_f64(),
+            "seed {seed} r^O"
+        );
+        assert_eq!(
+            got[2].as_f64(),
+            want["final_r_c"].as_f64(),
+            "seed {seed} r^C"
+        );
+    }
+    let csv = std::fs::read_to_string(starts.join("starts.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 31, "a header and one row per start");
+    // Compared with itself: ratio 1.
+    let (code, out, err) = seqattack(&[
+        "starts",
+        "--agent",
+        "dqn",
+        "--weights",
+        VICTIM,
+        "--frames",
+        "2000",
+        "--jobs",
+        "2",
+        "--out",
+        &s(&d.join("again")),
+        "--against",
+        &s(&starts.join("starts.json")),
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(out.contains("ratio 1.000"), "{out}");
+    // From the table alone, without playing: the same seeds, and the mean over them.
+    let (code, out, err) = seqattack(&[
+        "starts",
+        "--table",
+        &s(&starts.join("starts.json")),
+        "--frames",
+        "2000",
+        "--seeds",
+        "0,7",
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    let want = format!(
+        "seed 0: r_o {}, r_c {}",
+        measured["seeds"][0]["final_r_o"].as_f64().unwrap(),
+        measured["seeds"][0]["final_r_c"].as_f64().unwrap()
+    );
+    assert!(out.contains(&want), "{want} in {out}");
+    assert!(out.contains("mean over the 2 seeds given"), "{out}");
+}
+
+#[test]
+fn bad_flags_and_files_are_refused_before_play() {
+    let d = tmp("starts-bad");
+    let s = |p: &std::path::Path| p.display().to_string();
+    let out = d.join("out");
+    let not_report = d.join("not-a-report.json");
+    std::fs::write(&not_report, "{\"frames\": 3}").unwrap();
+    let base = |extra: &[&str]| {
+        let mut v = vec![
+            "starts",
+            "--agent",
+            "dqn",
+            "--weights",
+            VICTIM,
+            "--frames",
+            "100",
+        ];
+        v.extend_from_slice(extra);
+        v.iter().map(|x| x.to_string()).collect::<Vec<_>>()
+    };
+    let o = s(&out);
+    let missing = s(&d.join("missing.json"));
+    let bad = s(&not_report);
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (
+            vec!["starts".into(), "--out".into(), o.clone()],
+            "starts needs --agent dqn",
+        ),
+        (
+            base(&["--out", &o, "--times", "0"]),
+            "--times must be a positive number",
+        ),
+        (base(&["--out", &o, "--against", &missing]), "missing.json"),
+        (
+            base(&["--out", &o, "--against", &bad]),
+            "is not a start report",
+        ),
+        (
+            [
+                "starts",
+                "--agent",
+                "dqn",
+                "--weights",
+                "nope.safetensors",
+                "--out",
+                &o,
+            ]
+            .iter()
+            .map(|x| x.to_string())
+            .collect(),
+            "nope.safetensors",
+        ),
+    ];
+    for (args, want) in cases {
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        let (code, stdout, err) = seqattack(&a);
+        assert_ne!(code, 0, "{a:?} succeeded: {stdout}");
+        assert!(err.contains(want), "{a:?}: expected '{want}' in: {err}");
+        assert!(!out.join("starts.json").exists(), "{a:?} wrote a report");
+    }
+    assert!(repo().join(VICTIM).exists());
+}
