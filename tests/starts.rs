@@ -10,12 +10,9 @@ fn json(p: &std::path::Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
 }
 
-#[test]
-fn the_table_gives_the_games_eval_measures() {
-    let d = tmp("starts-cli");
-    let (starts, eval) = (d.join("starts"), d.join("eval"));
-    let s = |p: &std::path::Path| p.display().to_string();
-    let (code, out, err) = seqattack(&[
+/// `starts` with the shipped victim on 2 000-frame games, two starts at a time, then `extra`.
+fn victim_args(extra: &[&str]) -> Vec<String> {
+    let base = [
         "starts",
         "--agent",
         "dqn",
@@ -23,13 +20,23 @@ fn the_table_gives_the_games_eval_measures() {
         VICTIM,
         "--frames",
         "2000",
-        "--seeds",
-        "0,7",
         "--jobs",
         "2",
-        "--out",
-        &s(&starts),
-    ]);
+    ];
+    base.iter().chain(extra).map(|x| x.to_string()).collect()
+}
+
+fn victim_starts(extra: &[&str]) -> (i32, String, String) {
+    let args = victim_args(extra);
+    seqattack(&args.iter().map(String::as_str).collect::<Vec<_>>())
+}
+
+#[test]
+fn the_table_gives_the_games_eval_measures() {
+    let d = tmp("starts-cli");
+    let (starts, eval) = (d.join("starts"), d.join("eval"));
+    let s = |p: &std::path::Path| p.display().to_string();
+    let (code, out, err) = victim_starts(&["--seeds", "0,7", "--out", &s(&starts)]);
     assert_eq!(code, 0, "{out}{err}");
     assert!(out.contains("30 starts"), "{out}");
     let (code, out, err) = seqattack(&[
@@ -67,16 +74,7 @@ fn the_table_gives_the_games_eval_measures() {
     let csv = std::fs::read_to_string(starts.join("starts.csv")).unwrap();
     assert_eq!(csv.lines().count(), 31, "a header and one row per start");
     // Compared with itself: ratio 1.
-    let (code, out, err) = seqattack(&[
-        "starts",
-        "--agent",
-        "dqn",
-        "--weights",
-        VICTIM,
-        "--frames",
-        "2000",
-        "--jobs",
-        "2",
+    let (code, out, err) = victim_starts(&[
         "--out",
         &s(&d.join("again")),
         "--against",
@@ -111,19 +109,7 @@ fn bad_flags_and_files_are_refused_before_play() {
     let out = d.join("out");
     let not_report = d.join("not-a-report.json");
     std::fs::write(&not_report, "{\"frames\": 3}").unwrap();
-    let base = |extra: &[&str]| {
-        let mut v = vec![
-            "starts",
-            "--agent",
-            "dqn",
-            "--weights",
-            VICTIM,
-            "--frames",
-            "100",
-        ];
-        v.extend_from_slice(extra);
-        v.iter().map(|x| x.to_string()).collect::<Vec<_>>()
-    };
+    let base = victim_args;
     let o = s(&out);
     let missing = s(&d.join("missing.json"));
     let bad = s(&not_report);
