@@ -249,7 +249,8 @@ pub fn sum_of(pmf: &[f64], k: usize) -> Vec<f64> {
 pub fn p_mean_at_least(pmf: &[f64], k: usize, x: f64) -> f64 {
     let from = (x * k as f64 - 1e-9).ceil().max(0.0) as usize;
     let p: f64 = sum_of(pmf, k).iter().skip(from).sum();
-    p.clamp(0.0, 1.0)
+    // An empty tail sums to −0.0; rounding can leave a hair outside [0, 1].
+    if p <= 0.0 { 0.0 } else { p.min(1.0) }
 }
 
 /// The smallest r^C mean over `k` seeds reached with probability at least `1 − q` (the q
@@ -492,6 +493,8 @@ mod tests {
         assert_eq!(sum_of(&pmf, 2), vec![0.25, 0.5, 0.25]);
         assert!((p_mean_at_least(&pmf, 2, 0.5) - 0.75).abs() < 1e-12);
         assert!((p_mean_at_least(&pmf, 2, 1.0) - 0.25).abs() < 1e-12);
+        // Beyond the support: exactly 0, printed as such (not −0).
+        assert_eq!(format!("{:.3}", p_mean_at_least(&pmf, 2, 3.0)), "0.000");
         assert_eq!(mean_quantile(&pmf, 2, 0.5), 0.5);
         assert_eq!(mean_quantile(&pmf, 2, 0.1), 0.0);
     }
