@@ -153,40 +153,22 @@ impl StartTable {
             .collect()
     }
 
-    /// Expectation of (r^O, r^C) of a game whose next episode begins at frame `at`.
-    fn expectation_from(&self, at: u64, memo: &mut HashMap<u64, (f64, f64)>) -> (f64, f64) {
-        if let Some(v) = memo.get(&at) {
-            return *v;
-        }
-        let p = 1.0 / self.starts.len() as f64;
-        let (mut o, mut c) = (0.0, 0.0);
-        for s in &self.starts {
-            let (so, sc) = s.rewards_before(self.frames - at);
-            let (no, nc) = match s.episode_frames {
-                Some(e) if at + e < self.frames => self.expectation_from(at + e, memo),
-                _ => (0.0, 0.0),
-            };
-            o += p * (so + no);
-            c += p * (sc + nc);
-        }
-        memo.insert(at, (o, c));
-        (o, c)
-    }
-
-    /// The law of r^C of a game whose next episode begins at frame `at` (pmf by integer r^C).
-    fn pmf_from(&self, at: u64, memo: &mut HashMap<u64, Vec<f64>>) -> Vec<f64> {
+    /// The rest of a game whose next episode begins at frame `at`: its expected r^O and the
+    /// law of its r^C (pmf by integer r^C), memoised by `at`.
+    fn law_from(&self, at: u64, memo: &mut HashMap<u64, (f64, Vec<f64>)>) -> (f64, Vec<f64>) {
         if let Some(v) = memo.get(&at) {
             return v.clone();
         }
         let p = 1.0 / self.starts.len() as f64;
-        let mut pmf = vec![0.0];
+        let (mut r_o, mut pmf) = (0.0, vec![0.0]);
         for s in &self.starts {
-            let (_, sc) = s.rewards_before(self.frames - at);
-            let shift = sc.round() as usize;
-            let rest = match s.episode_frames {
-                Some(e) if at + e < self.frames => self.pmf_from(at + e, memo),
-                _ => vec![1.0],
+            let (so, sc) = s.rewards_before(self.frames - at);
+            let (rest_o, rest) = match s.episode_frames {
+                Some(e) if at + e < self.frames => self.law_from(at + e, memo),
+                _ => (0.0, vec![1.0]),
             };
+            r_o += p * (so + rest_o);
+            let shift = sc.round() as usize;
             if pmf.len() < shift + rest.len() {
                 pmf.resize(shift + rest.len(), 0.0);
             }
@@ -194,8 +176,8 @@ impl StartTable {
                 pmf[shift + k] += p * q;
             }
         }
-        memo.insert(at, pmf.clone());
-        pmf
+        memo.insert(at, (r_o, pmf.clone()));
+        (r_o, pmf)
     }
 
     /// The exact law of one seed's game: expected r^O and r^C, and r^C's distribution.
@@ -211,8 +193,8 @@ impl StartTable {
                 }
             }
         }
-        let (r_o_mean, r_c_mean) = self.expectation_from(0, &mut HashMap::new());
-        let pmf = self.pmf_from(0, &mut HashMap::new());
+        let (r_o_mean, pmf) = self.law_from(0, &mut HashMap::new());
+        let r_c_mean: f64 = pmf.iter().enumerate().map(|(k, q)| k as f64 * q).sum();
         let var = pmf
             .iter()
             .enumerate()
@@ -350,13 +332,7 @@ pub fn run_starts(
         "the agent's wrappers draw no no-ops (noop_max = 0): its game has one start, play it with `seqattack eval`"
     );
     let _lock = seqattack_core::runlock::RunLock::acquire(out)?;
-    let mut sha = std::collections::BTreeMap::new();
-    for f in spec.input_files()? {
-        sha.insert(
-            f.display().to_string(),
-            seqattack_core::checksum::sha256_file(&f)?,
-        );
-    }
+    let sha = spec.checksums()?;
     let noops: Vec<u32> = (1..=env.noop_max).collect();
     let traces = crate::eval::run::parallel_map(&noops, jobs, |&n| -> Result<StartTrace> {
         let mut agent = spec.build()?;

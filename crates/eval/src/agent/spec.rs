@@ -44,6 +44,9 @@ pub enum AgentError {
     Env(#[from] seqattack_core::env::EnvError),
     #[error(transparent)]
     Attack(#[from] AttackSpecError),
+    /// Reading a file to checksum it (the message names the file).
+    #[error(transparent)]
+    File(#[from] seqattack_core::output::FileError),
     /// Loading a network, an ATN or its settings (the message names the file).
     #[error(transparent)]
     Load(#[from] anyhow::Error),
@@ -288,6 +291,18 @@ impl AgentSpec {
             }
         }
         Ok(files)
+    }
+
+    /// SHA-256 of every file in [`AgentSpec::input_files`], by path (what an evaluation records).
+    pub fn checksums(&self) -> Result<std::collections::BTreeMap<String, String>> {
+        let mut sha = std::collections::BTreeMap::new();
+        for f in self.input_files()? {
+            sha.insert(
+                f.display().to_string(),
+                seqattack_core::checksum::sha256_file(&f)?,
+            );
+        }
+        Ok(sha)
     }
 
     /// Load the victim and its attacker.

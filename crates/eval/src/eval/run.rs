@@ -161,9 +161,7 @@ pub fn run_condition(
     check_adversarial_reward(c, protocol)?;
     let mut sha = std::collections::BTreeMap::new();
     for a in &c.agents {
-        for f in c.agent_spec(a, &protocol.device)?.input_files()? {
-            sha.insert(f.display().to_string(), sha256_file(&f)?);
-        }
+        sha.extend(c.agent_spec(a, &protocol.device)?.checksums()?);
     }
     // Every (agent, seed) game is independent: played on up to `jobs` threads, collected in
     // the serial order, so the results do not depend on `jobs`.
