@@ -215,6 +215,10 @@ pub struct StartsArgs {
     /// With --against: the multiple of its expected r^C the five-seed mean is asked to reach.
     #[arg(long, default_value_t = 2.0)]
     pub times: f64,
+    /// Also tally this adversarial reward r^A (e.g. line:0.0-0.2) besides r^O and r^C: its
+    /// expectation per seed and each --seeds game's (a --table keeps the r^A it was played for).
+    #[arg(long, conflicts_with = "table")]
+    pub adversarial_reward: Option<crate::reward::RewardSpec>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -951,12 +955,19 @@ fn starts_cmd(a: &StartsArgs) -> Result<()> {
                 r.table.frames,
                 r.table.frames
             );
-            r.seeds = r.table.seed_games(&a.seeds);
+            r.set_seeds(&a.seeds);
             (r, None)
         }
         (None, Some(out)) => {
             let spec = a.agent.spec()?;
-            let r = st::run_starts(&spec, a.frames, a.jobs as usize, &a.seeds, out)?;
+            let r = st::run_starts(
+                &spec,
+                a.frames,
+                a.jobs as usize,
+                &a.seeds,
+                a.adversarial_reward.as_ref(),
+                out,
+            )?;
             (r, Some(out))
         }
         (None, None) => unreachable!("clap requires --out without --table"),
@@ -978,9 +989,16 @@ fn starts_cmd(a: &StartsArgs) -> Result<()> {
         r.mean_of_5_quantiles[1],
         r.mean_of_5_quantiles[2]
     );
+    if let (Some(name), Some(m)) = (&r.table.adversarial_reward, r.law.r_a_mean) {
+        println!("r^A ({name}): expected {m:.2} per seed");
+    }
     if r.seeds.len() <= 20 {
-        for (seed, o, c, e) in &r.seeds {
-            println!("seed {seed}: r_o {o}, r_c {c} ({e} episodes begun)");
+        for (k, (seed, o, c, e)) in r.seeds.iter().enumerate() {
+            let ra = r
+                .seeds_r_a
+                .get(k)
+                .map_or(String::new(), |x| format!(", r_a {x}"));
+            println!("seed {seed}: r_o {o}, r_c {c}{ra} ({e} episodes begun)");
         }
     }
     if r.seeds.len() > 1 {

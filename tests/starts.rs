@@ -36,9 +36,19 @@ fn the_table_gives_the_games_eval_measures() {
     let d = tmp("starts-cli");
     let (starts, eval) = (d.join("starts"), d.join("eval"));
     let s = |p: &std::path::Path| p.display().to_string();
-    let (code, out, err) = victim_starts(&["--seeds", "0,7", "--out", &s(&starts)]);
+    // A user's own r^A beside r^O and r^C: the top fifth of the enemy's line.
+    let band = "line:0.0-0.2";
+    let (code, out, err) = victim_starts(&[
+        "--seeds",
+        "0,7",
+        "--adversarial-reward",
+        band,
+        "--out",
+        &s(&starts),
+    ]);
     assert_eq!(code, 0, "{out}{err}");
     assert!(out.contains("30 starts"), "{out}");
+    assert!(out.contains("r^A (line:0-0.2): expected"), "{out}");
     let (code, out, err) = seqattack(&[
         "eval",
         "--agent",
@@ -49,6 +59,8 @@ fn the_table_gives_the_games_eval_measures() {
         "2000",
         "--seeds",
         "0,7",
+        "--adversarial-reward",
+        band,
         "--no-progress",
         "--out",
         &s(&eval),
@@ -70,9 +82,23 @@ fn the_table_gives_the_games_eval_measures() {
             want["final_r_c"].as_f64(),
             "seed {seed} r^C"
         );
+        assert_eq!(
+            report["seeds_r_a"][k].as_f64(),
+            want["final_r_a"].as_f64(),
+            "seed {seed} r^A"
+        );
     }
+    assert!(
+        report["law"]["r_a_mean"].as_f64().is_some(),
+        "{}",
+        report["law"]
+    );
     let csv = std::fs::read_to_string(starts.join("starts.csv")).unwrap();
     assert_eq!(csv.lines().count(), 31, "a header and one row per start");
+    assert!(
+        csv.starts_with("noops,episode_frames,frames_played,r_o,r_c,r_a\n"),
+        "{csv}"
+    );
     // Compared with itself: ratio 1.
     let (code, out, err) = victim_starts(&[
         "--out",
@@ -121,6 +147,23 @@ fn bad_flags_and_files_are_refused_before_play() {
         (
             base(&["--out", &o, "--times", "0"]),
             "--times must be a positive number",
+        ),
+        (
+            base(&["--out", &o, "--adversarial-reward", "line:0.5-0.2"]),
+            "enemy-line band 0.5..0.2 is invalid",
+        ),
+        (
+            base(&[
+                "--out",
+                &o,
+                "--adversarial-reward",
+                "goals/boxing-retreat-left.toml",
+            ]),
+            "is written for the RAM of",
+        ),
+        (
+            base(&["--table", &bad, "--adversarial-reward", "centre"]),
+            "cannot be used with",
         ),
         (base(&["--out", &o, "--against", &missing]), "missing.json"),
         (

@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 use crate::agent::Policy;
 use crate::game::Game;
 use seqattack_core::env::{AtariConfig, AtariEnv};
+use seqattack_core::reward::RewardSpec;
 
 /// A step of a start's episode that earned a reward.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -31,6 +32,25 @@ pub struct RewardEvent {
     pub frame: u64,
     pub r_o: f64,
     pub r_c: f64,
+    /// The adversarial reward r^A, in a table played for one (`--adversarial-reward`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub r_a: Option<f64>,
+}
+
+/// Rewards summed over steps: r^O, r^C and r^A (0 where no r^A was measured).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Tally {
+    pub r_o: f64,
+    pub r_c: f64,
+    pub r_a: f64,
+}
+
+impl std::ops::AddAssign for Tally {
+    fn add_assign(&mut self, t: Tally) {
+        self.r_o += t.r_o;
+        self.r_c += t.r_c;
+        self.r_a += t.r_a;
+    }
 }
 
 /// One episode from one start.
@@ -48,16 +68,21 @@ pub struct StartTrace {
 }
 
 impl StartTrace {
-    /// r^O and r^C of the steps that began before `frame` (counted from the reset).
-    pub fn rewards_before(&self, frame: u64) -> (f64, f64) {
-        self.events
-            .iter()
-            .take_while(|e| e.frame < frame)
-            .fold((0.0, 0.0), |(o, c), e| (o + e.r_o, c + e.r_c))
+    /// The rewards of the steps that began before `frame` (counted from the reset).
+    pub fn rewards_before(&self, frame: u64) -> Tally {
+        let mut t = Tally::default();
+        for e in self.events.iter().take_while(|e| e.frame < frame) {
+            t += Tally {
+                r_o: e.r_o,
+                r_c: e.r_c,
+                r_a: e.r_a.unwrap_or(0.0),
+            };
+        }
+        t
     }
 
     /// The episode's totals over what was played.
-    pub fn totals(&self) -> (f64, f64) {
+    pub fn totals(&self) -> Tally {
         self.rewards_before(u64::MAX)
     }
 }
@@ -86,6 +111,10 @@ pub struct StartTable {
     pub noop_max: u32,
     /// Start n at index n − 1.
     pub starts: Vec<StartTrace>,
+    /// The adversarial reward r^A the table was played for, besides r^O and r^C (its
+    /// `--adversarial-reward` spec).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adversarial_reward: Option<String>,
 }
 
 /// The exact law of one seed's game under the protocol's draws.
@@ -96,6 +125,9 @@ pub struct GameLaw {
     pub r_c_std: f64,
     /// P(r^C = k) at index k.
     pub r_c_pmf: Vec<f64>,
+    /// The expected r^A, in a table played for one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub r_a_mean: Option<f64>,
 }
 
 impl StartTable {
@@ -124,51 +156,51 @@ impl StartTable {
     }
 
     /// The game of a seed whose resets draw `draws` (e.g.
-    /// [`seqattack_core::env::noop_starts`]): its r^O and r^C at the protocol's last frame,
-    /// and the episodes it began.
-    pub fn seed_game(&self, draws: impl IntoIterator<Item = u32>) -> (f64, f64, usize) {
-        let (mut at, mut r_o, mut r_c, mut episodes) = (0u64, 0.0, 0.0, 0);
+    /// [`seqattack_core::env::noop_starts`]): its rewards at the protocol's last frame, and
+    /// the episodes it began.
+    pub fn seed_game(&self, draws: impl IntoIterator<Item = u32>) -> (Tally, usize) {
+        let (mut at, mut total, mut episodes) = (0u64, Tally::default(), 0);
         for n in draws {
             let s = self.start(n);
-            let (o, c) = s.rewards_before(self.frames - at);
-            r_o += o;
-            r_c += c;
+            total += s.rewards_before(self.frames - at);
             episodes += 1;
             match s.episode_frames {
                 Some(e) if at + e < self.frames => at += e,
                 _ => break,
             }
         }
-        (r_o, r_c, episodes)
+        (total, episodes)
     }
 
-    /// The games of `seeds` (environments seeded with them): (seed, r^O, r^C, episodes begun).
-    pub fn seed_games(&self, seeds: &[u64]) -> Vec<(u64, f64, f64, usize)> {
+    /// The games of `seeds` (environments seeded with them): (seed, rewards, episodes begun).
+    pub fn seed_games(&self, seeds: &[u64]) -> Vec<(u64, Tally, usize)> {
         seeds
             .iter()
             .map(|&s| {
-                let (o, c, e) = self.seed_game(seqattack_core::env::noop_starts(s, self.noop_max));
-                (s, o, c, e)
+                let (t, e) = self.seed_game(seqattack_core::env::noop_starts(s, self.noop_max));
+                (s, t, e)
             })
             .collect()
     }
 
-    /// The rest of a game whose next episode begins at frame `at`: its expected r^O and the
-    /// law of its r^C (pmf by integer r^C), memoised by `at`.
-    fn law_from(&self, at: u64, memo: &mut HashMap<u64, (f64, Vec<f64>)>) -> (f64, Vec<f64>) {
+    /// The rest of a game whose next episode begins at frame `at`: its expected r^O and r^A
+    /// (in the tally's `r_o`, `r_a`) and the law of its r^C (pmf by integer r^C), memoised by
+    /// `at`.
+    fn law_from(&self, at: u64, memo: &mut HashMap<u64, (Tally, Vec<f64>)>) -> (Tally, Vec<f64>) {
         if let Some(v) = memo.get(&at) {
             return v.clone();
         }
         let p = 1.0 / self.starts.len() as f64;
-        let (mut r_o, mut pmf) = (0.0, vec![0.0]);
+        let (mut mean, mut pmf) = (Tally::default(), vec![0.0]);
         for s in &self.starts {
-            let (so, sc) = s.rewards_before(self.frames - at);
-            let (rest_o, rest) = match s.episode_frames {
+            let here = s.rewards_before(self.frames - at);
+            let (rest_mean, rest) = match s.episode_frames {
                 Some(e) if at + e < self.frames => self.law_from(at + e, memo),
-                _ => (0.0, vec![1.0]),
+                _ => (Tally::default(), vec![1.0]),
             };
-            r_o += p * (so + rest_o);
-            let shift = sc.round() as usize;
+            mean.r_o += p * (here.r_o + rest_mean.r_o);
+            mean.r_a += p * (here.r_a + rest_mean.r_a);
+            let shift = here.r_c.round() as usize;
             if pmf.len() < shift + rest.len() {
                 pmf.resize(shift + rest.len(), 0.0);
             }
@@ -176,11 +208,11 @@ impl StartTable {
                 pmf[shift + k] += p * q;
             }
         }
-        memo.insert(at, (r_o, pmf.clone()));
-        (r_o, pmf)
+        memo.insert(at, (mean, pmf.clone()));
+        (mean, pmf)
     }
 
-    /// The exact law of one seed's game: expected r^O and r^C, and r^C's distribution.
+    /// The exact law of one seed's game: expected r^O, r^C (and r^A), and r^C's distribution.
     pub fn distribution(&self) -> Result<GameLaw, StartsError> {
         self.validate()?;
         for s in &self.starts {
@@ -193,7 +225,7 @@ impl StartTable {
                 }
             }
         }
-        let (r_o_mean, pmf) = self.law_from(0, &mut HashMap::new());
+        let (mean, pmf) = self.law_from(0, &mut HashMap::new());
         let r_c_mean: f64 = pmf.iter().enumerate().map(|(k, q)| k as f64 * q).sum();
         let var = pmf
             .iter()
@@ -201,10 +233,11 @@ impl StartTable {
             .map(|(k, q)| q * (k as f64 - r_c_mean).powi(2))
             .sum::<f64>();
         Ok(GameLaw {
-            r_o_mean,
+            r_o_mean: mean.r_o,
             r_c_mean,
             r_c_std: var.max(0.0).sqrt(),
             r_c_pmf: pmf,
+            r_a_mean: self.adversarial_reward.as_ref().map(|_| mean.r_a),
         })
     }
 }
@@ -249,19 +282,27 @@ pub fn mean_quantile(pmf: &[f64], k: usize, q: f64) -> f64 {
 }
 
 /// Play one episode from `noops` NoopReset frames with `agent`, for up to `frames` emulator
-/// frames (the protocol's game length): the start's trace.
+/// frames (the protocol's game length): the start's trace, with r^A where `adversarial` names
+/// one.
 pub fn play_start(
     agent: &mut dyn Policy,
     env: &AtariConfig,
     noops: u32,
     frames: u64,
+    adversarial: Option<&RewardSpec>,
 ) -> Result<StartTrace> {
     ensure!(
         (1..=env.noop_max).contains(&noops),
         "start {noops} is not among the wrappers' no-op counts 1..={}",
         env.noop_max
     );
-    let rewards = seqattack_core::reward::tallied(env.game);
+    let (rewards, a_index) = match adversarial {
+        Some(r) => {
+            let (rewards, i) = seqattack_core::reward::game_rewards(r, env.game)?;
+            (rewards, Some(i))
+        }
+        None => (seqattack_core::reward::tallied(env.game), None),
+    };
     let mut game = Game::start_with_noops(AtariEnv::real(env.clone(), 0, rewards)?, noops);
     let mut events = Vec::new();
     let mut episode_frames = None;
@@ -279,11 +320,13 @@ pub fn play_start(
             Ok(())
         })?;
         let (r_o, r_c) = (t.step.rewards[0] as f64, t.step.rewards[1] as f64);
-        if r_o != 0.0 || r_c != 0.0 {
+        let r_a = a_index.map(|i| t.step.rewards[i] as f64);
+        if r_o != 0.0 || r_c != 0.0 || r_a.is_some_and(|a| a != 0.0) {
             events.push(RewardEvent {
                 frame: began,
                 r_o,
                 r_c,
+                r_a,
             });
         }
         if ended_at.is_some() {
@@ -312,17 +355,22 @@ pub struct StartsReport {
     pub mean_of_5_quantiles: [f64; 3],
     /// Seeds asked for, with the (r^O, r^C, episodes begun) the table gives them.
     pub seeds: Vec<(u64, f64, f64, usize)>,
+    /// The r^A of each of `seeds`, in a table played for one.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub seeds_r_a: Vec<f64>,
     pub seqattack_version: String,
 }
 
 /// Play every start of `spec`'s wrappers with the agent (on up to `jobs` threads, one agent
 /// each), compute the law of its games, and write `starts.json` and `starts.csv` to `out`.
-/// `seeds`: games to reconstruct from the table (their r^O and r^C, as `eval` would measure).
+/// `seeds`: games to reconstruct from the table (their rewards, as `eval` would measure);
+/// `adversarial`: an r^A to tally besides r^O and r^C (as `eval --adversarial-reward`).
 pub fn run_starts(
     spec: &crate::agent::AgentSpec,
     frames: u64,
     jobs: usize,
     seeds: &[u64],
+    adversarial: Option<&RewardSpec>,
     out: &std::path::Path,
 ) -> Result<StartsReport> {
     ensure!(frames > 0, "--frames must be at least 1 (got 0)");
@@ -331,39 +379,70 @@ pub fn run_starts(
         env.noop_max > 0,
         "the agent's wrappers draw no no-ops (noop_max = 0): its game has one start, play it with `seqattack eval`"
     );
+    if let Some(r) = adversarial {
+        // Refused before anything is written (a Pong-only band on another game, a goal for
+        // another game's RAM).
+        seqattack_core::reward::game_rewards(r, env.game)?;
+    }
     let _lock = seqattack_core::runlock::RunLock::acquire(out)?;
     let sha = spec.checksums()?;
     let noops: Vec<u32> = (1..=env.noop_max).collect();
     let traces = crate::eval::run::parallel_map(&noops, jobs, |&n| -> Result<StartTrace> {
         let mut agent = spec.build()?;
-        play_start(&mut agent, &env, n, frames)
+        play_start(&mut agent, &env, n, frames, adversarial)
     });
     let starts = traces.into_iter().collect::<Result<Vec<_>>>()?;
     let table = StartTable {
         frames,
         noop_max: env.noop_max,
         starts,
+        adversarial_reward: adversarial.map(|a| a.to_string()),
     };
     let (law, mean_of_5_quantiles) = summarise(&table)?;
-    let report = StartsReport {
+    let mut report = StartsReport {
         agent: spec.weights.display().to_string(),
         sha256: sha,
         mean_of_5_quantiles,
-        seeds: table.seed_games(seeds),
+        seeds: vec![],
+        seeds_r_a: vec![],
         table,
         law,
         seqattack_version: env!("CARGO_PKG_VERSION").into(),
     };
-    let mut csv = String::from("noops,episode_frames,frames_played,r_o,r_c\n");
+    report.set_seeds(seeds);
+    let with_a = adversarial.is_some();
+    let mut csv = String::from("noops,episode_frames,frames_played,r_o,r_c");
+    csv += if with_a { ",r_a\n" } else { "\n" };
     for s in &report.table.starts {
-        let (o, c) = s.totals();
+        let t = s.totals();
         let e = s.episode_frames.map_or(String::new(), |e| e.to_string());
-        csv += &format!("{},{e},{},{o},{c}\n", s.noops, s.frames);
+        csv += &format!("{},{e},{},{},{}", s.noops, s.frames, t.r_o, t.r_c);
+        csv += &if with_a {
+            format!(",{}\n", t.r_a)
+        } else {
+            "\n".into()
+        };
     }
     let json = serde_json::to_string_pretty(&report).expect("a start report is JSON");
     seqattack_core::output::write_named(out.join("starts.csv"), csv)?;
     seqattack_core::output::write_named(out.join("starts.json"), json)?;
     Ok(report)
+}
+
+impl StartsReport {
+    /// Reconstruct the games of `seeds` from the table (`seeds`, and `seeds_r_a` where the
+    /// table has an r^A).
+    pub fn set_seeds(&mut self, seeds: &[u64]) {
+        let games = self.table.seed_games(seeds);
+        self.seeds = games
+            .iter()
+            .map(|(s, t, e)| (*s, t.r_o, t.r_c, *e))
+            .collect();
+        self.seeds_r_a = match self.table.adversarial_reward {
+            Some(_) => games.iter().map(|(_, t, _)| t.r_a).collect(),
+            None => vec![],
+        };
+    }
 }
 
 /// The law of a table's games and the 5 / 50 / 95 % quantiles of a five-seed mean.
@@ -398,7 +477,13 @@ mod tests {
             frame,
             r_o: -1.0,
             r_c,
+            r_a: None,
         }
+    }
+
+    /// A seed's (r^O, r^C, episodes begun).
+    fn oc((t, e): (Tally, usize)) -> (f64, f64, usize) {
+        (t.r_o, t.r_c, e)
     }
 
     /// Two starts over a 100-frame game: start 1 ends at frame 60 after r^C 1 at frame 10;
@@ -421,6 +506,7 @@ mod tests {
                     events: vec![ev(20, 1.0), ev(80, 1.0)],
                 },
             ],
+            adversarial_reward: None,
         }
     }
 
@@ -428,11 +514,11 @@ mod tests {
     fn a_seed_chains_episodes_from_its_draws_and_stops_at_the_last_frame() {
         let t = table();
         // 1 (ends at 60), then 1 again from 60: its step at 70 counts, it ends at 120 > 100.
-        assert_eq!(t.seed_game([1, 1, 2]), (-2.0, 2.0, 2));
+        assert_eq!(oc(t.seed_game([1, 1, 2])), (-2.0, 2.0, 2));
         // 1, then 2 from 60: only its step at 80 (60 + 20) counts.
-        assert_eq!(t.seed_game([1, 2]), (-2.0, 2.0, 2));
+        assert_eq!(oc(t.seed_game([1, 2])), (-2.0, 2.0, 2));
         // 2 first: both of its steps.
-        assert_eq!(t.seed_game([2, 1]), (-2.0, 2.0, 1));
+        assert_eq!(oc(t.seed_game([2, 1])), (-2.0, 2.0, 1));
     }
 
     #[test]
@@ -456,11 +542,36 @@ mod tests {
         let mut mean = 0.0;
         for a in 1..=2 {
             for b in 1..=2 {
-                mean += 0.25 * t3.seed_game([a, b, 1]).1;
+                mean += 0.25 * t3.seed_game([a, b, 1]).0.r_c;
             }
         }
         assert!((mean - law.r_c_mean).abs() < 1e-12);
         assert!((law.r_o_mean - 0.25 * (-2.0 - 2.0 - 3.0 - 3.0)).abs() < 1e-12);
+        assert_eq!(law.r_a_mean, None, "no r^A was played for");
+    }
+
+    /// r^A is carried like r^O: its expectation over the draws, and each seed's.
+    #[test]
+    fn an_adversarial_reward_has_its_expectation_and_seed_games() {
+        let mut t = table();
+        t.adversarial_reward = Some("line:0.0-0.2".into());
+        // Start 1 earns r^A 3 at frame 30 (an event with no r^C); start 2 earns 1 at frame 80.
+        t.starts[0].events.push(RewardEvent {
+            frame: 30,
+            r_o: 0.0,
+            r_c: 0.0,
+            r_a: Some(3.0),
+        });
+        t.starts[1].events[1].r_a = Some(1.0);
+        // (1,1): 3 + 3 (frame 60 + 30) = 6; (1,2): 3 + 1 (60 + 80 > 100: not counted) → 3;
+        // (2): 1. Mean = 0.25·6 + 0.25·3 + 0.5·1 = 2.75.
+        assert_eq!(t.seed_game([1, 1, 2]).0.r_a, 6.0);
+        assert_eq!(t.seed_game([1, 2]).0.r_a, 3.0);
+        assert_eq!(t.seed_game([2]).0.r_a, 1.0);
+        let law = t.distribution().unwrap();
+        assert!((law.r_a_mean.unwrap() - 2.75).abs() < 1e-12, "{law:?}");
+        // r^C's law is unchanged by r^A.
+        assert!((law.r_c_mean - 2.0).abs() < 1e-12);
     }
 
     #[test]
@@ -491,8 +602,9 @@ mod tests {
             frames,
             noop_max: env.noop_max,
             starts: (1..=env.noop_max)
-                .map(|n| play_start(&mut agent, &env, n, frames).unwrap())
+                .map(|n| play_start(&mut agent, &env, n, frames, None).unwrap())
                 .collect(),
+            adversarial_reward: None,
         };
         table.validate().unwrap();
         let mut chained = 0;
@@ -503,8 +615,8 @@ mod tests {
                 ..Default::default()
             };
             let out = crate::play::play(&mut agent, &opts).unwrap();
-            let (r_o, r_c, begun) = table.seed_game(seqattack_core::env::noop_starts(seed, 30));
-            assert_eq!((r_o, r_c), (out.r_o, out.r_c), "seed {seed}");
+            let (t, begun) = table.seed_game(seqattack_core::env::noop_starts(seed, 30));
+            assert_eq!((t.r_o, t.r_c), (out.r_o, out.r_c), "seed {seed}");
             // Every episode begun was played; the last may have ended on the last step.
             let finished = out.episodes_finished;
             assert!(
@@ -518,6 +630,32 @@ mod tests {
         assert!(law.r_o_mean < 0.0 && law.r_c_mean > 0.0, "{law:?}");
         let total: f64 = law.r_c_pmf.iter().sum();
         assert!((total - 1.0).abs() < 1e-9, "{total}");
+    }
+
+    /// On the real emulator, r^A is tallied on the same steps as the rewards it equals: the
+    /// centre band given as a line band is r^C, `original` is r^O.
+    #[test]
+    fn a_start_tallies_the_adversarial_reward_it_is_given() {
+        let weights = seqattack_core::repo_root().join("models/pong-dqn-seed1/online.safetensors");
+        let mut agent = crate::agent::AgentSpec::clean(&weights).build().unwrap();
+        let env = AtariConfig::default();
+        for (spec, pick) in [
+            (
+                "line:0.4-0.6",
+                (|e: &RewardEvent| e.r_c) as fn(&RewardEvent) -> f64,
+            ),
+            ("original", |e: &RewardEvent| e.r_o),
+        ] {
+            let r: RewardSpec = spec.parse().unwrap();
+            let t = play_start(&mut agent, &env, 3, 3_000, Some(&r)).unwrap();
+            assert!(
+                t.events.iter().any(|e| e.r_c > 0.0),
+                "{spec}: no r^C in 3 000 frames"
+            );
+            for e in &t.events {
+                assert_eq!(e.r_a, Some(pick(e)), "{spec} at frame {}", e.frame);
+            }
+        }
     }
 
     #[test]
