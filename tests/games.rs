@@ -256,3 +256,23 @@ fn a_directed_atn_trains_and_attacks_on_boxing() {
     );
     std::fs::remove_dir_all(d).ok();
 }
+
+/// ALE reads `random_seed = 0` as "seed from the clock", and its RNG sets the RIOT timer at
+/// every reset: seed 0 is handed to ALE as `i32::MAX`, which no other seed maps to, so every
+/// seed (0 included) gives the same emulator from run to run.
+#[test]
+fn seed_zero_is_not_the_clock() {
+    assert_eq!(
+        Emulator::new(Game::Boxing, 0).unwrap().random_seed(),
+        i32::MAX
+    );
+    assert_eq!(Emulator::new(Game::Boxing, 7).unwrap().random_seed(), 7);
+    assert!(
+        seqattack::env::ale_seed(i32::MAX as u64).is_err(),
+        "would alias seed 0"
+    );
+    assert_eq!(
+        seqattack::env::ale_seed(i32::MAX as u64 - 1).unwrap(),
+        i32::MAX - 1
+    );
+}

@@ -165,6 +165,21 @@ fn bad_flags_and_files_are_refused_before_play() {
             base(&["--table", &bad, "--adversarial-reward", "centre"]),
             "cannot be used with",
         ),
+        (
+            [
+                "starts",
+                "--agent",
+                "dqn",
+                "--weights",
+                "models/boxing-dqn-seed1/online.safetensors",
+                "--out",
+                &o,
+            ]
+            .iter()
+            .map(|x| x.to_string())
+            .collect(),
+            "holds on Pong",
+        ),
         (base(&["--out", &o, "--against", &missing]), "missing.json"),
         (
             base(&["--out", &o, "--against", &bad]),

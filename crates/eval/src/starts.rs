@@ -376,6 +376,14 @@ pub fn run_starts(
     ensure!(frames > 0, "--frames must be at least 1 (got 0)");
     let env = spec.env()?;
     ensure!(
+        env.game.is_pong(),
+        "`starts` needs an episode to be decided by its no-op start alone: that holds on Pong \
+         (checked against `eval` on the real emulator) but not on {}, where an episode also \
+         depends on the emulator's random state, which ALE draws anew at every reset (measured \
+         on Boxing, docs/evaluation.md); use `seqattack eval` there",
+        env.game
+    );
+    ensure!(
         env.noop_max > 0,
         "the agent's wrappers draw no no-ops (noop_max = 0): its game has one start, play it with `seqattack eval`"
     );

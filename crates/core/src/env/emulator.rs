@@ -63,6 +63,14 @@ pub struct Emulator {
 // The ALE instance is owned exclusively; moving it to another thread is safe.
 unsafe impl Send for Emulator {}
 
+/// The ALE `random_seed` for emulator seed `seed`. ALE reads 0 as "seed from the clock"
+/// (`OSystem::resetRNGSeed`), and its RNG sets the RIOT timer at every reset, which some games
+/// read (Boxing plays differently from run to run under seed 0). Seed 0 is therefore given
+/// `i32::MAX`, which [`crate::env::ale_seed`] never hands out; every other seed is itself.
+pub fn ale_random_seed(seed: i32) -> i32 {
+    if seed == 0 { i32::MAX } else { seed }
+}
+
 impl Emulator {
     /// Start ALE with Gym NoFrameskip-v4 settings and load Pong.
     pub fn pong(seed: i32) -> Result<Self, EnvError> {
@@ -80,7 +88,7 @@ impl Emulator {
             ptr,
             actions: vec![],
         };
-        emu.set_int("random_seed", seed);
+        emu.set_int("random_seed", ale_random_seed(seed));
         emu.set_float("repeat_action_probability", 0.0);
         let path = rom_path(game)?;
         let c = CString::new(path.to_string_lossy().as_bytes()).map_err(|_| {
@@ -108,6 +116,12 @@ impl Emulator {
     /// The size of the game's minimal action set.
     pub fn action_count(&mut self) -> usize {
         self.actions.len()
+    }
+
+    /// The `random_seed` ALE was given (see [`ale_random_seed`]).
+    pub fn random_seed(&self) -> i32 {
+        let k = CString::new("random_seed").expect("static key");
+        unsafe { ale_sys::getInt(self.ptr, k.as_ptr()) }
     }
 
     fn set_int(&self, key: &str, v: i32) {

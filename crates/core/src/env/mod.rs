@@ -21,11 +21,15 @@ pub enum EnvError {
     Emulator(String),
     #[error("environment config: {0}")]
     Config(String),
-    #[error("seed {0} is too large: ALE takes a 32-bit seed, so seeds must be in 0..={max}", max = i32::MAX)]
+    #[error("seed {0} is too large: ALE takes a 32-bit seed, so seeds must be in 0..={max}", max = i32::MAX - 1)]
     Seed(u64),
 }
 
-/// The emulator seed for `seed`, refusing seeds that would alias (ALE's seed is an i32).
+/// The emulator seed for `seed`, refusing seeds that would alias (ALE's seed is an i32, and
+/// `i32::MAX` is where the emulator puts seed 0, see [`emulator::ale_random_seed`]).
 pub fn ale_seed(seed: u64) -> Result<i32, EnvError> {
-    i32::try_from(seed).map_err(|_| EnvError::Seed(seed))
+    match i32::try_from(seed) {
+        Ok(s) if s < i32::MAX => Ok(s),
+        _ => Err(EnvError::Seed(seed)),
+    }
 }

@@ -211,7 +211,7 @@ impl Protocol {
         {
             return Err(SpecError::Protocol(format!(
                 "seed {s} is too large: seeds must be in 0..={} (ALE takes a 32-bit seed)",
-                i32::MAX
+                i32::MAX - 1
             )));
         }
         if self.curve_every == 0 || self.curve_every > self.frames {

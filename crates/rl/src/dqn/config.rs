@@ -317,7 +317,7 @@ impl DqnConfig {
                 "seed",
                 format!(
                     "must be in 0..={} (ALE takes a 32-bit seed), got {}",
-                    i32::MAX,
+                    i32::MAX - 1,
                     self.seed
                 ),
             );
