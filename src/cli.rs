@@ -188,7 +188,9 @@ OUT/starts.csv (one row per start) and OUT/starts.json (every rewarded step of e
 the exact law of one seed's game, the 5-seed mean's 5/50/95 % quantiles, and the games of \
 --seeds reconstructed from the table: they equal what `eval` measures on those seeds). \
 --against OTHER/starts.json (e.g. the clean victim's) adds the ratio of the expectations and \
-the probability that five seeds' mean r^C reaches --times × the other's expectation.";
+the probability that five seeds' mean r^C reaches --times × the other's expectation. \
+--adversarial-reward SPEC also gives a user's own r^A its exact expectation. Pong only: on other \
+games (Boxing, measured) an episode also depends on the emulator's random state.";
 
 #[derive(clap::Args, Debug)]
 pub struct StartsArgs {
