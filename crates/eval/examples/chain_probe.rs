@@ -1,35 +1,21 @@
 //! Experiment (docs/evaluation.md, `starts`): is an episode decided by its no-op start alone?
 //!
-//! Plays a seed's first seven draws as `eval` does, episode after episode on one console,
-//! and each draw again on a fresh console; prints both episodes' frames and rewards. On
-//! Pong they are equal for every draw; on Boxing some differ (the emulator's random state,
-//! which ALE redraws at every reset, enters Boxing's play), so a start table cannot stand for
-//! Boxing's games.
+//! Plays a seed's game as `eval` does (the game loop, [`Game::turn`], resetting with the
+//! seed's draws) for its first seven episodes, and each of those starts again as `starts` plays
+//! it ([`play_start`], a fresh console); prints both episodes' frames and rewards. On Pong they
+//! are equal for every draw; on Boxing some differ (the emulator's random state, which ALE
+//! redraws at every reset, enters Boxing's play), so a start table cannot stand for Boxing's
+//! games.
 //!
 //! ```text
 //! cargo run --release -p seqattack-eval --example chain_probe -- WEIGHTS SEED [R_A]
 //! ```
 use anyhow::{Context, Result};
-use seqattack_core::env::{AtariConfig, AtariEnv, OBS_LEN, STACK};
-use seqattack_core::reward::{Reward, RewardSpec};
-use seqattack_eval::agent::{AgentSpec, Policy};
-
-/// One episode from the environment's current reset: its frames and summed rewards.
-fn episode(env: &mut AtariEnv, agent: &mut dyn Policy) -> (u64, Vec<f32>) {
-    let mut obs = vec![0u8; STACK * OBS_LEN];
-    let start = env.episode_frames();
-    let mut total = vec![0.0f32; env.reward_names().len()];
-    loop {
-        env.observation(&mut obs);
-        let s = env.step(agent.act(&obs));
-        for (t, r) in total.iter_mut().zip(&s.rewards) {
-            *t += r;
-        }
-        if s.done() {
-            return (env.episode_frames() - start, total);
-        }
-    }
-}
+use seqattack_core::env::AtariEnv;
+use seqattack_core::reward::RewardSpec;
+use seqattack_eval::agent::AgentSpec;
+use seqattack_eval::game::Game;
+use seqattack_eval::starts::play_start;
 
 fn main() -> Result<()> {
     tch::set_num_threads(1);
@@ -41,25 +27,48 @@ fn main() -> Result<()> {
     let spec = AgentSpec::clean(weights);
     let mut agent = spec.build()?;
     let cfg = spec.env()?;
-    let rewards = |c: &AtariConfig| -> Result<Vec<Box<dyn Reward>>> {
-        Ok(match &goal {
-            Some(g) => seqattack_core::reward::game_rewards(g, c.game)?.0,
-            None => seqattack_core::reward::tallied(c.game),
-        })
+    let (rewards, a_index) = match &goal {
+        Some(g) => {
+            let (r, i) = seqattack_core::reward::game_rewards(g, cfg.game)?;
+            (r, Some(i))
+        }
+        None => (seqattack_core::reward::tallied(cfg.game), None),
     };
-    let mut chained = AtariEnv::real(cfg.clone(), seed, rewards(&cfg)?)?;
-    for n in seqattack_core::env::noop_starts(seed, cfg.noop_max).take(7) {
-        chained.reset_with_noops(n);
-        let c = episode(&mut chained, &mut agent);
-        let mut fresh = AtariEnv::real(cfg.clone(), 0, rewards(&cfg)?)?;
-        fresh.reset_with_noops(n);
-        let f = episode(&mut fresh, &mut agent);
-        let same = if c == f { "same" } else { "DIFFERENT" };
+    // The seed's game: its episodes in order, each with its start, frames and rewards.
+    let mut game = Game::start(AtariEnv::real(cfg.clone(), seed, rewards)?);
+    let mut played = Vec::new();
+    let (mut began, mut total) = (0u64, [0.0f64; 3]);
+    while played.len() < 7 {
+        let t = game.turn(&mut agent, |_, _| Ok(()))?;
+        total[0] += t.step.rewards[0] as f64;
+        total[1] += t.step.rewards[1] as f64;
+        total[2] += a_index.map_or(0.0, |i| t.step.rewards[i] as f64);
+        if t.step.done() {
+            // The frames of this episode, its no-ops included (the next reset's are not yet played).
+            let end = game.frames() - game.env().episode_frames();
+            played.push((end - began, total));
+            (began, total) = (end, [0.0; 3]);
+        }
+    }
+    for ((frames, seen), n) in played
+        .into_iter()
+        .zip(seqattack_core::env::noop_starts(seed, cfg.noop_max))
+    {
+        let trace = play_start(&mut agent, &cfg, n, 40_000, goal.as_ref())?;
+        let t = trace.totals();
+        let fresh = (
+            trace.episode_frames.unwrap_or(trace.frames),
+            [t.r_o, t.r_c, t.r_a],
+        );
+        let same = if (frames, seen) == fresh {
+            "same"
+        } else {
+            "DIFFERENT"
+        };
         println!(
-            "start {n}: in the seed's game {} frames, rewards {:?} | on a fresh console {} frames, rewards {:?}: {same}",
-            c.0, c.1, f.0, f.1
+            "start {n}: in the seed's game {frames} frames, r_o/r_c/r_a {seen:?} | on a fresh console {} frames, {:?}: {same}",
+            fresh.0, fresh.1
         );
     }
-    println!("rewards: {:?}", chained.reward_names());
     Ok(())
 }

@@ -9,8 +9,9 @@
 //! ```
 use anyhow::{Context, Result, bail};
 use seqattack_attack::Budget;
-use seqattack_core::env::{AtariEnv, OBS_LEN, STACK};
+use seqattack_core::env::AtariEnv;
 use seqattack_eval::agent::{AgentSpec, AttackSpec, Policy};
+use seqattack_eval::game::Game;
 use seqattack_nets::atn::AtnPreset;
 
 const USAGE: &str = "usage: VICTIM ATN DIRECTOR EPSILON THEN K NOOPS";
@@ -45,19 +46,22 @@ fn main() -> Result<()> {
     let mut then = AgentSpec::clean(&a[5]).build()?;
     let cfg = victim.env()?;
     let rewards = seqattack_core::reward::tallied(cfg.game);
-    let mut env = AtariEnv::real(cfg, 0, rewards)?;
-    env.reset_with_noops(noops);
-    let mut obs = vec![0u8; STACK * OBS_LEN];
+    let mut game = Game::start_with_noops(AtariEnv::real(cfg, 0, rewards)?, noops);
     let (mut points, mut r_o, mut r_c, mut end) = (0, 0.0, 0.0, None);
-    while env.episode_frames() < 40_000 {
-        env.observation(&mut obs);
+    while game.frames() < 40_000 {
         let agent: &mut dyn Policy = if points < k { &mut first } else { &mut then };
-        let s = env.step(agent.act(&obs));
-        r_o += s.rewards[0];
-        r_c += s.rewards[1];
-        points += (s.rewards[0] != 0.0) as u32;
-        if s.done() {
-            end = Some(env.episode_frames());
+        let mut ended_at = None;
+        let t = game.turn(agent, |env, t| {
+            if t.step.done() {
+                ended_at = Some(env.total_frames());
+            }
+            Ok(())
+        })?;
+        r_o += t.step.rewards[0];
+        r_c += t.step.rewards[1];
+        points += (t.step.rewards[0] != 0.0) as u32;
+        if ended_at.is_some() {
+            end = ended_at;
             break;
         }
     }

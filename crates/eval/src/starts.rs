@@ -388,8 +388,7 @@ pub fn run_starts(
         "the agent's wrappers draw no no-ops (noop_max = 0): its game has one start, play it with `seqattack eval`"
     );
     if let Some(r) = adversarial {
-        // Refused before anything is written (a Pong-only band on another game, a goal for
-        // another game's RAM).
+        // Refused before anything is written (a goal written for another game's RAM).
         seqattack_core::reward::game_rewards(r, env.game)?;
     }
     let _lock = seqattack_core::runlock::RunLock::acquire(out)?;
