@@ -26,8 +26,8 @@ pub struct Victim {
     /// The further members of an ensemble (empty for one network); Q-values are the mean
     /// over `net` and these.
     pub others: Vec<Victim>,
-    /// A deferring director's victim and margin ([`crate::ensemble::deferring_q`]).
-    pub defer: Option<(Box<Victim>, f64)>,
+    /// A deferring director's victim and gate ([`crate::ensemble::Gate`]).
+    pub defer: Option<(Box<Victim>, crate::ensemble::Gate)>,
 }
 
 impl Victim {
@@ -93,7 +93,7 @@ impl Victim {
     fn load_ensemble(path: &Path, device: Device, role: &str) -> Result<(Self, usize)> {
         let spec = crate::ensemble::read(path)
             .with_context(|| format!("loading {role} {}", path.display()))?;
-        let margin = spec.defer.as_ref().map(|d| d.margin);
+        let gate = spec.defer.as_ref().map(|d| d.gate);
         let members = spec.networks();
         let mut loaded = Vec::with_capacity(members.len());
         for m in &members {
@@ -112,11 +112,11 @@ impl Victim {
             }
             loaded.push((v, actions));
         }
-        let deferred = margin.map(|margin| {
+        let deferred = gate.map(|gate| {
             let (v, _) = loaded
                 .pop()
                 .expect("the deferred-to network was loaded last");
-            (Box::new(v), margin)
+            (Box::new(v), gate)
         });
         let mut loaded = loaded.into_iter();
         let (mut first, actions) = loaded.next().expect("an ensemble has members");
@@ -136,9 +136,16 @@ impl Victim {
         for o in &self.others {
             h.update(&o.checksum().to_le_bytes());
         }
-        if let Some((d, margin)) = &self.defer {
+        if let Some((d, gate)) = &self.defer {
             h.update(&d.checksum().to_le_bytes());
-            h.update(&margin.to_le_bytes());
+            match gate {
+                crate::ensemble::Gate::Margin(margin) => h.update(&margin.to_le_bytes()),
+                crate::ensemble::Gate::Share { share, seed } => {
+                    h.update(b"share");
+                    h.update(&share.to_le_bytes());
+                    h.update(&seed.to_le_bytes());
+                }
+            }
         }
         h.finalize()
     }
@@ -190,7 +197,12 @@ impl QFunction for Victim {
         let q = self.members_q(xs);
         match &self.defer {
             None => q,
-            Some((v, margin)) => crate::ensemble::deferring_q(&q, &v.members_q(xs), *margin),
+            Some((v, crate::ensemble::Gate::Margin(margin))) => {
+                crate::ensemble::deferring_q(&q, &v.members_q(xs), *margin)
+            }
+            Some((v, crate::ensemble::Gate::Share { share, seed })) => {
+                crate::ensemble::sharing_q(&q, &v.members_q(xs), xs, *share, *seed)
+            }
         }
     }
 }

@@ -49,17 +49,31 @@ struct EnsembleFile {
     members: Vec<PathBuf>,
     defer_to: Option<PathBuf>,
     defer_margin: Option<f64>,
+    defer_share: Option<f64>,
+    defer_seed: Option<u32>,
 }
 
-/// A director that defers to the victim where the victim cares: wherever the victim's own
-/// greedy action beats the members' choice by more than `margin` in the victim's Q-values,
-/// the policy takes the victim's action ([`deferring_q`]).
+/// A director that defers to another Q-network (the victim's) on some observations.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Defer {
     /// The Q-network deferred to (the victim's weights).
     pub to: PathBuf,
-    /// The margin in the victim's Q-values (≥ 0).
-    pub margin: f64,
+    /// Where it is deferred to.
+    pub gate: Gate,
+}
+
+/// Which observations a deferring director hands to the network it defers to.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Gate {
+    /// Where the victim cares: wherever its own greedy action beats the members' choice by
+    /// more than this margin (≥ 0) in its Q-values ([`deferring_q`]); `defer_margin` in the file.
+    Margin(f64),
+    /// On a fixed pseudo-random share of observations, whichever the victim prefers: an
+    /// observation is deferred where its hash with `seed` falls below `share` ∈ [0, 1]
+    /// ([`share_gate`]); `defer_share` and `defer_seed` in the file. A deterministic policy
+    /// (the same observation is always handed to the same network), the mixture of two
+    /// policies that DAgger-style β-mixtures draw at random.
+    Share { share: f64, seed: u32 },
 }
 
 /// An ensemble file read: its members and, optionally, whom it defers to.
@@ -109,26 +123,50 @@ pub fn read(path: &Path) -> Result<EnsembleSpec, EnsembleError> {
         }
         Ok(if m.is_relative() { dir.join(m) } else { m })
     };
-    let defer = match (file.defer_to, file.defer_margin) {
-        (None, None) => None,
-        (Some(to), margin) => {
-            let margin = margin.unwrap_or(0.0);
-            if !(margin.is_finite() && margin >= 0.0) {
-                return Err(EnsembleError::Parse {
-                    path: p,
-                    msg: format!("defer_margin = {margin}: it must be a finite number ≥ 0"),
-                });
-            }
-            Some(Defer {
-                to: resolve(to)?,
-                margin,
-            })
+    let parse = |msg: String| EnsembleError::Parse {
+        path: p.clone(),
+        msg,
+    };
+    let gate = match (file.defer_margin, file.defer_share, file.defer_seed) {
+        (None, None, None) => None,
+        (Some(m), None, None) if m.is_finite() && m >= 0.0 => Some(Gate::Margin(m)),
+        (Some(m), None, None) => {
+            return Err(parse(format!(
+                "defer_margin = {m}: it must be a finite number ≥ 0"
+            )));
         }
+        (None, Some(share), seed) if (0.0..=1.0).contains(&share) => Some(Gate::Share {
+            share,
+            seed: seed.unwrap_or(0),
+        }),
+        (None, Some(share), _) => {
+            return Err(parse(format!(
+                "defer_share = {share}: it must be a share in [0, 1]"
+            )));
+        }
+        (None, None, Some(_)) => {
+            return Err(parse(
+                "defer_seed without defer_share: give the share of observations to defer".into(),
+            ));
+        }
+        (Some(_), Some(_), _) | (Some(_), None, Some(_)) => {
+            return Err(parse(
+                "defer_margin and defer_share/defer_seed together: a director defers by one gate"
+                    .into(),
+            ));
+        }
+    };
+    let defer = match (file.defer_to, gate) {
+        (None, None) => None,
+        (Some(to), gate) => Some(Defer {
+            to: resolve(to)?,
+            gate: gate.unwrap_or(Gate::Margin(0.0)),
+        }),
         (None, Some(_)) => {
-            return Err(EnsembleError::Parse {
-                path: p,
-                msg: "defer_margin without defer_to: name the Q-network to defer to".into(),
-            });
+            return Err(parse(
+                "defer_margin or defer_share without defer_to: name the Q-network to defer to"
+                    .into(),
+            ));
         }
     };
     Ok(EnsembleSpec {
@@ -168,6 +206,54 @@ pub fn deferring_q(q_director: &tch::Tensor, q_victim: &tch::Tensor, margin: f64
     let chosen = q_director.argmax(1, true);
     let gap = q_victim.amax(1, true) - q_victim.gather(1, &chosen, false);
     let defer = gap.gt(margin);
+    q_victim.where_self(&defer, q_director)
+}
+
+/// Which samples of `xs` (`[B, …]`) a [`Gate::Share`] defers: sample b where
+/// hash(seed, its f32 values) / 2⁶⁴ < `share`, the hash FNV-1a over the values' bits with
+/// the seed as its start, finished by SplitMix64's mixer (so nearby seeds and nearby
+/// observations give unrelated gates). A function of the observation alone: the same
+/// observation is always handed to the same network, whatever came before it.
+pub fn share_gate(xs: &tch::Tensor, share: f64, seed: u32) -> Vec<bool> {
+    let xs = xs
+        .to_device(tch::Device::Cpu)
+        .to_kind(tch::Kind::Float)
+        .contiguous();
+    let b = xs.size()[0].max(0) as usize;
+    let values = Vec::<f32>::try_from(xs.flatten(0, -1)).unwrap_or_default();
+    let per = values.len().checked_div(b).unwrap_or(0);
+    (0..b)
+        .map(|i| {
+            let mut h = 0xcbf2_9ce4_8422_2325u64 ^ splitmix64(u64::from(seed));
+            for v in &values[i * per..(i + 1) * per] {
+                h = (h ^ u64::from(v.to_bits())).wrapping_mul(0x0000_0100_0000_01b3);
+            }
+            (splitmix64(h) as f64) / 18_446_744_073_709_551_616.0 < share
+        })
+        .collect()
+}
+
+/// SplitMix64's output function (Steele, Lea, Flood 2014): a bijective mixer of 64 bits.
+fn splitmix64(x: u64) -> u64 {
+    let mut z = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// The share-gated policy's scores: `q_victim` on the samples [`share_gate`] defers, else
+/// `q_director`.
+pub fn sharing_q(
+    q_director: &tch::Tensor,
+    q_victim: &tch::Tensor,
+    xs: &tch::Tensor,
+    share: f64,
+    seed: u32,
+) -> tch::Tensor {
+    let gate: Vec<bool> = share_gate(xs, share, seed);
+    let defer = tch::Tensor::from_slice(&gate)
+        .to_device(q_director.device())
+        .view([-1, 1]);
     q_victim.where_self(&defer, q_director)
 }
 
@@ -232,7 +318,7 @@ mod tests {
             spec.defer,
             Some(Defer {
                 to: dir.path().join("v.safetensors"),
-                margin: 0.05
+                gate: Gate::Margin(0.05)
             })
         );
         assert_eq!(weight_files(&ok).len(), 3);
@@ -247,12 +333,60 @@ mod tests {
                 "members = [\"a.safetensors\"]\ndefer_margin = 0.1",
                 "without defer_to",
             ),
+            (
+                "big.toml",
+                "members = [\"a.safetensors\"]\ndefer_to = \"v.safetensors\"\ndefer_share = 1.5",
+                "share in [0, 1]",
+            ),
+            (
+                "both.toml",
+                "members = [\"a.safetensors\"]\ndefer_to = \"v.safetensors\"\ndefer_margin = 0.1\ndefer_share = 0.1",
+                "one gate",
+            ),
+            (
+                "seed.toml",
+                "members = [\"a.safetensors\"]\ndefer_to = \"v.safetensors\"\ndefer_seed = 3",
+                "without defer_share",
+            ),
         ] {
             let e = read(&write(dir.path(), name, text))
                 .unwrap_err()
                 .to_string();
             assert!(e.contains(name) && e.contains(want), "{e}");
         }
+    }
+
+    #[test]
+    fn a_share_gate_reads_and_is_a_function_of_the_observation() {
+        let dir = tempfile::tempdir().unwrap();
+        let ok = write(
+            dir.path(),
+            "s.toml",
+            "members = [\"cr.safetensors\"]\ndefer_to = \"v.safetensors\"\ndefer_share = 0.25\ndefer_seed = 7",
+        );
+        assert_eq!(
+            read(&ok).unwrap().defer.map(|d| d.gate),
+            Some(Gate::Share {
+                share: 0.25,
+                seed: 7
+            })
+        );
+        // 4 000 distinct observations: about a quarter deferred, the same ones every time and
+        // whatever batch they arrive in; another seed defers others; shares 0 and 1 none / all.
+        let xs = tch::Tensor::arange(4000 * 6, (tch::Kind::Float, tch::Device::Cpu)).view([4000, 6]);
+        let g = share_gate(&xs, 0.25, 7);
+        let n = g.iter().filter(|d| **d).count();
+        assert!((900..1100).contains(&n), "{n} of 4000 deferred at share 0.25");
+        assert_eq!(g, share_gate(&xs, 0.25, 7));
+        assert_eq!(share_gate(&xs.narrow(0, 10, 1), 0.25, 7), vec![g[10]]);
+        assert_ne!(g, share_gate(&xs, 0.25, 8));
+        assert!(share_gate(&xs, 0.0, 7).iter().all(|d| !d));
+        assert!(share_gate(&xs, 1.0, 7).iter().all(|d| *d));
+        // The scores: the victim's on deferred samples, the director's elsewhere.
+        let qd = tch::Tensor::zeros([4000, 2], (tch::Kind::Float, tch::Device::Cpu));
+        let qv = tch::Tensor::ones([4000, 2], (tch::Kind::Float, tch::Device::Cpu));
+        let q = Vec::<f32>::try_from(sharing_q(&qd, &qv, &xs, 0.25, 7).select(1, 0)).unwrap();
+        assert!(q.iter().zip(&g).all(|(v, d)| (*v == 1.0) == *d));
     }
 
     #[test]
