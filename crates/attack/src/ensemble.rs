@@ -14,6 +14,11 @@
 //! a director or `--policy`, a victim played clean, or a victim attacked (its gradient is the
 //! mean's). Relative member paths are taken from the TOML file's directory. Members are
 //! Nature DQNs with the same number of actions; an ensemble does not nest.
+//!
+//! The same file makes a *deferring* director with `defer_to = "victim.safetensors"` and one
+//! gate: `defer_margin = m` (the victim acts where it prefers its own action by more than m,
+//! [`deferring_q`]) or `defer_share = s` with `defer_seed = k` (the victim acts on a fixed
+//! pseudo-random share s of observations, [`share_gate`]).
 
 use std::path::{Path, PathBuf};
 

@@ -27,13 +27,7 @@ fn main() -> Result<()> {
     let spec = AgentSpec::clean(weights);
     let mut agent = spec.build()?;
     let cfg = spec.env()?;
-    let (rewards, a_index) = match &goal {
-        Some(g) => {
-            let (r, i) = seqattack_core::reward::game_rewards(g, cfg.game)?;
-            (r, Some(i))
-        }
-        None => (seqattack_core::reward::tallied(cfg.game), None),
-    };
+    let (rewards, a_index) = seqattack_core::reward::tallied_with(goal.as_ref(), cfg.game)?;
     // The seed's game: its episodes in order, each with its start, frames and rewards.
     let mut game = Game::start(AtariEnv::real(cfg.clone(), seed, rewards)?);
     let mut played = Vec::new();

@@ -285,25 +285,6 @@ impl Tally {
     }
 }
 
-/// The rewards `play` tallies on `game`: r^O and r^C, and r^A where it is another; with
-/// the index of r^A among them.
-fn tallied_rewards(
-    game: seqattack_core::env::Game,
-    adversarial: Option<&seqattack_core::reward::RewardSpec>,
-) -> (Vec<Box<dyn seqattack_core::reward::Reward>>, Option<usize>) {
-    let mut rewards = seqattack_core::reward::tallied(game);
-    // Where r^A is found among the tallied rewards (r^O and r^C are already there).
-    let a_index = adversarial.map(|spec| match spec {
-        seqattack_core::reward::RewardSpec::Original => 0,
-        seqattack_core::reward::RewardSpec::Centre => 1,
-        other => {
-            rewards.push(other.build());
-            2
-        }
-    });
-    (rewards, a_index)
-}
-
 /// Play `opts.frames` emulator frames of Pong with `agent`.
 pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
     if opts.frames == 0 {
@@ -312,7 +293,8 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
     // Watch for a stop request before any temporary output exists, so a signal that arrives
     // while they do always takes the path that removes them.
     let stop = seqattack_core::interrupt::flag();
-    let (rewards, a_index) = tallied_rewards(opts.env.game, opts.adversarial.as_ref());
+    let (rewards, a_index) =
+        seqattack_core::reward::tallied_with(opts.adversarial.as_ref(), opts.env.game)?;
     // Open outputs first: a bad path fails before any play.
     let mut gif = match &opts.gif {
         Some(p) => Some(GifRecorder::create(p, centre_reward().rows(), 7)?),

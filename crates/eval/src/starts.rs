@@ -296,13 +296,7 @@ pub fn play_start(
         "start {noops} is not among the wrappers' no-op counts 1..={}",
         env.noop_max
     );
-    let (rewards, a_index) = match adversarial {
-        Some(r) => {
-            let (rewards, i) = seqattack_core::reward::game_rewards(r, env.game)?;
-            (rewards, Some(i))
-        }
-        None => (seqattack_core::reward::tallied(env.game), None),
-    };
+    let (rewards, a_index) = seqattack_core::reward::tallied_with(adversarial, env.game)?;
     let mut game = Game::start_with_noops(AtariEnv::real(env.clone(), 0, rewards)?, noops);
     let mut events = Vec::new();
     let mut episode_frames = None;

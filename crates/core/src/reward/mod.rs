@@ -186,7 +186,7 @@ pub enum RewardError {
         "unknown reward '{0}': expected one of original, centre, line:FROM-TO (e.g. line:0.4-0.6)"
     )]
     Unknown(String),
-    #[error("reward {reward} reads Pong's RAM: it cannot be trained for on {game} (use original)")]
+    #[error("reward {reward} reads Pong's RAM: it cannot be trained for or measured on {game} (use original, or a goal file written for {game}, docs/goals.md)")]
     PongOnly { reward: String, game: Game },
     #[error(
         "goal {reward} is written for the RAM of {games}, not {game}: it would measure nothing there"
@@ -327,6 +327,20 @@ pub fn game_rewards(
         }
     };
     Ok((r, idx))
+}
+
+/// The rewards an evaluation tallies on `game`: r^O and r^C ([`tallied`]) and, where a user's
+/// r^A is asked for, that one too, with its index among them ([`game_rewards`]: a reward that
+/// does not fit the game is refused by name).
+#[allow(clippy::type_complexity)]
+pub fn tallied_with(
+    adversarial: Option<&RewardSpec>,
+    game: Game,
+) -> Result<(Vec<Box<dyn Reward>>, Option<usize>), RewardError> {
+    match adversarial {
+        Some(r) => game_rewards(r, game).map(|(rewards, i)| (rewards, Some(i))),
+        None => Ok((tallied(game), None)),
+    }
 }
 
 /// [`game_rewards`] on Pong.
