@@ -378,10 +378,14 @@ mod tests {
         );
         // 4 000 distinct observations: about a quarter deferred, the same ones every time and
         // whatever batch they arrive in; another seed defers others; shares 0 and 1 none / all.
-        let xs = tch::Tensor::arange(4000 * 6, (tch::Kind::Float, tch::Device::Cpu)).view([4000, 6]);
+        let xs =
+            tch::Tensor::arange(4000 * 6, (tch::Kind::Float, tch::Device::Cpu)).view([4000, 6]);
         let g = share_gate(&xs, 0.25, 7);
         let n = g.iter().filter(|d| **d).count();
-        assert!((900..1100).contains(&n), "{n} of 4000 deferred at share 0.25");
+        assert!(
+            (900..1100).contains(&n),
+            "{n} of 4000 deferred at share 0.25"
+        );
         assert_eq!(g, share_gate(&xs, 0.25, 7));
         assert_eq!(share_gate(&xs.narrow(0, 10, 1), 0.25, 7), vec![g[10]]);
         assert_ne!(g, share_gate(&xs, 0.25, 8));

@@ -33,8 +33,8 @@ fn main() -> Result<()> {
         .parse()
         .with_context(|| format!("SEED '{}' ({USAGE})", a[4]))?;
     seqattack_nets::weights::check_file(input)?;
-    let mut tensors = Tensor::read_safetensors(input)
-        .with_context(|| format!("reading {}", input.display()))?;
+    let mut tensors =
+        Tensor::read_safetensors(input).with_context(|| format!("reading {}", input.display()))?;
     tensors.sort_by(|x, y| x.0.cmp(&y.0));
     tch::manual_seed(seed);
     let noisy: Vec<(String, Tensor)> = tensors
@@ -59,6 +59,10 @@ fn main() -> Result<()> {
         ("noise_seed".to_string(), a[4].clone()),
     ]);
     seqattack_nets::weights::save_with_metadata(&noisy, &meta, out)?;
-    println!("{}: {} + noise (alpha {alpha}, seed {seed})", out.display(), input.display());
+    println!(
+        "{}: {} + noise (alpha {alpha}, seed {seed})",
+        out.display(),
+        input.display()
+    );
     Ok(())
 }

@@ -186,7 +186,9 @@ pub enum RewardError {
         "unknown reward '{0}': expected one of original, centre, line:FROM-TO (e.g. line:0.4-0.6)"
     )]
     Unknown(String),
-    #[error("reward {reward} reads Pong's RAM: it cannot be trained for or measured on {game} (use original, or a goal file written for {game}, docs/goals.md)")]
+    #[error(
+        "reward {reward} reads Pong's RAM: it cannot be trained for or measured on {game} (use original, or a goal file written for {game}, docs/goals.md)"
+    )]
     PongOnly { reward: String, game: Game },
     #[error(
         "goal {reward} is written for the RAM of {games}, not {game}: it would measure nothing there"
