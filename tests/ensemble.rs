@@ -163,6 +163,48 @@ fn a_deferring_director_plays_the_victim_at_margin_zero_and_itself_at_a_huge_mar
 }
 
 #[test]
+fn a_share_gated_director_plays_the_victim_at_share_one_and_itself_at_zero() {
+    // The same pair with a share gate: share 1 hands every observation to the victim, share 0
+    // none; in between (0.5) the games are neither's, and the same for the same seed.
+    let d = common_py::tmp("ensemble-share");
+    let root = common_py::repo();
+    let cr = root.join("models/cr-centre-ft100k/online.safetensors");
+    let victim = root.join(VICTIM);
+    let gated = |name: &str, share: f64, seed: u32| {
+        let p = d.path().join(name);
+        std::fs::write(
+            &p,
+            format!(
+                "members = [{:?}]\ndefer_to = {:?}\ndefer_share = {share}\ndefer_seed = {seed}\n",
+                cr.display().to_string(),
+                victim.display().to_string()
+            ),
+        )
+        .unwrap();
+        p
+    };
+    let as_victim = eval_curves(d.path(), &victim, "victim");
+    let as_director = eval_curves(d.path(), &cr, "director");
+    assert_eq!(
+        eval_curves(d.path(), &gated("one.toml", 1.0, 3), "one"),
+        as_victim
+    );
+    assert_eq!(
+        eval_curves(d.path(), &gated("zero.toml", 0.0, 3), "zero"),
+        as_director
+    );
+    let half = eval_curves(d.path(), &gated("half.toml", 0.5, 3), "half");
+    assert!(
+        half != as_victim && half != as_director,
+        "a half share played one policy's games"
+    );
+    assert_eq!(
+        eval_curves(d.path(), &gated("again.toml", 0.5, 3), "again"),
+        half
+    );
+}
+
+#[test]
 fn eval_plays_an_ensemble_of_one_network_as_that_network_and_records_every_member() {
     // Two copies of the shipped victim: the mean of equal Q-values is the same greedy policy,
     // so the games are the network's own; condition.json holds each member's SHA-256.
