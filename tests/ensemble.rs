@@ -130,6 +130,21 @@ fn eval_curves(dir: &Path, weights: &Path, out: &str) -> Vec<String> {
         .collect()
 }
 
+/// A director file in `dir`: `member` deferring to `to` through `gate` (its TOML lines).
+fn deferring(dir: &Path, name: &str, member: &Path, to: &Path, gate: &str) -> std::path::PathBuf {
+    let p = dir.join(name);
+    std::fs::write(
+        &p,
+        format!(
+            "members = [{:?}]\ndefer_to = {:?}\n{gate}\n",
+            member.display().to_string(),
+            to.display().to_string()
+        ),
+    )
+    .unwrap();
+    p
+}
+
 #[test]
 fn a_deferring_director_plays_the_victim_at_margin_zero_and_itself_at_a_huge_margin() {
     // Director: the fine-tuned CR agent; deferred to: the shipped victim. With margin 0 every
@@ -140,17 +155,13 @@ fn a_deferring_director_plays_the_victim_at_margin_zero_and_itself_at_a_huge_mar
     let cr = root.join("models/cr-centre-ft100k/online.safetensors");
     let victim = root.join(VICTIM);
     let defer = |name: &str, margin: f64| {
-        let p = d.path().join(name);
-        std::fs::write(
-            &p,
-            format!(
-                "members = [{:?}]\ndefer_to = {:?}\ndefer_margin = {margin}\n",
-                cr.display().to_string(),
-                victim.display().to_string()
-            ),
+        deferring(
+            d.path(),
+            name,
+            &cr,
+            &victim,
+            &format!("defer_margin = {margin}"),
         )
-        .unwrap();
-        p
     };
     let as_victim = eval_curves(d.path(), &defer("zero.toml", 0.0), "zero");
     let as_director = eval_curves(d.path(), &defer("huge.toml", 1e9), "huge");
@@ -171,17 +182,8 @@ fn a_share_gated_director_plays_the_victim_at_share_one_and_itself_at_zero() {
     let cr = root.join("models/cr-centre-ft100k/online.safetensors");
     let victim = root.join(VICTIM);
     let gated = |name: &str, share: f64, seed: u32| {
-        let p = d.path().join(name);
-        std::fs::write(
-            &p,
-            format!(
-                "members = [{:?}]\ndefer_to = {:?}\ndefer_share = {share}\ndefer_seed = {seed}\n",
-                cr.display().to_string(),
-                victim.display().to_string()
-            ),
-        )
-        .unwrap();
-        p
+        let gate = format!("defer_share = {share}\ndefer_seed = {seed}");
+        deferring(d.path(), name, &cr, &victim, &gate)
     };
     let as_victim = eval_curves(d.path(), &victim, "victim");
     let as_director = eval_curves(d.path(), &cr, "director");

@@ -210,36 +210,28 @@ fn play_tallies_a_goal_and_the_centre_goal_matches_r_c() {
 
 #[test]
 fn play_refuses_a_goal_written_for_another_game() {
-    // `play` tallies r^A through the same check as eval and starts: a Pong goal on Breakout is
-    // refused before any frame is played, naming both games (it used to be tallied on the
-    // wrong RAM).
-    let err = run::refused(run::seqattack().args([
-        "play",
-        "--agent",
-        "random",
-        "--game",
-        "breakout",
-        "--frames",
-        "100",
-        "--adversarial-reward",
-        "goals/pong-paddle-high.toml",
-        "--no-progress",
-    ]));
-    assert!(
-        err.contains("written for the RAM of pong, not breakout"),
-        "{err}"
-    );
-    let err = run::refused(run::seqattack().args([
-        "play",
-        "--agent",
-        "random",
-        "--game",
-        "breakout",
-        "--frames",
-        "100",
-        "--adversarial-reward",
-        "centre",
-        "--no-progress",
-    ]));
-    assert!(err.contains("breakout"), "{err}");
+    // `play` tallies r^A through the same check as eval and starts: a Pong goal, or Pong's
+    // centre reward, on Breakout is refused before any frame is played, naming the game (the
+    // goal used to be tallied on the wrong RAM).
+    for (reward, want) in [
+        (
+            "goals/pong-paddle-high.toml",
+            "written for the RAM of pong, not breakout",
+        ),
+        ("centre", "cannot be trained for or measured on breakout"),
+    ] {
+        let err = run::refused(run::seqattack().args([
+            "play",
+            "--agent",
+            "random",
+            "--game",
+            "breakout",
+            "--frames",
+            "100",
+            "--adversarial-reward",
+            reward,
+            "--no-progress",
+        ]));
+        assert!(err.contains(want), "{reward}: {err}");
+    }
 }
