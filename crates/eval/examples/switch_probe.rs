@@ -50,13 +50,7 @@ fn main() -> Result<()> {
     let (mut points, mut r_o, mut r_c, mut end) = (0, 0.0, 0.0, None);
     while game.frames() < 40_000 {
         let agent: &mut dyn Policy = if points < k { &mut first } else { &mut then };
-        let mut ended_at = None;
-        let t = game.turn(agent, |env, t| {
-            if t.step.done() {
-                ended_at = Some(env.total_frames());
-            }
-            Ok(())
-        })?;
+        let (t, ended_at) = game.turn_noting_end(agent)?;
         r_o += t.step.rewards[0];
         r_c += t.step.rewards[1];
         points += (t.step.rewards[0] != 0.0) as u32;

@@ -94,6 +94,19 @@ impl Game {
         self.env.observation(&mut self.obs);
         Ok(turn)
     }
+
+    /// [`Game::turn`] with nothing to see, and the emulator frames played when this step ended
+    /// its episode (counted before the reset that follows), `None` when it did not.
+    pub fn turn_noting_end(&mut self, agent: &mut dyn Policy) -> Result<(Turn, Option<u64>)> {
+        let mut ended_at = None;
+        let turn = self.turn(agent, |env, t| {
+            if t.step.done() {
+                ended_at = Some(env.total_frames());
+            }
+            Ok(())
+        })?;
+        Ok((turn, ended_at))
+    }
 }
 
 #[cfg(test)]

@@ -306,13 +306,7 @@ pub fn play_start(
             anyhow::bail!("interrupted at start {noops}, frame {}", game.frames());
         }
         let began = game.frames();
-        let mut ended_at = None;
-        let t = game.turn(agent, |env, t| {
-            if t.step.done() {
-                ended_at = Some(env.total_frames());
-            }
-            Ok(())
-        })?;
+        let (t, ended_at) = game.turn_noting_end(agent)?;
         let (r_o, r_c) = (t.step.rewards[0] as f64, t.step.rewards[1] as f64);
         let r_a = a_index.map(|i| t.step.rewards[i] as f64);
         if r_o != 0.0 || r_c != 0.0 || r_a.is_some_and(|a| a != 0.0) {
