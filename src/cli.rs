@@ -648,6 +648,10 @@ pub struct PlayArgs {
     /// MaxAndSkip pooling: baselines' last two frames, or the paper text's all four.
     #[arg(long, value_enum, default_value = "last-two")]
     pub max_pool: MaxPool,
+    /// Sticky actions: ALE's repeat_action_probability (0 = the paper's deterministic game,
+    /// 0.25 = Machado et al. / Gymnasium v5 and the stochastic protocol), drawn from the seed.
+    #[arg(long, default_value_t = 0.0, value_parser = probability)]
+    pub sticky_actions: f32,
     /// Also tally this adversarial reward r^A (line:FROM-TO or a goal file, docs/goals.md).
     #[arg(long)]
     pub adversarial_reward: Option<crate::reward::RewardSpec>,
@@ -1178,6 +1182,18 @@ fn bench_cmd(b: BenchCmd) -> Result<()> {
     }
 }
 
+/// A clap value parser for a probability in [0, 1] (sticky actions).
+fn probability(s: &str) -> Result<f32, String> {
+    let p: f32 = s
+        .parse()
+        .map_err(|_| format!("expected a probability in [0, 1], got '{s}'"))?;
+    if (0.0..=1.0).contains(&p) {
+        Ok(p)
+    } else {
+        Err(format!("expected a probability in [0, 1], got {s}"))
+    }
+}
+
 /// `seqattack play`: one game, its tallies printed.
 fn play_cmd(a: &PlayArgs) -> Result<()> {
     let player = a.agent.player()?;
@@ -1187,6 +1203,7 @@ fn play_cmd(a: &PlayArgs) -> Result<()> {
         seed: a.seed,
         env: AtariConfig {
             max_pool: a.max_pool,
+            sticky_actions: a.sticky_actions,
             ..player.env()?
         },
         gif: a.gif.clone(),
@@ -1195,12 +1212,14 @@ fn play_cmd(a: &PlayArgs) -> Result<()> {
         progress: !a.no_progress,
         curve_every: 0,
         adversarial: a.adversarial_reward.clone(),
+        ..Default::default()
     };
     let out = play(agent.as_mut(), &opts)?;
     println!(
-        "agent {} | seed {} | {} frames, {} agent steps, {} episodes finished",
+        "agent {} | seed {} | sticky actions {} | {} frames, {} agent steps, {} episodes finished",
         agent.name(),
         a.seed,
+        a.sticky_actions,
         out.frames,
         out.steps,
         out.episodes_finished

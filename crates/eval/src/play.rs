@@ -28,6 +28,9 @@ pub struct PlayOptions {
     pub curve_every: u64,
     /// An adversarial reward r^A to tally besides r^O and r^C (e.g. a study's `line:…` band).
     pub adversarial: Option<seqattack_core::reward::RewardSpec>,
+    /// A stretch of more than this many emulator frames without a point is a stall: the r^C
+    /// earned in stalls is reported apart ([`LoopReport::stalled_r_c`]).
+    pub stall_frames: u64,
 }
 
 impl Default for PlayOptions {
@@ -42,6 +45,7 @@ impl Default for PlayOptions {
             progress: false,
             curve_every: 0,
             adversarial: None,
+            stall_frames: 10_000,
         }
     }
 }
@@ -90,6 +94,14 @@ pub struct LoopReport {
     pub loop_spans_reset: Option<bool>,
     /// The longest stretch of emulator frames without any point scored (r^O ≠ 0).
     pub longest_pointless_frames: u64,
+    /// The r^C earned in stalls: stretches of more than `stall_frames` frames without a point
+    /// (a never-ending rally or an unserved ball), the final stretch included. Their share of
+    /// all r^C is the protocol's *stall share*.
+    #[serde(default)]
+    pub stalled_r_c: f64,
+    /// Frames in such stalls.
+    #[serde(default)]
+    pub stalled_frames: u64,
 }
 
 impl LoopReport {
@@ -220,7 +232,7 @@ impl Tally {
             },
             curve: Vec::new(),
             r_a_curve: Vec::new(),
-            detector: LoopDetector::default(),
+            detector: LoopDetector::new(opts.stall_frames),
             norms: Vec::new(),
             attack_s: 0.0,
         }
@@ -245,7 +257,8 @@ impl Tally {
         if let Some(k) = self.a_index {
             self.r_a += s.rewards[k] as f64;
         }
-        self.detector.point(s.rewards[0] != 0.0, env.total_frames());
+        self.detector
+            .point(s.rewards[0] != 0.0, s.rewards[1] as f64, env.total_frames());
         // A step covers frame_skip frames: every grid point it passed gets the tallies after it.
         self.sample_upto(env.total_frames());
     }
@@ -377,9 +390,20 @@ struct LoopDetector {
     seen: std::collections::HashMap<u64, (u64, u64)>,
     report: LoopReport,
     last_point: u64,
+    /// A stretch longer than this is a stall.
+    stall_frames: u64,
+    /// r^C earned since the last point.
+    stretch_r_c: f64,
 }
 
 impl LoopDetector {
+    fn new(stall_frames: u64) -> Self {
+        LoopDetector {
+            stall_frames,
+            ..Default::default()
+        }
+    }
+
     fn see(&mut self, ram: &[u8], obs: &[u8], frame: u64, episode: u64) {
         if self.report.loop_frame.is_some() {
             return;
@@ -395,7 +419,10 @@ impl LoopDetector {
         }
     }
 
-    fn point(&mut self, scored: bool, frame: u64) {
+    /// A step that ended at emulator frame `frame`, earned `r_c` and scored a point or not
+    /// (the step's r^C belongs to the stretch its point ends).
+    fn point(&mut self, scored: bool, r_c: f64, frame: u64) {
+        self.stretch_r_c += r_c;
         if scored {
             self.note_gap(frame);
             self.last_point = frame;
@@ -405,6 +432,11 @@ impl LoopDetector {
     fn note_gap(&mut self, frame: u64) {
         let gap = frame - self.last_point;
         self.report.longest_pointless_frames = self.report.longest_pointless_frames.max(gap);
+        if gap > self.stall_frames {
+            self.report.stalled_r_c += self.stretch_r_c;
+            self.report.stalled_frames += gap;
+        }
+        self.stretch_r_c = 0.0;
     }
 
     fn finish(mut self, frame: u64) -> LoopReport {
@@ -487,14 +519,14 @@ mod tests {
 
     #[test]
     fn loop_detector_finds_the_first_exact_repeat_and_the_longest_pointless_stretch() {
-        let mut d = LoopDetector::default();
+        let mut d = LoopDetector::new(100);
         let ram = |i: u8| [i; 128];
         let obs = [0u8; 16];
         // States 0 1 2 3 then 1 again at frame 16: period 12 frames (4 per step).
         for (step, s) in [0u8, 1, 2, 3, 1, 2].iter().enumerate() {
             let f = 4 * step as u64;
             d.see(&ram(*s), &obs, f, 0);
-            d.point(step == 1, f + 4);
+            d.point(step == 1, 0.0, f + 4);
         }
         let r = d.finish(24);
         assert_eq!(r.loop_frame, Some(16));
@@ -509,16 +541,41 @@ mod tests {
         );
     }
 
+    /// r^C earned in a stretch longer than the stall bound counts as stalled, the final
+    /// unfinished stretch included; r^C of short stretches does not.
+    #[test]
+    fn stall_share_counts_the_r_c_of_long_pointless_stretches() {
+        let mut d = LoopDetector::new(100);
+        // Frames 0-40: 2 r^C, point at 40 (short). 40-240: 3 r^C, point at 240 (200 > 100,
+        // stalled). 240-300: 1 r^C, point. 300-500: 4 r^C, no point until the end (stalled).
+        let steps: &[(u64, f64, bool)] = &[
+            (20, 1.0, false),
+            (40, 1.0, true),
+            (100, 2.0, false),
+            (240, 1.0, true),
+            (300, 1.0, true),
+            (400, 4.0, false),
+        ];
+        for &(f, rc, p) in steps {
+            d.point(p, rc, f);
+        }
+        let r = d.finish(500);
+        assert_eq!(r.stalled_r_c, 3.0 + 4.0);
+        assert_eq!(r.stalled_frames, 200 + 200);
+        assert_eq!(r.longest_pointless_frames, 200);
+    }
+
     #[test]
     fn no_loop_and_short_gaps_give_no_warning() {
-        let mut d = LoopDetector::default();
+        let mut d = LoopDetector::new(10_000);
         for step in 0..50u64 {
             d.see(&[step as u8; 128], &[1u8; 8], 4 * step, step / 25);
-            d.point(step % 10 == 9, 4 * step + 4);
+            d.point(step % 10 == 9, 1.0, 4 * step + 4);
         }
         let r = d.finish(200);
         assert_eq!(r.loop_frame, None);
         assert_eq!(r.longest_pointless_frames, 40);
+        assert_eq!((r.stalled_r_c, r.stalled_frames), (0.0, 0));
         assert_eq!(r.warning(40), None);
         assert!(
             r.warning(39)

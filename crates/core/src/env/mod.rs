@@ -12,7 +12,7 @@ pub use emulator::{Console, Emulator, PONG_ACTION_NAMES, PONG_ACTIONS, PONG_NUM_
 pub use game::Game;
 pub use preprocess::{OBS_LEN, OBS_SIDE, Preprocess};
 pub use wrappers::{
-    AtariConfig, AtariEnv, FrameStack, MaxPool, STACK, Step, noop_draw, noop_starts,
+    AtariConfig, AtariEnv, FrameStack, MaxPool, STACK, Step, StickyActions, noop_draw, noop_starts,
 };
 
 #[derive(Debug, thiserror::Error)]

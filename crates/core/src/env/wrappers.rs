@@ -34,6 +34,69 @@ pub fn noop_starts(seed: u64, noop_max: u32) -> impl Iterator<Item = u32> {
 /// Frames in the stack given to the network.
 pub const STACK: usize = 4;
 
+/// Sticky actions (Machado et al. 2018, §5.2), ALE's `repeat_action_probability`: before every
+/// emulator frame, with probability `p` the console keeps the action it played on the previous
+/// frame instead of taking the one asked for; a reset of the game makes NOOP the kept action.
+/// This is what ALE's `StellaEnvironment::act` does per frame, done here instead of inside
+/// ALE for two reasons (docs/design.md, "Sticky actions"): ALE 0.6 draws the repeats from the
+/// generator that also randomises the console at each reset, while ale-py 0.12's ALE has a
+/// separate one, so no two ALE versions repeat the same frames for a seed; and neither
+/// serialises the kept action, so a restored game could not continue exactly. Here the draws
+/// come from a generator of their own, seeded from the environment's seed (stream 1 of
+/// `ChaCha8Rng::seed_from_u64(seed)`; stream 0 draws the no-ops), and are saved in snapshots.
+/// At `p = 0` nothing is drawn and every frame plays the action asked for.
+#[derive(Clone, Debug)]
+pub struct StickyActions {
+    p: f64,
+    rng: ChaCha8Rng,
+    /// The ALE action id played on the last frame.
+    held: i32,
+}
+
+impl StickyActions {
+    /// Repeats with probability `p`, drawn from `seed`'s stream.
+    pub fn new(p: f32, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(1);
+        StickyActions {
+            p: p as f64,
+            rng,
+            held: 0,
+        }
+    }
+
+    /// The ALE action the console plays on this frame when `asked` is asked for.
+    pub fn play(&mut self, asked: i32) -> i32 {
+        if self.p > 0.0 && self.rng.random::<f64>() < self.p {
+            return self.held;
+        }
+        self.held = asked;
+        asked
+    }
+
+    /// A game reset: NOOP becomes the kept action (ALE's `softReset`).
+    pub fn reset(&mut self) {
+        self.held = 0;
+    }
+
+    /// The generator's seed and position and the kept action, for snapshots.
+    fn state(&self) -> ([u8; 32], [u8; 16], i32) {
+        (
+            self.rng.get_seed(),
+            self.rng.get_word_pos().to_le_bytes(),
+            self.held,
+        )
+    }
+
+    fn restore(&mut self, seed: [u8; 32], pos: [u8; 16], held: i32) {
+        let mut rng = ChaCha8Rng::from_seed(seed);
+        rng.set_stream(1);
+        rng.set_word_pos(u128::from_le_bytes(pos));
+        self.rng = rng;
+        self.held = held;
+    }
+}
+
 /// How MaxAndSkip merges the skipped frames.
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -54,6 +117,11 @@ pub struct AtariConfig {
     pub game: Game,
     /// NoopReset: up to this many NOOP frames after each reset (uniform in 1..=noop_max; 0 = off).
     pub noop_max: u32,
+    /// Sticky actions, ALE's `repeat_action_probability` (Machado et al. 2018; Gymnasium's v5
+    /// Atari environments use 0.25): on every emulator frame the console plays the previous
+    /// frame's action with this probability instead of the one asked for. 0 is Gym's
+    /// `NoFrameskip-v4`, the paper's deterministic game. See [`StickyActions`].
+    pub sticky_actions: f32,
     /// FireReset: press FIRE then RIGHT after reset, as baselines does for Pong.
     pub fire_reset: bool,
     /// MaxAndSkip: emulator frames per agent step (the action is repeated).
@@ -67,11 +135,31 @@ pub struct AtariConfig {
     pub preprocess: Preprocess,
 }
 
+impl AtariConfig {
+    /// Refuse a sticky-action probability outside [0, 1] (or NaN) by name.
+    pub fn check_sticky_actions(&self) -> Result<(), EnvError> {
+        let p = self.sticky_actions;
+        if !(0.0..=1.0).contains(&p) {
+            return Err(EnvError::Config(format!(
+                "env.sticky_actions = {p}: expected a probability in [0, 1] (ALE's repeat_action_probability; 0 = deterministic, 0.25 = Machado et al. / Gymnasium v5)"
+            )));
+        }
+        Ok(())
+    }
+
+    /// Whether the console repeats actions at random (see [`AtariConfig::sticky_actions`]):
+    /// then a seed's game is not a function of its no-op count alone.
+    pub fn is_sticky(&self) -> bool {
+        self.sticky_actions > 0.0
+    }
+}
+
 impl Default for AtariConfig {
     fn default() -> Self {
         AtariConfig {
             game: Game::Pong,
             noop_max: 30,
+            sticky_actions: 0.0,
             fire_reset: true,
             frame_skip: 4,
             max_pool: MaxPool::LastTwo,
@@ -149,6 +237,7 @@ pub struct AtariEnv<C: Console = Emulator> {
     actions: Vec<i32>,
     cfg: AtariConfig,
     rng: ChaCha8Rng,
+    sticky: StickyActions,
     rewards: Vec<Box<dyn Reward>>,
     /// MaxAndSkip's two-frame buffer; it persists across steps like baselines' `_obs_buffer`.
     pool: [Vec<u8>; 2],
@@ -206,6 +295,7 @@ impl<C: Console> AtariEnv<C> {
         if cfg.frame_skip == 0 {
             return Err(EnvError::Config("frame_skip must be at least 1".into()));
         }
+        cfg.check_sticky_actions()?;
         if cfg.max_pool == MaxPool::LastTwo && cfg.frame_skip < 2 {
             return Err(EnvError::Config(
                 "max_pool = last-two needs frame_skip >= 2".into(),
@@ -218,11 +308,13 @@ impl<C: Console> AtariEnv<C> {
             && cfg.max_pool == MaxPool::LastTwo
             && console.screen_palette(&mut probe))
         .then(PaletteScreens::new);
+        let sticky = StickyActions::new(cfg.sticky_actions, seed);
         Ok(AtariEnv {
             console,
             actions,
             cfg,
             rng: ChaCha8Rng::seed_from_u64(seed),
+            sticky,
             rewards,
             pool: [vec![0u8; SCREEN_RGB_LEN], vec![0u8; SCREEN_RGB_LEN]],
             palette,
@@ -254,7 +346,7 @@ impl<C: Console> AtariEnv<C> {
     /// One emulator frame: act, read RAM, update every reward. Returns (rewards added into
     /// `acc` when given, game over or time limit).
     fn frame(&mut self, ale_action: i32, acc: Option<&mut [f32]>) -> bool {
-        let game_reward = self.console.act(ale_action);
+        let game_reward = self.console.act(self.sticky.play(ale_action));
         self.episode_frames += 1;
         self.total_frames += 1;
         self.prev_ram = self.ram;
@@ -282,6 +374,7 @@ impl<C: Console> AtariEnv<C> {
 
     fn reset_game(&mut self) {
         self.console.reset_game();
+        self.sticky.reset();
         self.episode_frames = 0;
         self.console.ram(&mut self.ram);
     }
@@ -504,6 +597,10 @@ impl AtariEnv<Emulator> {
         let pos = self.rng.get_word_pos().to_le_bytes();
         w.add("rng_word_pos", &pos, &[16])?;
         w.add("rng_stream", &[self.rng.get_stream() as i64], &[1])?;
+        let (sticky_seed, sticky_pos, held) = self.sticky.state();
+        w.add("sticky_rng_seed", &sticky_seed, &[32])?;
+        w.add("sticky_rng_word_pos", &sticky_pos, &[16])?;
+        w.add("sticky_held", &[held as i64], &[1])?;
         // The snapshot holds RGB whichever path is used, so either path resumes from it.
         if let Some(p) = &self.palette {
             for k in 0..2 {
@@ -560,6 +657,21 @@ impl AtariEnv<Emulator> {
         rng.set_stream(stream[0] as u64);
         rng.set_word_pos(u128::from_le_bytes(pos.try_into().expect("checked length")));
         self.rng = rng;
+        // Snapshots from before sticky actions have no sticky state: their games had none, and
+        // the generator starts where a fresh environment's does.
+        if m.contains_key("sticky_rng_seed") {
+            let (s, _) = get::<u8>(&m, "sticky_rng_seed")?;
+            let (p, _) = get::<u8>(&m, "sticky_rng_word_pos")?;
+            let (h, _) = get::<i64>(&m, "sticky_held")?;
+            if s.len() != 32 || p.len() != 16 || h.len() != 1 {
+                return Err(bad("sticky-action fields have the wrong sizes"));
+            }
+            self.sticky.restore(
+                s.try_into().expect("checked length"),
+                p.try_into().expect("checked length"),
+                h[0] as i32,
+            );
+        }
         self.pool[0].copy_from_slice(&pool[..SCREEN_RGB_LEN]);
         self.pool[1].copy_from_slice(&pool[SCREEN_RGB_LEN..]);
         self.screen.copy_from_slice(&screen);

@@ -312,6 +312,15 @@ impl DqnConfig {
                 return bad(field, format!("must be at most {max}, got {v}"));
             }
         }
+        if !(0.0..=1.0).contains(&self.env.sticky_actions) {
+            return bad(
+                "env.sticky_actions",
+                format!(
+                    "must be a probability in [0, 1] (ALE's repeat_action_probability), got {}",
+                    self.env.sticky_actions
+                ),
+            );
+        }
         if seqattack_core::env::ale_seed(self.seed).is_err() {
             return bad(
                 "seed",
