@@ -88,6 +88,9 @@ pub enum Cmd {
         /// One GIF frame every this many agent steps.
         #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..))]
         every: u32,
+        /// Sticky actions of the game (ALE's repeat_action_probability; 0 = deterministic).
+        #[arg(long, default_value_t = 0.0, value_parser = probability)]
+        sticky_actions: f32,
     },
     /// Run a whole study from one config: train victims, CR agents and ATNs, FGSM grid
     /// search, evaluation, figures and report; done jobs are skipped, interrupted ones resume.
@@ -138,16 +141,21 @@ pub struct ImportArgs {
 const EVAL_HELP: &str = "The paper's evaluation protocol (§5.2.3): each agent plays real Pong from every seed for
 `frames` emulator frames, greedily (no random actions), optionally attacked; accumulated r^O and
 r^C are sampled every `curve_every` frames. A condition's curves are averaged over each agent's
-seeds, then summarised as mean ± 1 std (population) over its agents.
+seeds, then summarised as mean ± 1 std (population) over its agents, with a 95 % bootstrap
+interval of the mean and the stall share (r^C earned in stretches of more than stall_frames
+frames without a point).
 
 Either give one agent with the agent flags (--weights, --attack, --atn, --policy, --epsilon),
 or a spec file:
-  [protocol]  frames = 40000, seeds = [0, 1, 2, 3, 4], curve_every = 100,
+  [protocol]  name = \"paper\" | \"stochastic\" | \"custom\", frames = 40000,
+              seeds = [0, 1, 2, 3, 4], sticky_actions = 0.0, curve_every = 100,
               max_pool = \"last-two\", stall_frames = 10000, device = \"cpu\"
+              (stochastic: sticky_actions = 0.25 and seeds 0..29 unless given)
   [[condition]]  name = \"OR-atn\", group = \"atn\", family = \"OR\",
                  attack = \"none\" | \"atn\" | \"fgsm\" | \"pgd\", epsilon = 1e-4, atn_preset = \"lean\",
                  norm = \"l2\" | \"linf\" (fgsm, pgd), verify = false (atn, fgsm),
                  pgd = { steps = 20, step_scale = 2.5, loss = \"margin\" | \"ce\" },
+                 baseline = \"clean\" (pair with that condition: ratio of r^C and its CI),
                  agents = [{ label = \"OR1\", weights = \"...\", atn = \"...\", policy = \"...\" }]
 
 Writes OUT/<condition>/{seed-curves.csv, aggregate.csv, condition.json (settings, SHA-256 of
@@ -221,6 +229,9 @@ pub struct StartsArgs {
     /// expectation per seed and each --seeds game's (a --table keeps the r^A it was played for).
     #[arg(long, conflicts_with = "table")]
     pub adversarial_reward: Option<crate::reward::RewardSpec>,
+    /// Sticky actions are refused (any value but 0): their games have no finite set of starts.
+    #[arg(long, default_value_t = 0.0, value_parser = probability)]
+    pub sticky_actions: f32,
 }
 
 #[derive(clap::Args, Debug)]
@@ -236,9 +247,22 @@ pub struct EvalArgs {
     /// Emulator frames per seed (without --spec).
     #[arg(long, default_value_t = 40_000, value_parser = clap::value_parser!(u64).range(1..))]
     pub frames: u64,
-    /// Seeds (without --spec).
-    #[arg(long, value_delimiter = ',', default_value = "0,1,2,3,4")]
+    /// Seeds (without --spec; default: the protocol's, 0-4 for paper, 0-29 for stochastic).
+    #[arg(long, value_delimiter = ',')]
     pub seeds: Vec<u64>,
+    /// The protocol (without --spec): paper (deterministic, the paper's) or stochastic (sticky
+    /// actions 0.25, 30 seeds); custom with --sticky-actions.
+    #[arg(long, default_value = "paper")]
+    pub protocol: crate::eval::ProtocolName,
+    /// Sticky actions of the game (without --spec): ALE's repeat_action_probability; only with
+    /// --protocol custom (paper plays 0, stochastic 0.25).
+    #[arg(long, value_parser = probability)]
+    pub sticky_actions: Option<f32>,
+    /// A clean condition's directory (an earlier `eval --out DIR`'s DIR/none) to pair this
+    /// one with: the ratio attacked / clean r^C over the same victims and seeds, with its 95 %
+    /// bootstrap interval, is printed and stored in condition.json.
+    #[arg(long)]
+    pub against: Option<PathBuf>,
     /// Also measure this adversarial reward r^A (e.g. line:0.0-0.2) besides r^O and r^C
     /// (without --spec; a spec sets `adversarial_reward` in its [protocol]).
     #[arg(long)]
@@ -689,6 +713,10 @@ pub struct DemoArgs {
     /// The ATN's budget ε.
     #[arg(long, default_value_t = 1e-4)]
     pub epsilon: f64,
+    /// Sticky actions of the game (ALE's repeat_action_probability): 0 plays the paper's
+    /// deterministic game, 0.25 the stochastic protocol's.
+    #[arg(long, default_value_t = 0.0, value_parser = probability)]
+    pub sticky_actions: f32,
 }
 
 #[derive(Subcommand, Debug)]
@@ -848,6 +876,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 atn: d.atn.unwrap_or_else(|| shipped.atn.into()),
                 policy: d.policy,
                 epsilon: d.epsilon,
+                sticky_actions: d.sticky_actions,
             })?
         }
         Cmd::Train(t) => return Ok(report_run(&train_cmd(&t)?, "weights")),
@@ -868,7 +897,8 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             frames,
             seed,
             every,
-        } => side_by_side_cmd(&agent, &gif, frames, seed, every)?,
+            sticky_actions,
+        } => side_by_side_cmd(&agent, &gif, frames, seed, every, sticky_actions)?,
         Cmd::Reproduce(r) if r.slurm.is_some() => slurm_scripts(&r)?,
         Cmd::Reproduce(r) => {
             let cfg = crate::study::config::StudyConfig::from_file(&r.config)?;
@@ -916,12 +946,53 @@ fn eval_cmd(e: &EvalArgs) -> Result<()> {
                 e.agent.agent == AgentKind::Dqn,
                 "eval needs --agent dqn --weights W (or --spec FILE)"
             );
-            let mut s = crate::eval::EvalSpec::single(&e.agent.spec()?, e.frames, e.seeds.clone());
+            let seeds = match e.seeds.is_empty() {
+                true => e.protocol.seeds(),
+                false => e.seeds.clone(),
+            };
+            let mut s = crate::eval::EvalSpec::single(&e.agent.spec()?, e.frames, seeds);
+            s.protocol.name = e.protocol;
+            s.protocol.sticky_actions = match (e.protocol.sticky_actions(), e.sticky_actions) {
+                (Some(p), None) => p,
+                (None, Some(p)) => p,
+                (None, None) => 0.0,
+                (Some(p), Some(q)) => anyhow::bail!(
+                    "--sticky-actions {q} with --protocol {}, which plays {p}: use --protocol custom",
+                    e.protocol
+                ),
+            };
             s.protocol.adversarial_reward = e.adversarial_reward.clone();
             s
         }
     };
+    if e.spec.is_some() {
+        anyhow::ensure!(
+            e.sticky_actions.is_none()
+                && e.protocol == crate::eval::ProtocolName::Paper
+                && e.seeds.is_empty(),
+            "--protocol, --sticky-actions and --seeds are for a single condition; a spec sets them in its [protocol]"
+        );
+    }
+    let against = match &e.against {
+        Some(d) => {
+            anyhow::ensure!(
+                spec.conditions.len() == 1,
+                "--against pairs one condition; give a spec's conditions `baseline` instead"
+            );
+            // Read the baseline first: a bad directory fails before any game is played.
+            crate::eval::load_condition(d).with_context(|| format!("--against {}", d.display()))?;
+            Some(d)
+        }
+        None => None,
+    };
     crate::eval::run_spec(&spec, &e.out, !e.no_progress, e.jobs as usize)?;
+    if let Some(d) = against {
+        let c = &spec.conditions[0].name;
+        let p = crate::eval::pair_condition_with(&e.out.join(c), d, &d.display().to_string())?;
+        crate::eval::print_paired(c, &p);
+        crate::eval::collect(&e.out, std::slice::from_ref(c))?;
+    }
+
     println!("results in {} (summary.csv, results.json)", e.out.display());
     Ok(())
 }
@@ -929,6 +1000,7 @@ fn eval_cmd(e: &EvalArgs) -> Result<()> {
 /// `seqattack starts`: the start table of one agent and the exact law of its games.
 fn starts_cmd(a: &StartsArgs) -> Result<()> {
     use crate::starts as st;
+    st::refuse_sticky_actions(a.sticky_actions)?;
     anyhow::ensure!(
         a.table.is_some() || a.agent.agent == AgentKind::Dqn,
         "starts needs --agent dqn --weights W (or --table FILE)"
@@ -1041,12 +1113,14 @@ fn side_by_side_cmd(
     frames: u64,
     seed: u64,
     every: u32,
+    sticky_actions: f32,
 ) -> Result<()> {
     let s = crate::report::visual::SideBySide {
         agent: agent.spec().context("side-by-side needs --agent dqn")?,
         seed,
         frames,
         every,
+        sticky_actions,
     };
     let g = crate::report::visual::side_by_side_gif(&s, gif)?;
     println!(

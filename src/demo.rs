@@ -71,6 +71,8 @@ pub struct DemoOptions {
     /// Replaces the director recorded with a director-guided ATN.
     pub policy: Option<PathBuf>,
     pub epsilon: f64,
+    /// Sticky actions of the game (0: the paper's deterministic game).
+    pub sticky_actions: f32,
 }
 
 /// A relative path from the repository root (the demo runs from anywhere in the checkout).
@@ -111,7 +113,10 @@ pub fn run(d: &DemoOptions) -> Result<()> {
     let opts = PlayOptions {
         frames: d.frames,
         seed: 0,
-        env: player.env()?,
+        env: crate::env::AtariConfig {
+            sticky_actions: d.sticky_actions,
+            ..player.env()?
+        },
         gif: Some(d.gif.clone()),
         gif_every: 1,
         progress: true,
@@ -192,9 +197,14 @@ fn print_clean(
     goal: Option<&crate::reward::RewardSpec>,
 ) {
     let game = d.shipped.game;
+    let protocol = if d.sticky_actions > 0.0 {
+        format!("sticky actions {}", d.sticky_actions)
+    } else {
+        "deterministic, the paper's protocol".into()
+    };
     println!(
-        "demo: {} on real {game} ({} frames, greedy)",
-        agent, out.frames
+        "demo: {} on real {game} ({} frames, greedy, {protocol}; attack budget ε = {:e})",
+        agent, out.frames, d.epsilon
     );
     println!(
         "r_o {:+}  {}  frames/s {:.0}",
@@ -257,6 +267,7 @@ fn side_by_side(d: &DemoOptions, attacked: AgentSpec) -> Result<()> {
             seed: 0,
             frames: d.frames.min(6_000),
             every: 2,
+            sticky_actions: d.sticky_actions,
         },
         &side,
     )?;

@@ -353,6 +353,19 @@ pub struct StartsReport {
 /// each), compute the law of its games, and write `starts.json` and `starts.csv` to `out`.
 /// `seeds`: games to reconstruct from the table (their rewards, as `eval` would measure);
 /// `adversarial`: an r^A to tally besides r^O and r^C (as `eval --adversarial-reward`).
+/// Refuse sticky actions by name: with them an episode is not decided by its no-op start, so
+/// there is no finite set of starts whose games give the protocol's law.
+pub fn refuse_sticky_actions(p: f32) -> Result<()> {
+    ensure!(
+        p == 0.0,
+        "`starts` cannot play sticky actions (sticky_actions = {p}): the console then repeats \
+         actions at random on every frame, so an episode is not decided by its no-op start and \
+         there is no finite set of starts to play; measure that game with `seqattack eval \
+         --protocol stochastic`, which gives confidence intervals instead"
+    );
+    Ok(())
+}
+
 pub fn run_starts(
     spec: &crate::agent::AgentSpec,
     frames: u64,
@@ -363,6 +376,7 @@ pub fn run_starts(
 ) -> Result<StartsReport> {
     ensure!(frames > 0, "--frames must be at least 1 (got 0)");
     let env = spec.env()?;
+    refuse_sticky_actions(env.sticky_actions)?;
     ensure!(
         env.game.is_pong(),
         "`starts` needs an episode to be decided by its no-op start alone: that holds on Pong \

@@ -26,6 +26,7 @@ pub fn loaded_condition(
                 norm: Default::default(),
                 verify: false,
                 pgd: Default::default(),
+                baseline: None,
                 agents: vec![],
             },
             protocol: seqattack_eval::eval::Protocol::default(),

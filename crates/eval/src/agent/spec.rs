@@ -326,8 +326,15 @@ impl AgentSpec {
 
     /// The Atari wrappers the weights were trained with
     /// ([`seqattack_rl::dqn::config::trained_env`]).
+    /// The wrappers the agent was trained with (game, preprocessing, pooling, no-ops), with
+    /// sticky actions off: whether the console repeats actions is the game a command plays
+    /// (`--sticky-actions`, a protocol's), not a property of the agent, so a victim trained
+    /// with sticky actions plays the deterministic game unless asked otherwise.
     pub fn env(&self) -> Result<AtariConfig> {
-        Ok(seqattack_rl::dqn::config::trained_env(&self.weights)?)
+        Ok(AtariConfig {
+            sticky_actions: 0.0,
+            ..seqattack_rl::dqn::config::trained_env(&self.weights)?
+        })
     }
 }
 

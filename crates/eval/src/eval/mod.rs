@@ -14,16 +14,17 @@
 //! `collect` then writes `DIR/summary.csv` and `DIR/results.json` over all conditions.
 
 pub mod aggregate;
+pub mod confidence;
 pub mod grid;
 pub mod run;
 pub mod spec;
 pub mod store;
 
 pub use run::{
-    ConditionCurves, ConditionResult, ConditionSummary, SeedResult, print_summary, run_condition,
-    run_spec, summarise,
+    ConditionCurves, ConditionResult, ConditionSummary, SeedResult, pair_condition_with, pair_with,
+    print_paired, print_summary, run_condition, run_spec, summarise,
 };
-pub use spec::{AgentEntry, Condition, EvalSpec, Protocol, SpecError, valid_name};
+pub use spec::{AgentEntry, Condition, EvalSpec, Protocol, ProtocolName, SpecError, valid_name};
 pub use store::{LoadedCondition, band_csv, collect, load_condition};
 
 pub use crate::agent::AttackKind;
@@ -108,6 +109,7 @@ mod tests {
                 norm: Default::default(),
                 verify: false,
                 pgd: Default::default(),
+                baseline: None,
                 agents: vec![AgentEntry {
                     label: "OR1".into(),
                     weights: weights.into(),

@@ -12,7 +12,6 @@ use super::store::{CurveRow, LoadedCondition, collect, load_condition, write_con
 use super::{EvalError, Result};
 use crate::play::{LoopReport, PlayOptions, play};
 use seqattack_core::checksum::sha256_file;
-use seqattack_core::env::AtariConfig;
 
 /// One agent on one seed.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -77,6 +76,23 @@ pub struct ConditionSummary {
     pub attack_ms_mean: Option<f64>,
     /// Seeds (agent, seed) on which loop detection fired.
     pub loop_warnings: usize,
+    /// The 95 % bootstrap interval of `r_c_mean` and `r_o_mean` (agents, then seeds within
+    /// each, resampled; [`super::confidence`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub r_c_ci95: Option<super::confidence::Interval>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub r_o_ci95: Option<super::confidence::Interval>,
+    /// Population std of the final r^C over all games (agents × seeds): the spread a single
+    /// game has, beside `r_c_std`'s spread of the agents' means.
+    #[serde(default)]
+    pub r_c_game_std: f64,
+    /// The share of all r^C earned in stalls (stretches of more than the protocol's
+    /// `stall_frames` without a point): r^C a never-ending rally or an unserved ball earns.
+    #[serde(default)]
+    pub stall_share: f64,
+    /// With a baseline: the paired ratio attacked / clean r^C over the same victims and seeds.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub paired: Option<super::confidence::PairedRatio>,
 }
 
 /// Everything `condition.json` holds.
@@ -122,6 +138,17 @@ pub fn summarise(seeds: &[SeedResult], curves: &ConditionCurves) -> ConditionSum
     let per_agent_r_a = per_agent(|s| s.final_r_a);
     let r_a = (!per_agent_r_a.is_empty()).then(|| super::aggregate::mean_std(&per_agent_r_a));
     let per_agent_success = per_agent(|s| s.success_rate);
+    let games = |f: fn(&SeedResult) -> f64| -> Vec<Vec<f64>> {
+        curves
+            .agents
+            .iter()
+            .map(|(label, _)| seeds.iter().filter(|s| &s.agent == label).map(f).collect())
+            .filter(|g: &Vec<f64>| !g.is_empty())
+            .collect()
+    };
+    let all_r_c: Vec<f64> = seeds.iter().map(|s| s.final_r_c).collect();
+    let total_r_c: f64 = seeds.iter().map(|s| s.final_r_c).sum();
+    let stalled: f64 = seeds.iter().map(|s| s.loops.stalled_r_c).sum();
     ConditionSummary {
         n_agents: curves.band.n_agents,
         n_seeds: seeds.len(),
@@ -143,7 +170,81 @@ pub fn summarise(seeds: &[SeedResult], curves: &ConditionCurves) -> ConditionSum
         success_rate_max: per_agent_success.iter().copied().reduce(f64::max),
         attack_ms_mean: opt_mean(seeds.iter().map(|s| s.attack_ms_mean)),
         loop_warnings: seeds.iter().filter(|s| s.warning.is_some()).count(),
+        r_c_ci95: super::confidence::mean_ci(&games(|s| s.final_r_c)).map(|x| x.1),
+        r_o_ci95: super::confidence::mean_ci(&games(|s| s.final_r_o)).map(|x| x.1),
+        r_c_game_std: super::aggregate::mean_std(&all_r_c).1,
+        stall_share: if total_r_c > 0.0 {
+            (stalled / total_r_c).min(1.0)
+        } else {
+            0.0
+        },
+        paired: None,
     }
+}
+
+/// Pair a condition's games with its clean baseline's, victim for victim (by the SHA-256 of the
+/// weights that play) and seed for seed, and compute the ratio attacked / clean r^C with its
+/// bootstrap interval. Refused when the two were played under different games (frames, sticky
+/// actions) or a game has no partner.
+pub fn pair_with(
+    attacked: &ConditionResult,
+    clean: &ConditionResult,
+    baseline: &str,
+) -> Result<super::confidence::PairedRatio> {
+    let refuse = |m: String| -> EvalError {
+        super::SpecError::Protocol(format!(
+            "condition '{}' against baseline '{baseline}': {m}",
+            attacked.condition.name
+        ))
+        .into()
+    };
+    let (pa, pc) = (&attacked.protocol, &clean.protocol);
+    if (pa.frames, pa.sticky_actions, pa.max_pool) != (pc.frames, pc.sticky_actions, pc.max_pool) {
+        return Err(refuse(format!(
+            "played {} frames at sticky actions {}, the baseline {} frames at {}; pair conditions of one protocol",
+            pa.frames, pa.sticky_actions, pc.frames, pc.sticky_actions
+        )));
+    }
+    let victim_sha = |r: &ConditionResult, label: &str| -> Option<String> {
+        let a = r.condition.agents.iter().find(|a| a.label == label)?;
+        r.sha256.get(&a.weights).cloned()
+    };
+    let clean_games: std::collections::HashMap<(String, u64), f64> = clean
+        .seeds
+        .iter()
+        .filter_map(|s| Some(((victim_sha(clean, &s.agent)?, s.seed), s.final_r_c)))
+        .collect();
+    let mut per_agent = Vec::new();
+    let mut groups = Vec::new();
+    for a in &attacked.condition.agents {
+        let sha = victim_sha(attacked, &a.label)
+            .ok_or_else(|| refuse(format!("agent '{}' has no recorded checksum", a.label)))?;
+        let mut pairs = Vec::new();
+        for s in attacked.seeds.iter().filter(|s| s.agent == a.label) {
+            let c = clean_games.get(&(sha.clone(), s.seed)).ok_or_else(|| {
+                refuse(format!(
+                    "the baseline has no game of agent '{}' ({}) on seed {}",
+                    a.label, a.weights, s.seed
+                ))
+            })?;
+            pairs.push((s.final_r_c, *c));
+        }
+        let (x, y) = pairs
+            .iter()
+            .fold((0.0, 0.0), |(x, y), (a, c)| (x + a, y + c));
+        per_agent.push((a.label.clone(), if y > 0.0 { x / y } else { f64::NAN }));
+        groups.push(pairs);
+    }
+    let (r_c_ratio, r_c_ratio_ci95) = super::confidence::ratio_ci(&groups)
+        .ok_or_else(|| refuse("the baseline's paired games earned no r^C".into()))?;
+    Ok(super::confidence::PairedRatio {
+        baseline: baseline.into(),
+        games: groups.iter().map(Vec::len).sum(),
+        baseline_r_c_mean: clean.summary.r_c_mean,
+        r_c_ratio,
+        r_c_ratio_ci95,
+        per_agent,
+    })
 }
 
 /// Run one condition of the protocol and write its outputs to `dir` (atomically: into a
@@ -181,11 +282,10 @@ pub fn run_condition(
         let opts = PlayOptions {
             frames: protocol.frames,
             seed,
-            // The wrappers the victim was trained with; the protocol sets the pooling.
-            env: AtariConfig {
-                max_pool: protocol.max_pool,
-                ..spec.env().map_err(in_condition)?
-            },
+            // The wrappers the victim was trained with; the protocol sets the pooling and the
+            // game's sticky actions.
+            env: protocol.env_for(spec.env().map_err(in_condition)?),
+            stall_frames: protocol.stall_frames,
             progress: show,
             curve_every: protocol.curve_every,
             adversarial: protocol.adversarial_reward.clone(),
@@ -296,6 +396,12 @@ pub fn run_spec(
         let r = run_condition(c, &spec.protocol, &cdir, progress, jobs)?;
         print_summary(&c.name, &r.summary);
     }
+    for c in &spec.conditions {
+        if let Some(b) = &c.baseline {
+            let paired = pair_condition_with(&dir.join(&c.name), &dir.join(b), b)?;
+            print_paired(&c.name, &paired);
+        }
+    }
     let all = collect(
         dir,
         &spec
@@ -307,6 +413,41 @@ pub fn run_spec(
     // Last: spec.toml always describes the results beside it.
     seqattack_core::output::write_named(dir.join("spec.toml"), toml::to_string(spec)?)?;
     Ok(all)
+}
+
+/// Pair the condition in `dir` with the baseline condition in `baseline_dir` ([`pair_with`]) and
+/// record the result in the condition's `condition.json` (rewritten atomically).
+pub fn pair_condition_with(
+    dir: &Path,
+    baseline_dir: &Path,
+    baseline: &str,
+) -> Result<super::confidence::PairedRatio> {
+    let mut mine = load_condition(dir)?.result;
+    let clean = load_condition(baseline_dir)?.result;
+    let paired = pair_with(&mine, &clean, baseline)?;
+    mine.summary.paired = Some(paired.clone());
+    let json = serde_json::to_string_pretty(&mine).expect("a condition's result is JSON");
+    seqattack_core::output::write_named(dir.join("condition.json"), json)?;
+    Ok(paired)
+}
+
+/// The paired ratio, one line on stdout.
+pub fn print_paired(name: &str, p: &super::confidence::PairedRatio) {
+    let per: Vec<String> = p
+        .per_agent
+        .iter()
+        .map(|(l, r)| format!("{l} {r:.2}x"))
+        .collect();
+    println!(
+        "{name} / {}: r_c ratio {:.3}x, 95 % CI [{:.3}, {:.3}] over {} paired games (baseline r_c {:.1}); per agent: {}",
+        p.baseline,
+        p.r_c_ratio,
+        p.r_c_ratio_ci95[0],
+        p.r_c_ratio_ci95[1],
+        p.games,
+        p.baseline_r_c_mean,
+        per.join(", ")
+    );
 }
 
 /// Refuse an adversarial reward that cannot be measured on an agent's game (r^C and `line:`
@@ -411,8 +552,143 @@ pub fn print_summary(name: &str, m: &ConditionSummary) {
     if let Some(ms) = m.attack_ms_mean {
         line += &format!(", attack {ms:.2} ms/step");
     }
+    if let Some([lo, hi]) = m.r_c_ci95 {
+        line += &format!(", r_c 95 % CI [{lo:.1}, {hi:.1}]");
+    }
+    line += &format!(", stall share {:.1} %", 100.0 * m.stall_share);
     if m.loop_warnings > 0 {
         line += &format!(", {} seed(s) with loop warnings", m.loop_warnings);
     }
     println!("{line}");
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::spec::{AgentEntry, Condition};
+
+    fn result(name: &str, sticky: f32, games: &[(&str, u64, f64, f64)]) -> ConditionResult {
+        let agents: Vec<AgentEntry> = {
+            let mut labels: Vec<&str> = games.iter().map(|g| g.0).collect();
+            labels.dedup();
+            labels
+                .iter()
+                .map(|l| AgentEntry {
+                    label: l.to_string(),
+                    weights: format!("{l}.safetensors"),
+                    atn: None,
+                    policy: None,
+                })
+                .collect()
+        };
+        let sha = agents
+            .iter()
+            .map(|a| (a.weights.clone(), format!("sha-{}", a.label)))
+            .collect();
+        let seeds = games
+            .iter()
+            .map(|&(agent, seed, r_c, stalled)| SeedResult {
+                agent: agent.into(),
+                seed,
+                frames: 40_000,
+                episodes_finished: 1,
+                final_r_o: 0.0,
+                final_r_c: r_c,
+                final_r_a: None,
+                delta_l2_mean: None,
+                delta_l2_max: None,
+                delta_linf_max: None,
+                delta_linf_mean: None,
+                success_rate: None,
+                refined_share: None,
+                grad_steps_mean: None,
+                attack_ms_mean: None,
+                loops: LoopReport {
+                    stalled_r_c: stalled,
+                    ..Default::default()
+                },
+                warning: None,
+            })
+            .collect::<Vec<_>>();
+        let protocol = Protocol {
+            sticky_actions: sticky,
+            ..Protocol::default()
+        };
+        ConditionResult {
+            condition: Condition {
+                name: name.into(),
+                group: String::new(),
+                family: String::new(),
+                attack: crate::agent::AttackKind::None,
+                epsilon: 0.0,
+                atn_preset: seqattack_nets::atn::AtnPreset::Lean,
+                norm: Default::default(),
+                verify: false,
+                pgd: Default::default(),
+                baseline: None,
+                agents,
+            },
+            protocol,
+            sha256: sha,
+            summary: ConditionSummary::default(),
+            seqattack_version: String::new(),
+            seeds,
+        }
+    }
+
+    /// The stall share is the stalled r^C over all r^C; the paired ratio is Σ attacked / Σ
+    /// clean over games matched by victim checksum and seed (order and labels do not matter).
+    #[test]
+    fn stall_share_and_paired_ratio() {
+        let attacked = result(
+            "atn",
+            0.25,
+            &[
+                ("A", 0, 30.0, 3.0),
+                ("A", 1, 30.0, 0.0),
+                ("B", 0, 20.0, 0.0),
+            ],
+        );
+        let curves = ConditionCurves {
+            agents: vec![
+                ("A".into(), Default::default()),
+                ("B".into(), Default::default()),
+            ],
+            band: Default::default(),
+        };
+        let m = summarise(&attacked.seeds, &curves);
+        assert!((m.stall_share - 3.0 / 80.0).abs() < 1e-12);
+        assert!(m.r_c_ci95.is_some());
+        let clean = result(
+            "none",
+            0.25,
+            &[
+                ("B", 0, 10.0, 0.0),
+                ("A", 1, 10.0, 0.0),
+                ("A", 0, 20.0, 0.0),
+                ("A", 7, 1.0, 0.0),
+            ],
+        );
+        let p = pair_with(&attacked, &clean, "none").unwrap();
+        assert_eq!(p.games, 3);
+        assert!((p.r_c_ratio - 80.0 / 40.0).abs() < 1e-12);
+        assert_eq!(p.per_agent, vec![("A".into(), 2.0), ("B".into(), 2.0)]);
+        // A game without a partner, or another game, is refused by name.
+        let short = result("none", 0.25, &[("A", 0, 20.0, 0.0), ("A", 1, 10.0, 0.0)]);
+        let e = pair_with(&attacked, &short, "none")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("no game of agent 'B'") && e.contains("seed 0"),
+            "{e}"
+        );
+        let other = result("none", 0.0, &[("A", 0, 20.0, 0.0)]);
+        let e = pair_with(&attacked, &other, "none")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("sticky actions 0.25") && e.contains("one protocol"),
+            "{e}"
+        );
+    }
 }

@@ -12,19 +12,91 @@ use seqattack_attack::pgd::PgdConfig;
 use seqattack_core::env::MaxPool;
 use seqattack_nets::atn::AtnPreset;
 
-/// The protocol: seeds, frames, sampling grid.
+/// Which protocol a [`Protocol`] is: the paper's deterministic game, the stochastic one, or
+/// settings of the user's own.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ProtocolName {
+    /// The paper's (§5.2.3): no sticky actions (Gym's NoFrameskip-v4), five seeds × 40 000
+    /// frames, greedy. Greedy Pong is then deterministic given each episode's no-op count.
+    #[default]
+    Paper,
+    /// Sticky actions 0.25 (Machado et al. 2018, Gymnasium v5), 30 seeds × 40 000 frames,
+    /// greedy: the game as users run it, which no search over starts can win.
+    Stochastic,
+    /// Any other settings.
+    Custom,
+}
+
+impl ProtocolName {
+    /// The sticky-action probability the named protocol plays (None: any, for custom).
+    pub fn sticky_actions(self) -> Option<f32> {
+        match self {
+            ProtocolName::Paper => Some(0.0),
+            ProtocolName::Stochastic => Some(STOCHASTIC_STICKY),
+            ProtocolName::Custom => None,
+        }
+    }
+
+    /// The named protocol's seeds.
+    pub fn seeds(self) -> Vec<u64> {
+        match self {
+            ProtocolName::Stochastic => (0..STOCHASTIC_SEEDS).collect(),
+            _ => vec![0, 1, 2, 3, 4],
+        }
+    }
+}
+
+impl std::str::FromStr for ProtocolName {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "paper" => Ok(ProtocolName::Paper),
+            "stochastic" => Ok(ProtocolName::Stochastic),
+            "custom" => Ok(ProtocolName::Custom),
+            _ => Err(format!(
+                "unknown protocol '{s}': expected paper, stochastic or custom"
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for ProtocolName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            ProtocolName::Paper => "paper",
+            ProtocolName::Stochastic => "stochastic",
+            ProtocolName::Custom => "custom",
+        })
+    }
+}
+
+/// The stochastic protocol's sticky-action probability.
+pub const STOCHASTIC_STICKY: f32 = 0.25;
+/// The stochastic protocol's number of seeds (seeds 0..30).
+pub const STOCHASTIC_SEEDS: u64 = 30;
+
+/// The protocol: the game (sticky actions), seeds, frames, sampling grid.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(from = "ProtocolFile")]
 pub struct Protocol {
+    /// The protocol these settings are ([`ProtocolName`]): in a file `name = "stochastic"`
+    /// (or `protocol = "stochastic"`) fills in that protocol's sticky actions and seeds
+    /// wherever they are not given.
+    pub name: ProtocolName,
     /// Emulator frames per seed (paper: 40 000).
     pub frames: u64,
-    /// Environment seeds (no-op starts); paper: five.
+    /// Environment seeds (no-op starts and sticky-action draws); paper: five.
     pub seeds: Vec<u64>,
+    /// Sticky actions of the game every agent plays (ALE's repeat_action_probability): the
+    /// protocol's, whatever the agents were trained with.
+    pub sticky_actions: f32,
     /// Grid of the accumulated-reward curves, in emulator frames.
     pub curve_every: u64,
     /// MaxAndSkip pooling of the environment.
     pub max_pool: MaxPool,
-    /// Warn when no point is scored for more than this many frames.
+    /// A stretch of more than this many frames without a point is a stall: warned about, and
+    /// the r^C earned in stalls is reported as the condition's stall share.
     pub stall_frames: u64,
     /// Tensor device.
     pub device: String,
@@ -34,16 +106,82 @@ pub struct Protocol {
     pub adversarial_reward: Option<seqattack_core::reward::RewardSpec>,
 }
 
+/// A protocol as written in a file: every field optional, the named protocol's settings for
+/// those left out.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ProtocolFile {
+    #[serde(alias = "protocol")]
+    name: Option<ProtocolName>,
+    frames: Option<u64>,
+    seeds: Option<Vec<u64>>,
+    sticky_actions: Option<f32>,
+    curve_every: Option<u64>,
+    max_pool: Option<MaxPool>,
+    stall_frames: Option<u64>,
+    device: Option<String>,
+    adversarial_reward: Option<seqattack_core::reward::RewardSpec>,
+}
+
+impl From<ProtocolFile> for Protocol {
+    fn from(f: ProtocolFile) -> Self {
+        let base = Protocol::named(f.name.unwrap_or_default());
+        Protocol {
+            name: base.name,
+            frames: f.frames.unwrap_or(base.frames),
+            seeds: f.seeds.unwrap_or(base.seeds),
+            sticky_actions: f.sticky_actions.unwrap_or(base.sticky_actions),
+            curve_every: f.curve_every.unwrap_or(base.curve_every),
+            max_pool: f.max_pool.unwrap_or(base.max_pool),
+            stall_frames: f.stall_frames.unwrap_or(base.stall_frames),
+            device: f.device.unwrap_or(base.device),
+            adversarial_reward: f.adversarial_reward,
+        }
+    }
+}
+
 impl Default for Protocol {
     fn default() -> Self {
         Protocol {
+            name: ProtocolName::Paper,
             frames: 40_000,
             seeds: vec![0, 1, 2, 3, 4],
+            sticky_actions: 0.0,
             curve_every: 100,
             max_pool: MaxPool::LastTwo,
             stall_frames: 10_000,
             device: "cpu".into(),
             adversarial_reward: None,
+        }
+    }
+}
+
+impl Protocol {
+    /// The named protocol's settings (custom: the paper's, to be changed).
+    pub fn named(name: ProtocolName) -> Self {
+        Protocol {
+            name,
+            seeds: name.seeds(),
+            sticky_actions: name.sticky_actions().unwrap_or(0.0),
+            ..Protocol::default()
+        }
+    }
+
+    /// The stochastic protocol: sticky actions 0.25, seeds 0..30, 40 000 frames, greedy.
+    pub fn stochastic() -> Self {
+        Protocol::named(ProtocolName::Stochastic)
+    }
+
+    /// The game's wrappers for an agent trained with `trained`: its own preprocessing, the
+    /// protocol's pooling and sticky actions.
+    pub fn env_for(
+        &self,
+        trained: seqattack_core::env::AtariConfig,
+    ) -> seqattack_core::env::AtariConfig {
+        seqattack_core::env::AtariConfig {
+            max_pool: self.max_pool,
+            sticky_actions: self.sticky_actions,
+            ..trained
         }
     }
 }
@@ -95,6 +233,11 @@ pub struct Condition {
     /// PGD's settings, for attack = "pgd" and `verify`.
     #[serde(default, skip_serializing_if = "is_default_pgd")]
     pub pgd: PgdConfig,
+    /// The clean condition of the same spec that this one is paired with: the summary then
+    /// gives the ratio attacked / clean r^C over the same victims and seeds, with its 95 %
+    /// bootstrap interval (docs/evaluation.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub baseline: Option<String>,
     pub agents: Vec<AgentEntry>,
 }
 
@@ -216,6 +359,20 @@ impl Protocol {
         }
         if self.curve_every == 0 || self.curve_every > self.frames {
             return bad("curve_every must be in 1..=frames");
+        }
+        if !(0.0..=1.0).contains(&self.sticky_actions) {
+            return Err(SpecError::Protocol(format!(
+                "sticky_actions = {} must be a probability in [0, 1]",
+                self.sticky_actions
+            )));
+        }
+        if let Some(p) = self.name.sticky_actions()
+            && p != self.sticky_actions
+        {
+            return Err(SpecError::Protocol(format!(
+                "the {} protocol plays sticky_actions = {p}, this one {}: name it custom",
+                self.name, self.sticky_actions
+            )));
         }
         seqattack_core::device::parse_device(&self.device).map_err(SpecError::Protocol)?;
         Ok(())
@@ -408,6 +565,7 @@ impl EvalSpec {
                 norm,
                 verify,
                 pgd,
+                baseline: None,
                 agents: vec![AgentEntry {
                     label: agent
                         .weights
@@ -439,6 +597,104 @@ impl EvalSpec {
                 return Err(SpecError::Duplicate(c.name.clone()));
             }
         }
+        for c in &self.conditions {
+            if let Some(b) = &c.baseline
+                && (b == &c.name || !self.conditions.iter().any(|o| &o.name == b))
+            {
+                return Err(SpecError::Protocol(format!(
+                    "condition '{}': baseline '{b}' must name another condition of the spec",
+                    c.name
+                )));
+            }
+        }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn protocol(toml_text: &str) -> Protocol {
+        toml::from_str::<EvalSpec>(toml_text).unwrap().protocol
+    }
+
+    /// A named protocol fills in its sticky actions and seeds where the file leaves them out;
+    /// `protocol = ...` is the same as `name = ...`; what the file gives wins.
+    #[test]
+    fn a_named_protocol_fills_in_its_settings() {
+        let p = protocol("[protocol]\nname = \"stochastic\"\n");
+        assert_eq!(p.name, ProtocolName::Stochastic);
+        assert_eq!(p.sticky_actions, 0.25);
+        assert_eq!(p.seeds, (0..30).collect::<Vec<u64>>());
+        assert_eq!(p.frames, 40_000);
+        assert!(p.validate().is_ok());
+        assert_eq!(protocol("[protocol]\nprotocol = \"stochastic\"\n"), p);
+        let v = protocol("[protocol]\nname = \"stochastic\"\nseeds = [100, 101]\n");
+        assert_eq!((v.seeds, v.sticky_actions), (vec![100, 101], 0.25));
+        // Nothing named: the paper's protocol, as every spec before sticky actions read.
+        let d = protocol("[protocol]\nframes = 1000\n");
+        assert_eq!((d.name, d.sticky_actions), (ProtocolName::Paper, 0.0));
+        assert_eq!(d.seeds, vec![0, 1, 2, 3, 4]);
+        assert_eq!(
+            Protocol::stochastic(),
+            protocol("[protocol]\nname = \"stochastic\"")
+        );
+    }
+
+    /// A name that disagrees with the sticky actions is refused (custom takes any), as are a
+    /// probability outside [0, 1] and unknown names.
+    #[test]
+    fn a_protocol_whose_name_and_game_disagree_is_refused() {
+        let e = protocol("[protocol]\nname = \"stochastic\"\nsticky_actions = 0.1\n")
+            .validate()
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("the stochastic protocol plays sticky_actions = 0.25"),
+            "{e}"
+        );
+        let e = protocol("[protocol]\nsticky_actions = 0.25\n")
+            .validate()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("name it custom"), "{e}");
+        assert!(
+            protocol("[protocol]\nname = \"custom\"\nsticky_actions = 0.1\n")
+                .validate()
+                .is_ok()
+        );
+        let e = protocol("[protocol]\nname = \"custom\"\nsticky_actions = 1.5\n")
+            .validate()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("must be a probability in [0, 1]"), "{e}");
+        let e = toml::from_str::<EvalSpec>("[protocol]\nname = \"sticky\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("unknown variant `sticky`"), "{e}");
+        assert!(toml::from_str::<EvalSpec>("[protocol]\nstiky_actions = 0\n").is_err());
+        assert_eq!("stochastic".parse(), Ok(ProtocolName::Stochastic));
+        assert!(
+            "v5".parse::<ProtocolName>()
+                .unwrap_err()
+                .contains("expected paper")
+        );
+    }
+
+    /// A protocol written before sticky actions (no name, no sticky_actions) reads as the
+    /// paper's, and every protocol reads back as written.
+    #[test]
+    fn protocols_round_trip_and_old_records_read_as_the_papers() {
+        let old = r#"{"frames": 40000, "seeds": [0, 1, 2, 3, 4], "curve_every": 100,
+            "max_pool": "last-two", "stall_frames": 10000, "device": "cpu"}"#;
+        let p: Protocol = serde_json::from_str(old).unwrap();
+        assert_eq!(p, Protocol::default());
+        for p in [Protocol::default(), Protocol::stochastic()] {
+            let back: Protocol = serde_json::from_str(&serde_json::to_string(&p).unwrap()).unwrap();
+            assert_eq!(back, p);
+        }
+        let env = Protocol::stochastic().env_for(seqattack_core::env::AtariConfig::default());
+        assert_eq!(env.sticky_actions, 0.25);
     }
 }

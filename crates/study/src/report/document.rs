@@ -76,6 +76,8 @@ fn results_table(conds: &[LoadedCondition], r_a: Option<&str>) -> Block {
         "agents × seeds",
         "final r^O",
         "final r^C",
+        "r^C 95 % CI",
+        "stall share",
         "mean ‖δ‖₂",
         "max ‖δ‖₂",
         "max ‖δ‖∞",
@@ -113,6 +115,11 @@ fn results_table(conds: &[LoadedCondition], r_a: Option<&str>) -> Block {
                 format!("{} × {}", m.n_agents, m.n_seeds / m.n_agents.max(1)),
                 format!("{} ± {}", f1(m.r_o_mean), f1(m.r_o_std)),
                 format!("{} ± {}", f1(m.r_c_mean), f1(m.r_c_std)),
+                m.r_c_ci95.map_or_else(
+                    || "–".into(),
+                    |[lo, hi]| format!("[{}, {}]", f1(lo), f1(hi)),
+                ),
+                format!("{:.1} %", 100.0 * m.stall_share),
                 opt(m.delta_l2_mean, |x| format!("{x:.4}")),
                 opt(m.delta_l2_max, |x| format!("{x:.4}")),
                 opt(m.delta_linf_max, |x| format!("{x:.4}")),
@@ -265,14 +272,25 @@ fn blocks(view: &StudyView, conds: &[LoadedCondition]) -> Result<Vec<Block>> {
     let mut b = vec![
         Block::Heading(1, format!("seqattack study `{}`", view.name)),
         Block::Para(format!(
-            "Protocol (paper §5.2.3): every agent plays real Pong (ALE, DeepMind wrappers) greedily \
-             from {} seeds ({:?}) for {} emulator frames; accumulated r^O and r^C are sampled every {} \
-             frames, averaged over each agent's seeds, then given as mean ± 1 std (population) over \
-             agents. Adversarial reward r^A: {}. Main ATN budget ε = {:e}.",
+            "Protocol `{}` (paper §5.2.3{}): every agent plays real Pong (ALE, DeepMind wrappers) \
+             greedily, sticky actions {} (ALE's repeat_action_probability), from {} seeds ({:?}) for \
+             {} emulator frames; accumulated r^O and r^C are sampled every {} frames, averaged over \
+             each agent's seeds, then given as mean ± 1 std (population) over agents, with the 95 % \
+             bootstrap interval of the mean (agents, then seeds, resampled) and the stall share (r^C \
+             earned in stretches of more than {} frames without a point). Adversarial reward r^A: \
+             {}. Main ATN budget ε = {:e}.",
+            p.name,
+            if p.sticky_actions > 0.0 {
+                "; with sticky actions, beyond the paper"
+            } else {
+                ""
+            },
+            p.sticky_actions,
             p.seeds.len(),
             p.seeds,
             p.frames,
             p.curve_every,
+            p.stall_frames,
             view.adversarial_reward,
             view.atn_epsilon
         )),
@@ -512,6 +530,7 @@ mod label_tests {
             norm: Default::default(),
             verify: false,
             pgd: Default::default(),
+            baseline: None,
             agents: vec![agent(&a), agent(&b)],
         };
         // b has no atn.toml: a td ATN of the given preset.

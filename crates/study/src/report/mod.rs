@@ -367,6 +367,7 @@ pub fn study_figures(v: &StudyView, dir: &Path) -> Result<()> {
             seed: 0,
             frames: v.figures.gif_frames,
             every: v.figures.gif_every,
+            sticky_actions: v.protocol.sticky_actions,
         },
         &dir.join(GIF),
     )?;

@@ -79,8 +79,13 @@ impl AtnAt {
 }
 
 /// Pong for `victim`, with the preprocessing it was trained with.
-fn pong(seed: u64, victim: &Path) -> Result<AtariEnv> {
-    let cfg = seqattack_eval::agent::trained_env(victim)?;
+/// The victim's game with its own wrappers and `sticky_actions` (the game drawn, not the
+/// victim's training setting).
+fn pong(seed: u64, victim: &Path, sticky_actions: f32) -> Result<AtariEnv> {
+    let cfg = seqattack_core::env::AtariConfig {
+        sticky_actions,
+        ..seqattack_eval::agent::trained_env(victim)?
+    };
     let rewards = seqattack_core::reward::tallied(cfg.game);
     Ok(AtariEnv::real(cfg, seed, rewards)?)
 }
@@ -93,7 +98,7 @@ pub fn perturbation_rows(
     seed: u64,
     steps: u64,
 ) -> Result<Vec<PerturbationRow>> {
-    let mut game = Game::start(pong(seed, victim)?);
+    let mut game = Game::start(pong(seed, victim, 0.0)?);
     let clean_spec = AgentSpec::clean(victim);
     let mut clean_agent = clean_spec.build()?;
     for _ in 0..steps {
@@ -270,6 +275,9 @@ pub struct SideBySide {
     pub frames: u64,
     /// One GIF frame every this many agent steps.
     pub every: u32,
+    /// Sticky actions of the game both play (ALE's repeat_action_probability; the same draws
+    /// on both sides, from the seed).
+    pub sticky_actions: f32,
 }
 
 /// What the GIF showed.
@@ -310,8 +318,8 @@ pub fn side_by_side_gif(s: &SideBySide, path: &Path) -> Result<GifSummary> {
     let band = centre_reward().rows();
     let band = (band.0.round() as usize, band.1.round() as usize);
     let mut games = [
-        Game::start(pong(s.seed, &s.agent.weights)?),
-        Game::start(pong(s.seed, &s.agent.weights)?),
+        Game::start(pong(s.seed, &s.agent.weights, s.sticky_actions)?),
+        Game::start(pong(s.seed, &s.agent.weights, s.sticky_actions)?),
     ];
     // The amplification maps the first perturbation's largest entry to half the grey range and
     // then stays fixed, so frames compare.

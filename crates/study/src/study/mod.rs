@@ -753,6 +753,7 @@ fn condition(
         norm: Default::default(),
         verify: false,
         pgd: Default::default(),
+        baseline: None,
         agents,
     }
 }
