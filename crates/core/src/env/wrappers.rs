@@ -890,6 +890,79 @@ mod tests {
         }
     }
 
+    /// At p = 0 every frame plays the action asked for; at p = 1 the kept action never
+    /// changes (NOOP after a reset); in between the console keeps the previous action on
+    /// about p of the frames, the same frames for the same seed, other frames for another.
+    #[test]
+    fn sticky_actions_repeat_with_their_probability_from_the_seed() {
+        let mut off = StickyActions::new(0.0, 3);
+        assert!((0..100).all(|i| off.play(i % 6) == i % 6));
+        let mut always = StickyActions::new(1.0, 3);
+        assert!((0..100).all(|i| always.play(i % 6 + 1) == 0));
+        let kept = |seed: u64| -> Vec<bool> {
+            let mut s = StickyActions::new(0.25, seed);
+            let mut prev = 0;
+            (0..40_000)
+                .map(|i| {
+                    let asked = 1 + i; // a new id every frame: every repeat is visible
+                    let played = s.play(asked);
+                    let repeated = played != asked;
+                    assert!(
+                        !repeated || played == prev,
+                        "a repeat plays the previous action"
+                    );
+                    prev = played;
+                    repeated
+                })
+                .collect()
+        };
+        let a = kept(3);
+        let share = a.iter().filter(|&&r| r).count() as f64 / a.len() as f64;
+        assert!((share - 0.25).abs() < 0.01, "repeated on {share} of frames");
+        assert_eq!(a, kept(3));
+        assert_ne!(a, kept(4));
+        let mut s = StickyActions::new(1.0, 0);
+        s.held = 5;
+        s.reset();
+        assert_eq!(s.play(2), 0, "a reset makes NOOP the kept action");
+    }
+
+    /// A sticky game saved mid-episode and restored into a fresh environment plays on exactly
+    /// as the original does (the draws' position and the kept action are in the snapshot).
+    #[test]
+    fn a_sticky_game_resumes_exactly_from_a_snapshot() {
+        let cfg = AtariConfig {
+            sticky_actions: 0.25,
+            ..AtariConfig::default()
+        };
+        let env =
+            |seed| AtariEnv::real(cfg.clone(), seed, crate::reward::tallied(Game::Pong)).unwrap();
+        let mut a = env(11);
+        a.reset();
+        let actions = |i: usize| (i * 7 + i / 3) % 6;
+        for i in 0..300 {
+            if a.step(actions(i)).done() {
+                a.reset();
+            }
+        }
+        let dir = std::env::temp_dir().join(format!("seqattack-sticky-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let snap = dir.join("env.npz");
+        a.save_snapshot(&snap).unwrap();
+        let mut b = env(99);
+        b.load_snapshot(&snap).unwrap();
+        for i in 300..900 {
+            let (sa, sb) = (a.step(actions(i)), b.step(actions(i)));
+            assert_eq!(sa, sb, "step {i}");
+            assert_eq!(a.ram(), b.ram(), "RAM after step {i}");
+            if sa.done() {
+                a.reset();
+                b.reset();
+            }
+        }
+        std::fs::remove_dir_all(dir).ok();
+    }
+
     #[test]
     fn reset_with_noops_plays_that_many_and_leaves_the_draws_alone() {
         let cfg = AtariConfig {
