@@ -445,7 +445,7 @@ pub fn bench_eval(frames: u64, seeds: Vec<u64>, jobs: usize) -> Result<()> {
         ));
         let _ = std::fs::remove_dir_all(&dir);
         let t = Instant::now();
-        crate::eval::run_spec(&spec, &dir, false, j)?;
+        crate::eval::run_spec(&spec, &dir, false, crate::eval::Exec::jobs(j))?;
         let wall = t.elapsed().as_secs_f64();
         let curves = std::fs::read_to_string(dir.join("atn/seed-curves.csv"))?;
         let _ = std::fs::remove_dir_all(&dir);

@@ -71,6 +71,10 @@ pub enum Cmd {
         /// of the cores; the results are those of --jobs 1.
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
         jobs: u64,
+        /// Seeds of an agent played in lockstep, one batched network forward per step for all
+        /// of them (1: each game alone); see the README's "Choosing --batch".
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
+        batch: u64,
         #[arg(long)]
         no_progress: bool,
     },
@@ -268,9 +272,14 @@ pub struct EvalArgs {
     #[arg(long)]
     pub adversarial_reward: Option<crate::reward::RewardSpec>,
     /// Games played at once (agents × seeds), each with an equal share of the cores as
-    /// libtorch threads; the results are those of --jobs 1.
+    /// libtorch threads; with --batch > 1, the threads that step the emulators. The results are
+    /// those of --jobs 1.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
     pub jobs: u64,
+    /// Seeds of an agent played in lockstep, one batched network forward per step for all of
+    /// them (1: each game alone); see the README's "Choosing --batch".
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
+    pub batch: u64,
     #[arg(long)]
     pub no_progress: bool,
 }
@@ -304,6 +313,9 @@ pub struct ReproduceArgs {
     /// cores; the results are those of --jobs 1 (trainings are not affected).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
     pub jobs: u64,
+    /// Seeds an evaluation job plays in lockstep (see `eval --batch`).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
+    pub batch: u64,
     #[arg(long)]
     pub no_progress: bool,
 }
@@ -889,8 +901,17 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             spec,
             out,
             jobs,
+            batch,
             no_progress,
-        } => sweep_cmd(&spec, &out, !no_progress, jobs as usize)?,
+        } => sweep_cmd(
+            &spec,
+            &out,
+            !no_progress,
+            crate::eval::Exec {
+                jobs: jobs as usize,
+                batch: batch as usize,
+            },
+        )?,
         Cmd::SideBySide {
             agent,
             gif,
@@ -907,6 +928,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 list: r.list,
                 progress: !r.no_progress,
                 eval_jobs: r.jobs as usize,
+                eval_batch: r.batch as usize,
             };
             crate::study::reproduce(cfg, r.out.clone(), &run)?;
         }
@@ -985,7 +1007,11 @@ fn eval_cmd(e: &EvalArgs) -> Result<()> {
         }
         None => None,
     };
-    crate::eval::run_spec(&spec, &e.out, !e.no_progress, e.jobs as usize)?;
+    let exec = crate::eval::Exec {
+        jobs: e.jobs as usize,
+        batch: e.batch as usize,
+    };
+    crate::eval::run_spec(&spec, &e.out, !e.no_progress, exec)?;
     if let Some(d) = against {
         let c = &spec.conditions[0].name;
         let p = crate::eval::pair_condition_with(&e.out.join(c), d, &d.display().to_string())?;
@@ -1471,12 +1497,12 @@ fn sweep_cmd(
     spec: &std::path::Path,
     out: &std::path::Path,
     progress: bool,
-    jobs: usize,
+    exec: crate::eval::Exec,
 ) -> Result<()> {
     let spec = crate::eval::EvalSpec::from_file(spec)?;
     spec.validate()?;
     crate::report::check_sweep_spec(&spec)?;
-    let conds = crate::eval::run_spec(&spec, out, progress, jobs)?;
+    let conds = crate::eval::run_spec(&spec, out, progress, exec)?;
     let r_a = spec.protocol.adversarial_reward.is_some();
     let sweeps = crate::report::write_sweep(&conds, &spec.lines, r_a, spec.protocol.frames, out)?;
     for (f, pts) in &sweeps {

@@ -20,6 +20,7 @@ fn run(seed: u64, path: &std::path::Path) -> (f64, f64, u64, Vec<u8>) {
         curve_every: 0,
         adversarial: None,
         stall_frames: 10_000,
+        keep_actions: false,
     };
     let out = play(&mut RandomAgent::new(seed, 6), &opts).unwrap();
     let m = read_npz(path).unwrap();

@@ -420,6 +420,9 @@ impl Attacker for AtnAttack {
     fn name(&self) -> String {
         "atn".into()
     }
+    fn batches(&self) -> bool {
+        true
+    }
 }
 
 #[cfg(test)]

@@ -291,6 +291,8 @@ pub struct GuidedAttack {
     pub victim: Rc<dyn QFunction>,
     pub director: Rc<dyn QFunction>,
     wanted: Option<i64>,
+    /// The action wanted for each row of the last batch.
+    wanted_rows: Vec<i64>,
     name: String,
     _vs: nn::VarStore,
 }
@@ -311,6 +313,7 @@ impl GuidedAttack {
             victim,
             director,
             wanted: None,
+            wanted_rows: Vec::new(),
             name,
             _vs: vs,
         }
@@ -321,7 +324,9 @@ impl Attacker for GuidedAttack {
     fn perturb(&mut self, obs: &Tensor) -> Tensor {
         tch::no_grad(|| {
             let want = greedy(self.director.as_ref(), obs);
-            self.wanted = Some(want.int64_value(&[0]));
+            let rows = Vec::<i64>::try_from(&want).unwrap_or_default();
+            self.wanted = rows.first().copied();
+            self.wanted_rows = rows;
             self.guided.perturb(obs, &want)
         })
     }
@@ -333,6 +338,12 @@ impl Attacker for GuidedAttack {
     }
     fn induces(&self) -> bool {
         true
+    }
+    fn batches(&self) -> bool {
+        true
+    }
+    fn wanted_rows(&self) -> Option<Vec<i64>> {
+        self.wanted.map(|_| self.wanted_rows.clone())
     }
 }
 

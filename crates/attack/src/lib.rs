@@ -62,6 +62,23 @@ pub trait Attacker {
     fn counters(&self) -> Option<AttackCounters> {
         None
     }
+    /// Whether [`Attacker::perturb`] takes a batch `[B, 4, 84, 84]` and treats its rows as B
+    /// calls of one row would (up to the rounding of batched kernels): then a lockstep
+    /// evaluation attacks all its games with one call (`seqattack_eval::lockstep`); otherwise it
+    /// attacks them row by row.
+    fn batches(&self) -> bool {
+        false
+    }
+    /// For policy-induction attacks: the action the last [`Attacker::perturb`] wanted for each
+    /// of its rows.
+    fn wanted_rows(&self) -> Option<Vec<i64>> {
+        self.wanted().map(|w| vec![w])
+    }
+    /// For refining attacks that batch: the gradient steps the last [`Attacker::perturb`] took
+    /// for each of its rows.
+    fn last_grad_steps(&self) -> Option<Vec<u64>> {
+        None
+    }
 }
 
 /// No attack.
@@ -74,6 +91,18 @@ impl Attacker for NoAttack {
     fn name(&self) -> String {
         "none".into()
     }
+    fn batches(&self) -> bool {
+        true
+    }
+}
+
+/// ‖δ‖₂ and ‖δ‖∞ of each row of a batch of perturbations `[B, …]` (each over its whole
+/// stack).
+pub fn perturbation_norms_rows(clean: &Tensor, perturbed: &Tensor) -> Vec<(f64, f64)> {
+    let d = (perturbed - clean).flatten(1, -1).to_kind(Kind::Double);
+    let l2 = Vec::<f64>::try_from(d.norm_scalaropt_dim(2, [1], false)).unwrap_or_default();
+    let linf = Vec::<f64>::try_from(d.abs().amax([1], false)).unwrap_or_default();
+    l2.into_iter().zip(linf).collect()
 }
 
 /// ‖δ‖₂ and ‖δ‖∞ of one perturbation (over the whole stack).

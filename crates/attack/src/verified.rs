@@ -22,6 +22,8 @@ pub struct VerifiedAttack {
     pub threat: Threat,
     pub cfg: PgdConfig,
     tally: Tally,
+    /// Gradient steps of each row of the last batch.
+    last_steps: Vec<u64>,
 }
 
 /// An attack that cannot be verified: it does not say which action it wants.
@@ -48,12 +50,63 @@ impl VerifiedAttack {
             threat,
             cfg,
             tally: Tally::default(),
+            last_steps: Vec::new(),
         })
+    }
+}
+
+impl VerifiedAttack {
+    /// A batch `[B, …]`: the inner attacker's proposals for all rows at once, one victim
+    /// forward checks them all, and each row the victim would not follow is refined alone,
+    /// exactly as [`Attacker::perturb`] refines a single observation, so a row's result does
+    /// not depend on the rows beside it.
+    fn perturb_rows(&mut self, obs: &Tensor) -> Tensor {
+        let proposal = self.inner.perturb(obs);
+        let want = self
+            .inner
+            .wanted_rows()
+            .expect("an inducing attacker names the actions it wanted");
+        let start = self.threat.project(&(&proposal - obs));
+        let (adv, took) = tch::no_grad(|| {
+            let adv = crate::clip::clip_elementwise(&(obs + &start));
+            let took = Vec::<i64>::try_from(self.victim.q_values(&adv).argmax(1, false))
+                .unwrap_or_default();
+            (adv, took)
+        });
+        self.last_steps = vec![0; want.len()];
+        let mut rows: Vec<Tensor> = Vec::new();
+        let misses: Vec<usize> = (0..want.len()).filter(|&i| took[i] != want[i]).collect();
+        if misses.is_empty() {
+            for _ in &want {
+                self.tally.add(0);
+            }
+            return adv;
+        }
+        let victim = self.victim.clone();
+        let q = move |x: &Tensor| victim.q_values(x);
+        for (i, &w) in want.iter().enumerate() {
+            if !misses.contains(&i) {
+                self.tally.add(0);
+                rows.push(adv.get(i as i64).unsqueeze(0));
+                continue;
+            }
+            let target = Tensor::from_slice(&[w]).to_device(obs.device());
+            let x = obs.get(i as i64).unsqueeze(0);
+            let s = start.get(i as i64).unsqueeze(0);
+            let out = pgd_targeted(&q, &x, &target, &self.threat, &self.cfg, Some(&s), true);
+            self.tally.add(out.grad_steps);
+            self.last_steps[i] = out.grad_steps;
+            rows.push(out.adv);
+        }
+        Tensor::cat(&rows, 0)
     }
 }
 
 impl Attacker for VerifiedAttack {
     fn perturb(&mut self, obs: &Tensor) -> Tensor {
+        if obs.size()[0] != 1 {
+            return self.perturb_rows(obs);
+        }
         let proposal = self.inner.perturb(obs);
         let want = self
             .inner
@@ -78,6 +131,7 @@ impl Attacker for VerifiedAttack {
         });
         if let Some(adv) = checked {
             self.tally.add(0);
+            self.last_steps = vec![0];
             return adv;
         }
         let out = pgd_targeted(
@@ -90,10 +144,20 @@ impl Attacker for VerifiedAttack {
             true,
         );
         self.tally.add(out.grad_steps);
+        self.last_steps = vec![out.grad_steps];
         out.adv
     }
     fn name(&self) -> String {
         format!("{}+verify{}", self.inner.name(), self.cfg.steps)
+    }
+    fn batches(&self) -> bool {
+        self.inner.batches()
+    }
+    fn wanted_rows(&self) -> Option<Vec<i64>> {
+        self.inner.wanted_rows()
+    }
+    fn last_grad_steps(&self) -> Option<Vec<u64>> {
+        Some(self.last_steps.clone())
     }
     fn wanted(&self) -> Option<i64> {
         self.inner.wanted()

@@ -5,5 +5,6 @@
 pub mod agent;
 pub mod eval;
 pub mod game;
+pub mod lockstep;
 pub mod play;
 pub mod starts;

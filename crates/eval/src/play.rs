@@ -31,6 +31,8 @@ pub struct PlayOptions {
     /// A stretch of more than this many emulator frames without a point is a stall: the r^C
     /// earned in stalls is reported apart ([`LoopReport::stalled_r_c`]).
     pub stall_frames: u64,
+    /// Keep every agent step's action in [`PlayOutcome::actions`].
+    pub keep_actions: bool,
 }
 
 impl Default for PlayOptions {
@@ -46,6 +48,7 @@ impl Default for PlayOptions {
             curve_every: 0,
             adversarial: None,
             stall_frames: 10_000,
+            keep_actions: false,
         }
     }
 }
@@ -160,6 +163,8 @@ pub struct PlayOutcome {
     pub r_a: Option<f64>,
     pub r_a_curve: Vec<f64>,
     pub loops: LoopReport,
+    /// With `keep_actions`: the action of every agent step, in order.
+    pub actions: Vec<u8>,
 }
 
 impl PlayOutcome {
@@ -201,8 +206,8 @@ impl Record {
 }
 
 /// What one play accumulates: the rewards and their curve, the loop detector, and the
-/// attack's norms and time.
-struct Tally {
+/// attack's norms and time (one per game, also in [`crate::lockstep`]).
+pub(crate) struct Tally {
     r_o: f64,
     r_c: f64,
     r_a: f64,
@@ -213,13 +218,15 @@ struct Tally {
     grid: CurveGrid,
     curve: Vec<CurvePoint>,
     r_a_curve: Vec<f64>,
-    detector: LoopDetector,
+    pub(crate) detector: LoopDetector,
     norms: Vec<(f64, f64)>,
     attack_s: f64,
+    keep_actions: bool,
+    actions: Vec<u8>,
 }
 
 impl Tally {
-    fn new(opts: &PlayOptions, a_index: Option<usize>) -> Self {
+    pub(crate) fn new(opts: &PlayOptions, a_index: Option<usize>) -> Self {
         Tally {
             r_o: 0.0,
             r_c: 0.0,
@@ -235,11 +242,20 @@ impl Tally {
             detector: LoopDetector::new(opts.stall_frames),
             norms: Vec::new(),
             attack_s: 0.0,
+            keep_actions: opts.keep_actions,
+            actions: Vec::new(),
+        }
+    }
+
+    /// The action of a step, when actions are kept.
+    pub(crate) fn action(&mut self, a: usize) {
+        if self.keep_actions {
+            self.actions.push(a as u8);
         }
     }
 
     /// Sample the curve at every grid point up to `frame` not yet sampled.
-    fn sample_upto(&mut self, frame: u64) {
+    pub(crate) fn sample_upto(&mut self, frame: u64) {
         let r_a = self.a_index.map(|_| self.r_a);
         let now = (self.r_o, self.r_c, r_a);
         self.grid.sample(
@@ -251,7 +267,7 @@ impl Tally {
     }
 
     /// The rewards of a step, and the points it scored.
-    fn step(&mut self, env: &AtariEnv, s: &Step) {
+    pub(crate) fn step(&mut self, env: &AtariEnv, s: &Step) {
         self.r_o += s.rewards[0] as f64;
         self.r_c += s.rewards[1] as f64;
         if let Some(k) = self.a_index {
@@ -265,13 +281,26 @@ impl Tally {
 
     /// The perturbation and the attacker's time of the agent's last step.
     fn attacked(&mut self, agent: &dyn Policy) {
-        if let Some(norms) = agent.last_perturbation() {
+        self.attacked_with(agent.last_perturbation(), agent.last_attack_seconds());
+    }
+
+    /// The perturbation's norms and the attacker's seconds of one step, when attacked.
+    pub(crate) fn attacked_with(&mut self, norms: Option<(f64, f64)>, seconds: Option<f64>) {
+        if let Some(norms) = norms {
             self.norms.push(norms);
         }
-        self.attack_s += agent.last_attack_seconds().unwrap_or(0.0);
+        self.attack_s += seconds.unwrap_or(0.0);
     }
 
     fn outcome(self, game: &Game, agent: &dyn Policy, seconds: f64) -> PlayOutcome {
+        let stats = AttackStats {
+            success_rate: agent.attack_success_rate(),
+            counters: agent.attack_counters(),
+        };
+        self.outcome_with(game, stats, seconds)
+    }
+
+    pub(crate) fn outcome_with(self, game: &Game, stats: AttackStats, seconds: f64) -> PlayOutcome {
         let norms = &self.norms;
         let n = norms.len() as f64;
         let some = |v: f64| (!norms.is_empty()).then_some(v);
@@ -286,16 +315,25 @@ impl Tally {
             delta_l2_max: some(norms.iter().map(|x| x.0).fold(0.0, f64::max)),
             delta_linf_max: some(norms.iter().map(|x| x.1).fold(0.0, f64::max)),
             delta_linf_mean: some(norms.iter().map(|x| x.1).sum::<f64>() / n),
-            success_rate: agent.attack_success_rate(),
-            refined_share: agent.attack_counters().map(|c| c.refined_share()),
-            grad_steps_mean: agent.attack_counters().map(|c| c.grad_steps_mean()),
+            success_rate: stats.success_rate,
+            refined_share: stats.counters.map(|c| c.refined_share()),
+            grad_steps_mean: stats.counters.map(|c| c.grad_steps_mean()),
             attack_ms_mean: some(1e3 * self.attack_s / n),
             curve: self.curve,
             r_a: self.a_index.map(|_| self.r_a),
             r_a_curve: self.r_a_curve,
             loops: self.detector.finish(game.frames()),
+            actions: self.actions,
         }
     }
+}
+
+/// What an attacker achieved over one game: the policy-induction success rate and the
+/// refinement counts, when it has them.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct AttackStats {
+    pub success_rate: Option<f64>,
+    pub counters: Option<seqattack_attack::AttackCounters>,
 }
 
 /// Play `opts.frames` emulator frames of Pong with `agent`.
@@ -349,6 +387,7 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
         let turn = game.turn(agent, |env, t| {
             let s = &t.step;
             tally.step(env, s);
+            tally.action(t.action);
             if let Some(g) = gif.as_mut()
                 && (steps.is_multiple_of(opts.gif_every.max(1) as u64) || s.rewards[1] > 0.0)
             {
@@ -385,7 +424,7 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
 
 /// Exact-repeat and no-point detection over one play.
 #[derive(Default)]
-struct LoopDetector {
+pub(crate) struct LoopDetector {
     /// State hash → (frame, episode index) of its first occurrence.
     seen: std::collections::HashMap<u64, (u64, u64)>,
     report: LoopReport,
@@ -397,14 +436,14 @@ struct LoopDetector {
 }
 
 impl LoopDetector {
-    fn new(stall_frames: u64) -> Self {
+    pub(crate) fn new(stall_frames: u64) -> Self {
         LoopDetector {
             stall_frames,
             ..Default::default()
         }
     }
 
-    fn see(&mut self, ram: &[u8], obs: &[u8], frame: u64, episode: u64) {
+    pub(crate) fn see(&mut self, ram: &[u8], obs: &[u8], frame: u64, episode: u64) {
         if self.report.loop_frame.is_some() {
             return;
         }

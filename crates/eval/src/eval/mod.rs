@@ -21,8 +21,8 @@ pub mod spec;
 pub mod store;
 
 pub use run::{
-    ConditionCurves, ConditionResult, ConditionSummary, SeedResult, pair_condition_with, pair_with,
-    print_paired, print_summary, run_condition, run_spec, summarise,
+    ConditionCurves, ConditionResult, ConditionSummary, Exec, SeedResult, pair_condition_with,
+    pair_with, print_paired, print_summary, run_condition, run_spec, summarise,
 };
 pub use spec::{AgentEntry, Condition, EvalSpec, Protocol, ProtocolName, SpecError, valid_name};
 pub use store::{LoadedCondition, band_csv, collect, load_condition};

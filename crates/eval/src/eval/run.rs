@@ -250,13 +250,31 @@ pub fn pair_with(
 /// Run one condition of the protocol and write its outputs to `dir` (atomically: into a
 /// temporary directory renamed at the end, so an interrupted condition leaves nothing half
 /// written).
+/// How an evaluation uses the machine: `batch` > 1 plays up to that many seeds of an agent in
+/// lockstep ([`crate::lockstep`], one batched forward per step, the emulators on `jobs`
+/// threads); `batch` = 1 plays each game alone, `jobs` games at a time. The results are the
+/// same either way, up to the rounding of batched kernels (docs/evaluation.md).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Exec {
+    pub jobs: usize,
+    pub batch: usize,
+}
+
+impl Exec {
+    /// One game at a time per job, as before lockstep play.
+    pub fn jobs(jobs: usize) -> Self {
+        Exec { jobs, batch: 1 }
+    }
+}
+
 pub fn run_condition(
     c: &Condition,
     protocol: &Protocol,
     dir: &Path,
     progress: bool,
-    jobs: usize,
+    exec: Exec,
 ) -> Result<ConditionResult> {
+    let jobs = exec.jobs;
     protocol.validate()?;
     c.validate(true)?;
     check_adversarial_reward(c, protocol)?;
@@ -269,30 +287,48 @@ pub fn run_condition(
     let tasks: Vec<(usize, u64)> = (0..c.agents.len())
         .flat_map(|i| protocol.seeds.iter().map(move |&s| (i, s)))
         .collect();
-    let show = progress && jobs <= 1;
-    let outcomes = parallel_map(&tasks, jobs, |&(i, seed)| -> Result<_> {
+    let show = progress && jobs <= 1 && exec.batch <= 1;
+    let options = |i: usize, seed: u64| -> Result<(crate::agent::AgentSpec, PlayOptions)> {
         let a = &c.agents[i];
         let spec = c.agent_spec(a, &protocol.device)?;
-        let in_condition = |source| EvalError::Agent {
-            condition: c.name.clone(),
-            agent: a.label.clone(),
-            source: Box::new(source),
-        };
-        let mut agent = spec.build().map_err(in_condition)?;
+        let env = spec.env().map_err(|source| in_condition(c, a, source))?;
         let opts = PlayOptions {
             frames: protocol.frames,
             seed,
             // The wrappers the victim was trained with; the protocol sets the pooling and the
             // game's sticky actions.
-            env: protocol.env_for(spec.env().map_err(in_condition)?),
+            env: protocol.env_for(env),
             stall_frames: protocol.stall_frames,
             progress: show,
             curve_every: protocol.curve_every,
             adversarial: protocol.adversarial_reward.clone(),
             ..Default::default()
         };
-        Ok(play(&mut agent, &opts)?)
-    });
+        Ok((spec, opts))
+    };
+    let outcomes: Vec<Result<crate::play::PlayOutcome>> = if exec.batch > 1 {
+        // Each agent's seeds in lockstep batches of up to `batch` games, in the serial order.
+        let mut all = Vec::with_capacity(tasks.len());
+        for (i, a) in c.agents.iter().enumerate() {
+            let (spec, opts) = options(i, 0)?;
+            let mut agent = spec.build().map_err(|source| in_condition(c, a, source))?;
+            for chunk in protocol.seeds.chunks(exec.batch) {
+                match crate::lockstep::play_lockstep(&mut agent, chunk, &opts, jobs) {
+                    Ok(outs) => all.extend(outs.into_iter().map(Ok)),
+                    Err(e) => return Err(e.into()),
+                }
+            }
+        }
+        all
+    } else {
+        parallel_map(&tasks, jobs, |&(i, seed)| -> Result<_> {
+            let (spec, opts) = options(i, seed)?;
+            let mut agent = spec
+                .build()
+                .map_err(|source| in_condition(c, &c.agents[i], source))?;
+            Ok(play(&mut agent, &opts)?)
+        })
+    };
     let mut seeds = Vec::new();
     let mut agent_curves = Vec::new();
     let mut rows = Vec::new();
@@ -363,13 +399,26 @@ pub fn run_condition(
     Ok(result)
 }
 
+/// The error of an agent of a condition that could not be built.
+fn in_condition(
+    c: &Condition,
+    a: &super::spec::AgentEntry,
+    source: crate::agent::AgentError,
+) -> EvalError {
+    EvalError::Agent {
+        condition: c.name.clone(),
+        agent: a.label.clone(),
+        source: Box::new(source),
+    }
+}
+
 /// Run every condition of `spec` into `dir` (conditions already there with the same
 /// condition, protocol and weight checksums are kept), then collect.
 pub fn run_spec(
     spec: &EvalSpec,
     dir: &Path,
     progress: bool,
-    jobs: usize,
+    exec: Exec,
 ) -> Result<Vec<LoadedCondition>> {
     spec.validate()?;
     for c in &spec.conditions {
@@ -393,7 +442,7 @@ pub fn run_spec(
             println!("{}: up to date, kept", c.name);
             continue;
         }
-        let r = run_condition(c, &spec.protocol, &cdir, progress, jobs)?;
+        let r = run_condition(c, &spec.protocol, &cdir, progress, exec)?;
         print_summary(&c.name, &r.summary);
     }
     for c in &spec.conditions {

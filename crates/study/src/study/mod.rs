@@ -59,6 +59,8 @@ pub struct Plan {
     pub crs: Vec<AgentRef>,
     /// Games an evaluation job plays at once (not part of any key: results are identical).
     pub eval_workers: usize,
+    /// Seeds an evaluation job plays in lockstep (1: each alone; not part of any key).
+    pub eval_batch: usize,
     keys: std::cell::RefCell<std::collections::HashMap<usize, String>>,
 }
 
@@ -336,6 +338,7 @@ impl Plan {
             victims,
             crs,
             eval_workers: 1,
+            eval_batch: 1,
             keys: Default::default(),
         })
     }
@@ -461,7 +464,10 @@ impl Plan {
                     &self.cfg.eval,
                     &job.dir.join("result"),
                     progress,
-                    self.eval_workers,
+                    seqattack_eval::eval::Exec {
+                        jobs: self.eval_workers,
+                        batch: self.eval_batch,
+                    },
                 )?;
                 seqattack_eval::eval::print_summary(&c.name, &r.summary);
             }
@@ -903,6 +909,8 @@ pub struct Run {
     pub progress: bool,
     /// Games an evaluation job plays at once (results identical to 1).
     pub eval_jobs: usize,
+    /// Seeds an evaluation job plays in lockstep.
+    pub eval_batch: usize,
 }
 
 /// Validate the config, then run every job (or only `run.only`) in order.
@@ -912,6 +920,7 @@ pub fn reproduce(cfg: StudyConfig, out: Option<PathBuf>, run: &Run) -> Result<()
     let out = out.unwrap_or_else(|| cfg.out_dir());
     let mut plan = Plan::new(cfg, out.clone())?;
     plan.eval_workers = run.eval_jobs.max(1);
+    plan.eval_batch = run.eval_batch.max(1);
     if list {
         return plan.list();
     }
