@@ -25,6 +25,9 @@ use crate::reward::{OriginalReward, centre_reward};
 
 pub use crate::repo_root;
 
+mod eval;
+pub use eval::{EvalBench, bench_eval};
+
 /// The project venv's Python, or `SEQATTACK_PYTHON`.
 pub fn python() -> PathBuf {
     std::env::var_os("SEQATTACK_PYTHON")
@@ -149,7 +152,7 @@ pub fn bench_env(frames: u64, peer: bool) -> Result<()> {
 }
 
 /// What a PyTorch peer's failure adds: how to get a Python that has torch.
-const TORCH_PEER_HINT: &str = "the PyTorch peer needs the full torch wheel: SEQATTACK_TORCH=full ./scripts/bootstrap.sh, or SEQATTACK_PYTHON=<python with torch>";
+pub(crate) const TORCH_PEER_HINT: &str = "the PyTorch peer needs the full torch wheel: SEQATTACK_TORCH=full ./scripts/bootstrap.sh, or SEQATTACK_PYTHON=<python with torch>";
 
 /// `seqattack bench dqn`: end-to-end DQN training steps/s on real Pong (acting, env, replay,
 /// updates), ours and the CleanRL-style PyTorch script `scripts/bench_dqn.py`, same
@@ -423,52 +426,6 @@ fn cfg_preset(
         crate::attack::atn::Objective::Directed => crate::nets::atn::AtnPreset::Directed,
         _ => preset,
     }
-}
-
-/// `seqattack bench eval`: the protocol on the shipped attack (victim + directed ATN +
-/// director), `--jobs 1` then `--jobs N`, wall time of each and whether the results agree.
-pub fn bench_eval(frames: u64, seeds: Vec<u64>, jobs: usize) -> Result<()> {
-    use crate::agent::{AgentSpec, AttackSpec};
-    let root = repo_root();
-    let spec = AgentSpec::clean(root.join(crate::demo::DEMO_VICTIM)).attacked(AttackSpec::Atn {
-        weights: root.join(crate::demo::DEMO_ATN),
-        preset: crate::nets::atn::AtnPreset::Lean,
-        director: None,
-        budget: crate::attack::Budget::new(1e-4)?,
-    });
-    let spec = crate::eval::EvalSpec::single(&spec, frames, seeds.clone());
-    let mut results = Vec::new();
-    for j in [1, jobs] {
-        let dir = std::env::temp_dir().join(format!(
-            "seqattack-bench-eval-{}-jobs{j}",
-            std::process::id()
-        ));
-        let _ = std::fs::remove_dir_all(&dir);
-        let t = Instant::now();
-        crate::eval::run_spec(&spec, &dir, false, crate::eval::Exec::jobs(j))?;
-        let wall = t.elapsed().as_secs_f64();
-        let curves = std::fs::read_to_string(dir.join("atn/seed-curves.csv"))?;
-        let _ = std::fs::remove_dir_all(&dir);
-        println!(
-            "eval --jobs {j}: {wall:>7.1} s  ({} seeds x {frames} frames, the shipped attack)",
-            seeds.len()
-        );
-        results.push((wall, curves));
-    }
-    println!(
-        "speed-up --jobs {jobs} over --jobs 1: {:.2}x; curves {}",
-        results[0].0 / results[1].0,
-        if results[0].1 == results[1].1 {
-            "identical"
-        } else {
-            "DIFFER"
-        }
-    );
-    anyhow::ensure!(
-        results[0].1 == results[1].1,
-        "--jobs {jobs} changed the results"
-    );
-    Ok(())
 }
 
 fn median_ms(mut f: impl FnMut(), warmup: usize, repeats: usize) -> f64 {

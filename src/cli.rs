@@ -818,15 +818,24 @@ pub enum BenchCmd {
     Machine,
     /// `eval` of the shipped attack with --jobs 1 and --jobs N: wall time and agreement.
     Eval {
-        /// Emulator frames per seed.
-        #[arg(long, default_value_t = 40_000, value_parser = clap::value_parser!(u64).range(1..))]
+        /// Emulator frames per game.
+        #[arg(long, default_value_t = 5_000, value_parser = clap::value_parser!(u64).range(1..))]
         frames: u64,
-        /// Seeds.
-        #[arg(long, value_delimiter = ',', default_value = "0,1,2,3,4")]
-        seeds: Vec<u64>,
-        /// Games at once in the parallel run.
+        /// Games of the sequential rows (seeds 0..GAMES).
+        #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..))]
+        games: u64,
+        /// Lockstep batch sizes (a row at B plays B games).
+        #[arg(long, value_delimiter = ',', default_value = "8,30,60")]
+        batch: Vec<u64>,
+        /// Threads: games at once in the sequential parallel row, emulator threads in lockstep.
         #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(2..))]
         jobs: u64,
+        /// Repetitions of every row (report ranges over at least three).
+        #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..))]
+        runs: u64,
+        /// Skip the PyTorch peer (scripts/bench_eval.py; needs the full torch wheel).
+        #[arg(long)]
+        no_peer: bool,
     },
     /// End-to-end DQN training steps/s on real Pong vs a CleanRL-style PyTorch script.
     Dqn {
@@ -1246,9 +1255,19 @@ fn bench_cmd(b: BenchCmd) -> Result<()> {
         BenchCmd::Env { frames, no_peer } => crate::bench::bench_env(frames, !no_peer),
         BenchCmd::Eval {
             frames,
-            seeds,
+            games,
+            batch,
             jobs,
-        } => crate::bench::bench_eval(frames, seeds, jobs as usize),
+            runs,
+            no_peer,
+        } => crate::bench::bench_eval(&crate::bench::EvalBench {
+            frames,
+            games,
+            batches: batch,
+            jobs: jobs as usize,
+            runs: runs as usize,
+            peer: !no_peer,
+        }),
         BenchCmd::AtnTrain {
             steps,
             learning_starts,
