@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 /// Bootstrap draws per interval.
 pub const RESAMPLES: usize = 10_000;
 /// The seed of the bootstrap's generator.
-const BOOTSTRAP_SEED: u64 = 0x5eed_c1;
+const BOOTSTRAP_SEED: u64 = 0x005e_edc1;
 
 /// A 95 % interval `[lo, hi]`.
 pub type Interval = [f64; 2];
