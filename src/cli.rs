@@ -55,6 +55,10 @@ pub enum Cmd {
     /// the game of any seed, without playing it.
     #[command(long_about = STARTS_HELP)]
     Starts(StartsArgs),
+    /// Choose among candidates (checkpoints, directors) on validation seeds no result is
+    /// reported on, under the test's protocol; print the pick with the number of candidates
+    /// tried, and write the pick's test condition with its inputs' SHA-256 pinned.
+    Select(SelectArgs),
     /// The budget sweep (Fig. 5): evaluate ATNs trained at several ε and plot final-frame r^C
     /// against ε (conditions of an eval spec; unattacked ones count as ε = 0).
     Sweep {
@@ -236,6 +240,51 @@ pub struct StartsArgs {
     /// Sticky actions are refused (any value but 0): their games have no finite set of starts.
     #[arg(long, default_value_t = 0.0, value_parser = probability)]
     pub sticky_actions: f32,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SelectArgs {
+    /// A candidate's weights (repeatable).
+    #[arg(long)]
+    pub candidate: Vec<PathBuf>,
+    /// A training run whose kept weights (weights-step-N.safetensors, N >= --from) and final
+    /// online.safetensors are candidates (repeatable).
+    #[arg(long)]
+    pub run: Vec<PathBuf>,
+    /// The first step of a run's kept weights that is a candidate.
+    #[arg(long, default_value_t = 0)]
+    pub from: u64,
+    /// The attack the candidates are chosen for. Without --attack each candidate plays itself
+    /// (a CR agent for r^C); with one, each candidate is the --policy (director or FGSM/PGD
+    /// policy) of that attack on --weights.
+    #[command(flatten)]
+    pub agent: AgentArgs,
+    /// The protocol of the test the pick is for (its sticky actions and frames are used).
+    #[arg(long, default_value = "stochastic")]
+    pub protocol: crate::eval::ProtocolName,
+    /// Validation seeds (default 1000-1099); seeds 0-29, which results are reported on, are
+    /// refused.
+    #[arg(long, value_delimiter = ',')]
+    pub seeds: Vec<u64>,
+    /// Emulator frames per seed.
+    #[arg(long, default_value_t = 40_000, value_parser = clap::value_parser!(u64).range(1..))]
+    pub frames: u64,
+    /// Rank by this adversarial reward r^A instead of r^C.
+    #[arg(long)]
+    pub adversarial_reward: Option<crate::reward::RewardSpec>,
+    /// Seeds in lockstep (see eval --batch).
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u64).range(1..=256))]
+    pub batch: u64,
+    /// Emulator threads.
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..))]
+    pub jobs: u64,
+    /// The selection directory (candidates already evaluated there are kept and counted).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Write the pick's test condition here (an eval spec on the protocol's test seeds, its
+    /// inputs' SHA-256 pinned), to commit before `eval --spec` plays it.
+    #[arg(long)]
+    pub test_spec: Option<PathBuf>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -906,6 +955,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Fgsm(f) => fgsm_cmd(&f)?,
         Cmd::Eval(e) => eval_cmd(&e)?,
         Cmd::Starts(a) => starts_cmd(&a)?,
+        Cmd::Select(a) => select_cmd(&a)?,
         Cmd::Sweep {
             spec,
             out,
@@ -1029,6 +1079,140 @@ fn eval_cmd(e: &EvalArgs) -> Result<()> {
     }
 
     println!("results in {} (summary.csv, results.json)", e.out.display());
+    Ok(())
+}
+
+/// `seqattack select`: the candidates on validation seeds, the pick, and its pinned test spec.
+fn select_cmd(a: &SelectArgs) -> Result<()> {
+    use crate::select as sel;
+    let mut candidates: Vec<sel::Candidate> = a
+        .candidate
+        .iter()
+        .map(|w| sel::Candidate {
+            label: sel::label_of(w),
+            weights: w.clone(),
+        })
+        .collect();
+    for r in &a.run {
+        candidates.extend(sel::candidates_of_run(r, a.from)?);
+    }
+    anyhow::ensure!(
+        !candidates.is_empty(),
+        "select needs --candidate W or --run DIR"
+    );
+    let mut labels = std::collections::HashSet::new();
+    for c in &mut candidates {
+        // Labels name directories: unique and plain.
+        c.label = c
+            .label
+            .chars()
+            .map(|ch| {
+                if ch.is_ascii_alphanumeric() || "-_.".contains(ch) {
+                    ch
+                } else {
+                    '-'
+                }
+            })
+            .collect();
+        anyhow::ensure!(
+            labels.insert(c.label.clone()),
+            "two candidates are labelled '{}': give distinct files",
+            c.label
+        );
+    }
+    let seeds = if a.seeds.is_empty() {
+        sel::VALIDATION_SEEDS.collect()
+    } else {
+        a.seeds.clone()
+    };
+    sel::refuse_reported_seeds(&seeds)?;
+    let attacked = a.agent.attack != AttackKind::None;
+    let condition = |c: &sel::Candidate, seeds: Vec<u64>| -> Result<crate::eval::EvalSpec> {
+        let mut args = a.agent.clone();
+        args.agent = AgentKind::Dqn;
+        if attacked {
+            args.policy = Some(c.weights.clone());
+        } else {
+            args.weights = Some(c.weights.clone());
+        }
+        let mut s = crate::eval::EvalSpec::single(&args.spec()?, a.frames, seeds);
+        s.protocol = crate::eval::Protocol {
+            frames: a.frames,
+            seeds: s.protocol.seeds.clone(),
+            curve_every: s.protocol.curve_every,
+            device: s.protocol.device.clone(),
+            adversarial_reward: a.adversarial_reward.clone(),
+            ..crate::eval::Protocol::named(a.protocol)
+        };
+        s.conditions[0].name = c.label.clone();
+        Ok(s)
+    };
+    let mut spec = condition(&candidates[0], seeds.clone())?;
+    for c in &candidates[1..] {
+        spec.conditions
+            .push(condition(c, seeds.clone())?.conditions.remove(0));
+    }
+    let exec = crate::eval::Exec {
+        jobs: a.jobs as usize,
+        batch: a.batch as usize,
+    };
+    let r = sel::select(&spec, &candidates, &a.out, exec)?;
+    let what = if r.score == "r_a" { "r^A" } else { "r^C" };
+    println!(
+        "{} on validation seeds {}..={} ({} protocol, sticky actions {}):",
+        what,
+        seeds[0],
+        seeds[seeds.len() - 1],
+        r.protocol.name,
+        r.protocol.sticky_actions
+    );
+    for x in &r.ranked {
+        let ci = x
+            .score_ci95
+            .map_or(String::new(), |[lo, hi]| format!(" [{lo:.1}, {hi:.1}]"));
+        let follow = x
+            .success_rate
+            .map_or(String::new(), |s| format!(", followed {:.1} %", 100.0 * s));
+        println!(
+            "  {:<40} {:>8.2}{ci}, stall share {:.1} %{follow}",
+            x.label,
+            x.score,
+            100.0 * x.stall_share
+        );
+    }
+    println!(
+        "pick: {} — the best of {} candidate(s) tried in {} (selection.json)",
+        r.pick,
+        r.candidates_tried(),
+        a.out.display()
+    );
+    if let Some(path) = &a.test_spec {
+        let pick = candidates
+            .iter()
+            .find(|c| c.label == r.pick)
+            .expect("the pick is a candidate");
+        let mut test = condition(pick, a.protocol.seeds())?;
+        let sha = test.conditions[0]
+            .agent_spec(&test.conditions[0].agents[0], &test.protocol.device)?
+            .checksums()?;
+        test.conditions[0].pinned = sha;
+        crate::output::check_output(path, &[pick.weights.as_path()])?;
+        let text = format!(
+            "# The test of `seqattack select`'s pick {} (the best of {} candidates on validation seeds {}..={}),\n# written before it is played: eval --spec {} --out DIR\n{}",
+            r.pick,
+            r.candidates_tried(),
+            seeds[0],
+            seeds[seeds.len() - 1],
+            path.display(),
+            test.to_toml()?
+        );
+        crate::output::write_named(path, text)?;
+        println!(
+            "test spec {} (seeds {:?}, inputs pinned)",
+            path.display(),
+            test.protocol.seeds
+        );
+    }
     Ok(())
 }
 

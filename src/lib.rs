@@ -10,7 +10,7 @@ pub use seqattack_core::{
     checksum, config, device, env, game, interrupt, manifest, npy, output, progress, render,
     repo_root, reward, runlock,
 };
-pub use seqattack_eval::{agent, eval, lockstep, play, starts};
+pub use seqattack_eval::{agent, eval, lockstep, play, select, starts};
 pub use seqattack_nets as nets;
 pub use seqattack_nets::{hardware, import};
 pub use seqattack_rl::{atn_run, dqn, replay, train};

@@ -7,4 +7,5 @@ pub mod eval;
 pub mod game;
 pub mod lockstep;
 pub mod play;
+pub mod select;
 pub mod starts;

@@ -27,6 +27,7 @@ pub fn loaded_condition(
                 verify: false,
                 pgd: Default::default(),
                 baseline: None,
+                pinned: Default::default(),
                 agents: vec![],
             },
             protocol: seqattack_eval::eval::Protocol::default(),

@@ -110,6 +110,7 @@ mod tests {
                 verify: false,
                 pgd: Default::default(),
                 baseline: None,
+                pinned: Default::default(),
                 agents: vec![AgentEntry {
                     label: "OR1".into(),
                     weights: weights.into(),

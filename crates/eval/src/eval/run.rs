@@ -282,6 +282,19 @@ pub fn run_condition(
     for a in &c.agents {
         sha.extend(c.agent_spec(a, &protocol.device)?.checksums()?);
     }
+    for (f, want) in &c.pinned {
+        match sha.get(f) {
+            Some(h) if h == want => {}
+            got => {
+                return Err(super::SpecError::Protocol(format!(
+                    "condition '{}' pins {f} to SHA-256 {want}, but {}; the test was written for other inputs",
+                    c.name,
+                    got.map_or("the condition does not use that file".to_string(), |h| format!("it is {h}"))
+                ))
+                .into());
+            }
+        }
+    }
     // Every (agent, seed) game is independent: played on up to `jobs` threads, collected in
     // the serial order, so the results do not depend on `jobs`.
     let tasks: Vec<(usize, u64)> = (0..c.agents.len())
@@ -675,6 +688,7 @@ mod tests {
                 verify: false,
                 pgd: Default::default(),
                 baseline: None,
+                pinned: Default::default(),
                 agents,
             },
             protocol,

@@ -238,6 +238,11 @@ pub struct Condition {
     /// bootstrap interval (docs/evaluation.md).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub baseline: Option<String>,
+    /// The SHA-256 every input file must have (path → hex digest): a test condition written
+    /// before it is played (`seqattack select --test-spec`) pins what it will play, and a
+    /// changed file is refused before any game.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub pinned: std::collections::BTreeMap<String, String>,
     pub agents: Vec<AgentEntry>,
 }
 
@@ -566,6 +571,7 @@ impl EvalSpec {
                 verify,
                 pgd,
                 baseline: None,
+                pinned: Default::default(),
                 agents: vec![AgentEntry {
                     label: agent
                         .weights
@@ -579,6 +585,11 @@ impl EvalSpec {
             }],
             lines: Vec::new(),
         }
+    }
+
+    /// The spec as TOML, as `eval --spec` reads it.
+    pub fn to_toml(&self) -> Result<String, toml::ser::Error> {
+        toml::to_string(self)
     }
 
     pub fn from_file(path: &Path) -> Result<Self, seqattack_core::config::ConfigError> {

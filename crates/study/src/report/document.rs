@@ -531,6 +531,7 @@ mod label_tests {
             verify: false,
             pgd: Default::default(),
             baseline: None,
+            pinned: Default::default(),
             agents: vec![agent(&a), agent(&b)],
         };
         // b has no atn.toml: a td ATN of the given preset.

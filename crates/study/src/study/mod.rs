@@ -760,6 +760,7 @@ fn condition(
         verify: false,
         pgd: Default::default(),
         baseline: None,
+        pinned: Default::default(),
         agents,
     }
 }
