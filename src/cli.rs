@@ -597,9 +597,10 @@ pub struct AgentArgs {
     #[arg(long)]
     pub policy: Option<PathBuf>,
     /// The attack budget: with --norm l2 the paper's ε (p = 84·84·4·ε), with --norm linf
-    /// the L∞ bound ε∞ (pixel units, [0, 1]).
-    #[arg(long, default_value_t = 1e-4)]
-    pub epsilon: f64,
+    /// the L∞ bound ε∞ (pixel units, [0, 1]). Default: for --attack atn the ε the ATN was
+    /// trained for (its atn.toml), else 1e-4.
+    #[arg(long)]
+    pub epsilon: Option<f64>,
     /// The ball δ lies in: l2 (the paper's) or linf (‖δ‖∞ ≤ ε; for --attack fgsm and pgd).
     #[arg(long, value_enum, default_value = "l2")]
     pub norm: crate::attack::Norm,
@@ -648,12 +649,39 @@ impl AgentArgs {
     }
 
     /// The greedy DQN agent of these flags (ignores `--agent`).
+    /// The budget ε: `--epsilon` when given (with a note on stderr where it differs from the
+    /// ε an ATN was trained for), else an ATN's trained ε, else 1e-4.
+    pub fn budget_epsilon(&self) -> Result<f64> {
+        let trained = match (&self.attack, &self.atn) {
+            (AttackKind::Atn, Some(atn)) => trained_epsilon(atn)?,
+            _ => None,
+        };
+        Ok(match (self.epsilon, trained) {
+            (Some(e), Some(t)) => {
+                if e != t {
+                    eprintln!(
+                        "note: --epsilon {e:e} is not the ε {t:e} the ATN {} was trained for",
+                        self.atn
+                            .as_deref()
+                            .unwrap_or(std::path::Path::new("?"))
+                            .display()
+                    );
+                }
+                e
+            }
+            (Some(e), None) => e,
+            (None, Some(t)) => t,
+            (None, None) => 1e-4,
+        })
+    }
+
     pub fn spec(&self) -> Result<AgentSpec> {
         let weights = self
             .weights
             .clone()
             .context("--agent dqn needs --weights PATH.safetensors")?;
-        let threat = crate::attack::Threat::new(self.norm, self.epsilon)?;
+        let epsilon = self.budget_epsilon()?;
+        let threat = crate::attack::Threat::new(self.norm, epsilon)?;
         let pgd = crate::attack::pgd::PgdConfig {
             steps: self.pgd_steps as usize,
             step_scale: self.pgd_step_scale,
@@ -673,7 +701,7 @@ impl AgentArgs {
                     .context("--attack atn needs --atn PATH.safetensors")?,
                 preset: self.atn_preset,
                 director: self.policy.clone(),
-                budget: crate::attack::Budget::new(self.epsilon)?,
+                budget: crate::attack::Budget::new(epsilon)?,
             },
             AttackKind::Fgsm => AttackSpec::Fgsm {
                 policy: self
@@ -771,9 +799,9 @@ pub struct DemoArgs {
     /// of the director recorded with it.
     #[arg(long)]
     pub policy: Option<PathBuf>,
-    /// The ATN's budget ε.
-    #[arg(long, default_value_t = 1e-4)]
-    pub epsilon: f64,
+    /// The ATN's budget ε (default: the ε it was trained for, from its atn.toml).
+    #[arg(long)]
+    pub epsilon: Option<f64>,
     /// Sticky actions of the game (ALE's repeat_action_probability): 0 plays the paper's
     /// deterministic game, 0.25 the stochastic protocol's.
     #[arg(long, default_value_t = 0.0, value_parser = probability)]
@@ -938,14 +966,25 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Play(a) => play_cmd(&a)?,
         Cmd::Demo(d) => {
             let shipped = crate::demo::shipped(d.game)?;
+            let atn: PathBuf = d.atn.unwrap_or_else(|| shipped.atn.into());
+            let epsilon = match (
+                d.epsilon,
+                trained_epsilon(&crate::repo_root().join(&atn))
+                    .ok()
+                    .flatten(),
+            ) {
+                (Some(e), _) => e,
+                (None, Some(t)) => t,
+                (None, None) => 1e-4,
+            };
             crate::demo::run(&crate::demo::DemoOptions {
                 shipped,
                 gif: d.gif.unwrap_or_else(|| shipped.gif.into()),
                 frames: d.frames,
                 weights: d.weights.unwrap_or_else(|| shipped.victim.into()),
-                atn: d.atn.unwrap_or_else(|| shipped.atn.into()),
+                atn,
                 policy: d.policy,
-                epsilon: d.epsilon,
+                epsilon,
                 sticky_actions: d.sticky_actions,
             })?
         }
@@ -1485,6 +1524,16 @@ fn bench_cmd(b: BenchCmd) -> Result<()> {
     }
 }
 
+/// The ε an ATN was trained for, from the `atn.toml` beside its weights (None without one).
+fn trained_epsilon(atn: &std::path::Path) -> Result<Option<f64>> {
+    match crate::atn_run::sidecar(atn) {
+        Some(side) => Ok(Some(
+            crate::atn_run::AtnRunConfig::from_file(&side)?.epsilon,
+        )),
+        None => Ok(None),
+    }
+}
+
 /// A clap value parser for a probability in [0, 1] (sticky actions).
 fn probability(s: &str) -> Result<f32, String> {
     let p: f32 = s
@@ -1518,6 +1567,16 @@ fn play_cmd(a: &PlayArgs) -> Result<()> {
         ..Default::default()
     };
     let out = play(agent.as_mut(), &opts)?;
+    if a.agent.attack != AttackKind::None {
+        let e = a.agent.budget_epsilon()?;
+        match a.agent.norm {
+            crate::attack::Norm::L2 => println!(
+                "budget: epsilon {e:e} (L2 radius p = {:.4})",
+                crate::attack::Budget::new(e)?.radius()
+            ),
+            crate::attack::Norm::Linf => println!("budget: L-inf bound {e}"),
+        }
+    }
     println!(
         "agent {} | seed {} | sticky actions {} | {} frames, {} agent steps, {} episodes finished",
         agent.name(),

@@ -536,7 +536,11 @@ impl EvalSpec {
                 opt(Some(weights)),
                 opt(director.as_ref()),
                 budget.epsilon,
-                *preset,
+                // The architecture it was trained with, when its atn.toml says (the flag's
+                // preset is only the fallback for a bare weights file).
+                seqattack_rl::atn_run::sidecar(weights)
+                    .and_then(|p| seqattack_rl::atn_run::AtnRunConfig::from_file(&p).ok())
+                    .map_or(*preset, |c| c.atn.preset),
             ),
             AttackSpec::Fgsm { policy, threat } | AttackSpec::Pgd { policy, threat, .. } => {
                 (None, opt(Some(policy)), threat.epsilon, AtnPreset::Lean)
