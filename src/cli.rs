@@ -1122,7 +1122,9 @@ fn eval_cmd(e: &EvalArgs) -> Result<()> {
 }
 
 /// `seqattack select`: the candidates on validation seeds, the pick, and its pinned test spec.
-fn select_cmd(a: &SelectArgs) -> Result<()> {
+/// The candidates of `select`: the files named and the runs' kept weights, with unique plain
+/// labels.
+fn select_candidates(a: &SelectArgs) -> Result<Vec<crate::select::Candidate>> {
     use crate::select as sel;
     let mut candidates: Vec<sel::Candidate> = a
         .candidate
@@ -1159,6 +1161,43 @@ fn select_cmd(a: &SelectArgs) -> Result<()> {
             c.label
         );
     }
+    Ok(candidates)
+}
+
+/// Write the pick's test condition with its inputs' SHA-256 pinned.
+fn write_test_spec(
+    path: &std::path::Path,
+    mut test: crate::eval::EvalSpec,
+    pick: &crate::select::Candidate,
+    r: &crate::select::SelectionReport,
+    seeds: &[u64],
+) -> Result<()> {
+    let sha = test.conditions[0]
+        .agent_spec(&test.conditions[0].agents[0], &test.protocol.device)?
+        .checksums()?;
+    test.conditions[0].pinned = sha;
+    crate::output::check_output(path, &[pick.weights.as_path()])?;
+    let text = format!(
+        "# The test of `seqattack select`'s pick {} (the best of {} candidates on validation seeds {}..={}),\n# written before it is played: eval --spec {} --out DIR\n{}",
+        r.pick,
+        r.candidates_tried(),
+        seeds[0],
+        seeds[seeds.len() - 1],
+        path.display(),
+        test.to_toml()?
+    );
+    crate::output::write_named(path, text)?;
+    println!(
+        "test spec {} (seeds {:?}, inputs pinned)",
+        path.display(),
+        test.protocol.seeds
+    );
+    Ok(())
+}
+
+fn select_cmd(a: &SelectArgs) -> Result<()> {
+    use crate::select as sel;
+    let candidates = select_candidates(a)?;
     let seeds = if a.seeds.is_empty() {
         sel::VALIDATION_SEEDS.collect()
     } else {
@@ -1230,27 +1269,8 @@ fn select_cmd(a: &SelectArgs) -> Result<()> {
             .iter()
             .find(|c| c.label == r.pick)
             .expect("the pick is a candidate");
-        let mut test = condition(pick, a.protocol.seeds())?;
-        let sha = test.conditions[0]
-            .agent_spec(&test.conditions[0].agents[0], &test.protocol.device)?
-            .checksums()?;
-        test.conditions[0].pinned = sha;
-        crate::output::check_output(path, &[pick.weights.as_path()])?;
-        let text = format!(
-            "# The test of `seqattack select`'s pick {} (the best of {} candidates on validation seeds {}..={}),\n# written before it is played: eval --spec {} --out DIR\n{}",
-            r.pick,
-            r.candidates_tried(),
-            seeds[0],
-            seeds[seeds.len() - 1],
-            path.display(),
-            test.to_toml()?
-        );
-        crate::output::write_named(path, text)?;
-        println!(
-            "test spec {} (seeds {:?}, inputs pinned)",
-            path.display(),
-            test.protocol.seeds
-        );
+        let test = condition(pick, a.protocol.seeds())?;
+        write_test_spec(path, test, pick, &r, &seeds)?;
     }
     Ok(())
 }

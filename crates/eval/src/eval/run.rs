@@ -274,7 +274,6 @@ pub fn run_condition(
     progress: bool,
     exec: Exec,
 ) -> Result<ConditionResult> {
-    let jobs = exec.jobs;
     protocol.validate()?;
     c.validate(true)?;
     check_adversarial_reward(c, protocol)?;
@@ -282,66 +281,8 @@ pub fn run_condition(
     for a in &c.agents {
         sha.extend(c.agent_spec(a, &protocol.device)?.checksums()?);
     }
-    for (f, want) in &c.pinned {
-        match sha.get(f) {
-            Some(h) if h == want => {}
-            got => {
-                return Err(super::SpecError::Protocol(format!(
-                    "condition '{}' pins {f} to SHA-256 {want}, but {}; the test was written for other inputs",
-                    c.name,
-                    got.map_or("the condition does not use that file".to_string(), |h| format!("it is {h}"))
-                ))
-                .into());
-            }
-        }
-    }
-    // Every (agent, seed) game is independent: played on up to `jobs` threads, collected in
-    // the serial order, so the results do not depend on `jobs`.
-    let tasks: Vec<(usize, u64)> = (0..c.agents.len())
-        .flat_map(|i| protocol.seeds.iter().map(move |&s| (i, s)))
-        .collect();
-    let show = progress && jobs <= 1 && exec.batch <= 1;
-    let options = |i: usize, seed: u64| -> Result<(crate::agent::AgentSpec, PlayOptions)> {
-        let a = &c.agents[i];
-        let spec = c.agent_spec(a, &protocol.device)?;
-        let env = spec.env().map_err(|source| in_condition(c, a, source))?;
-        let opts = PlayOptions {
-            frames: protocol.frames,
-            seed,
-            // The wrappers the victim was trained with; the protocol sets the pooling and the
-            // game's sticky actions.
-            env: protocol.env_for(env),
-            stall_frames: protocol.stall_frames,
-            progress: show,
-            curve_every: protocol.curve_every,
-            adversarial: protocol.adversarial_reward.clone(),
-            ..Default::default()
-        };
-        Ok((spec, opts))
-    };
-    let outcomes: Vec<Result<crate::play::PlayOutcome>> = if exec.batch > 1 {
-        // Each agent's seeds in lockstep batches of up to `batch` games, in the serial order.
-        let mut all = Vec::with_capacity(tasks.len());
-        for (i, a) in c.agents.iter().enumerate() {
-            let (spec, opts) = options(i, 0)?;
-            let mut agent = spec.build().map_err(|source| in_condition(c, a, source))?;
-            for chunk in protocol.seeds.chunks(exec.batch) {
-                match crate::lockstep::play_lockstep(&mut agent, chunk, &opts, jobs) {
-                    Ok(outs) => all.extend(outs.into_iter().map(Ok)),
-                    Err(e) => return Err(e.into()),
-                }
-            }
-        }
-        all
-    } else {
-        parallel_map(&tasks, jobs, |&(i, seed)| -> Result<_> {
-            let (spec, opts) = options(i, seed)?;
-            let mut agent = spec
-                .build()
-                .map_err(|source| in_condition(c, &c.agents[i], source))?;
-            Ok(play(&mut agent, &opts)?)
-        })
-    };
+    check_pins(c, &sha)?;
+    let outcomes = play_condition(c, protocol, progress, exec)?;
     let mut seeds = Vec::new();
     let mut agent_curves = Vec::new();
     let mut rows = Vec::new();
@@ -410,6 +351,82 @@ pub fn run_condition(
     };
     write_condition(dir, &rows, &curves, &result)?;
     Ok(result)
+}
+
+/// Refuse a condition whose pinned inputs ([`Condition::pinned`]) changed.
+fn check_pins(c: &Condition, sha: &std::collections::BTreeMap<String, String>) -> Result<()> {
+    for (f, want) in &c.pinned {
+        match sha.get(f) {
+            Some(h) if h == want => {}
+            got => {
+                return Err(super::SpecError::Protocol(format!(
+                    "condition '{}' pins {f} to SHA-256 {want}, but {}; the test was written for other inputs",
+                    c.name,
+                    got.map_or("the condition does not use that file".to_string(), |h| format!("it is {h}"))
+                ))
+                .into());
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Every game of a condition, in the serial order (agent by agent, seed by seed): in
+/// lockstep batches with `exec.batch` > 1, else each alone on up to `exec.jobs` threads.
+fn play_condition(
+    c: &Condition,
+    protocol: &Protocol,
+    progress: bool,
+    exec: Exec,
+) -> Result<Vec<Result<crate::play::PlayOutcome>>> {
+    let jobs = exec.jobs;
+    // Every (agent, seed) game is independent: played on up to `jobs` threads, collected in
+    // the serial order, so the results do not depend on `jobs`.
+    let tasks: Vec<(usize, u64)> = (0..c.agents.len())
+        .flat_map(|i| protocol.seeds.iter().map(move |&s| (i, s)))
+        .collect();
+    let show = progress && jobs <= 1 && exec.batch <= 1;
+    let options = |i: usize, seed: u64| -> Result<(crate::agent::AgentSpec, PlayOptions)> {
+        let a = &c.agents[i];
+        let spec = c.agent_spec(a, &protocol.device)?;
+        let env = spec.env().map_err(|source| in_condition(c, a, source))?;
+        let opts = PlayOptions {
+            frames: protocol.frames,
+            seed,
+            // The wrappers the victim was trained with; the protocol sets the pooling and the
+            // game's sticky actions.
+            env: protocol.env_for(env),
+            stall_frames: protocol.stall_frames,
+            progress: show,
+            curve_every: protocol.curve_every,
+            adversarial: protocol.adversarial_reward.clone(),
+            ..Default::default()
+        };
+        Ok((spec, opts))
+    };
+    Ok(if exec.batch > 1 {
+        // Each agent's seeds in lockstep batches of up to `batch` games, in the serial order.
+        let mut all = Vec::with_capacity(tasks.len());
+        for (i, a) in c.agents.iter().enumerate() {
+            let (spec, opts) = options(i, 0)?;
+            let mut agent = spec.build().map_err(|source| in_condition(c, a, source))?;
+            for chunk in protocol.seeds.chunks(exec.batch) {
+                match crate::lockstep::play_lockstep(&mut agent, chunk, &opts, jobs) {
+                    Ok(outs) => all.extend(outs.into_iter().map(Ok)),
+                    Err(e) => return Err(e.into()),
+                }
+            }
+        }
+        all
+    } else {
+        parallel_map(&tasks, jobs, |&(i, seed)| -> Result<_> {
+            let (spec, opts) = options(i, seed)?;
+            let mut agent = spec
+                .build()
+                .map_err(|source| in_condition(c, &c.agents[i], source))?;
+            Ok(play(&mut agent, &opts)?)
+        })
+    })
 }
 
 /// The error of an agent of a condition that could not be built.
