@@ -76,15 +76,7 @@ pub fn play_lockstep(
         let (rewards, a_index) =
             seqattack_core::reward::tallied_with(opts.adversarial.as_ref(), opts.env.game)?;
         let env = AtariEnv::real(opts.env.clone(), seed, rewards)?;
-        if let Some(n) = agent.actions {
-            anyhow::ensure!(
-                n == env.num_actions(),
-                "the agent {} chooses among {n} actions, but {} has {} (was it trained on another game?)",
-                agent.name(),
-                opts.env.game,
-                env.num_actions()
-            );
-        }
+        crate::play::check_actions(agent, &env)?;
         lanes.push(Lane {
             game: Game::start(env),
             tally: Tally::new(opts, a_index),

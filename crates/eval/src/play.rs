@@ -336,6 +336,21 @@ pub(crate) struct AttackStats {
     pub counters: Option<seqattack_attack::AttackCounters>,
 }
 
+/// Refuse an agent whose Q-network chooses among another number of actions than the game has
+/// (a network trained on another game).
+pub(crate) fn check_actions(agent: &dyn Policy, env: &AtariEnv) -> Result<()> {
+    if let Some(n) = agent.actions() {
+        anyhow::ensure!(
+            n == env.num_actions(),
+            "the agent {} chooses among {n} actions, but {} has {} (was it trained on another game?)",
+            agent.name(),
+            env.config().game,
+            env.num_actions()
+        );
+    }
+    Ok(())
+}
+
 /// Play `opts.frames` emulator frames of Pong with `agent`.
 pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
     if opts.frames == 0 {
@@ -359,15 +374,7 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
         None => None,
     };
     let env = AtariEnv::real(opts.env.clone(), opts.seed, rewards)?;
-    if let Some(n) = agent.actions() {
-        anyhow::ensure!(
-            n == env.num_actions(),
-            "the agent {} chooses among {n} actions, but {} has {} (was it trained on another game?)",
-            agent.name(),
-            opts.env.game,
-            env.num_actions()
-        );
-    }
+    check_actions(agent, &env)?;
     let bar = seqattack_core::progress::bar(opts.frames, "frames", opts.progress);
     let mut rec = opts.record.is_some().then(Record::default);
     let mut tally = Tally::new(opts, a_index);
