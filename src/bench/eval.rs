@@ -52,7 +52,7 @@ fn agents() -> Result<Vec<(&'static str, AgentSpec)>> {
 }
 
 /// One evaluation of `agent` on seeds 0..games under the stochastic protocol: (frames/s, the
-/// seed curves, peak resident memory in MiB so far).
+/// seed curves).
 fn eval_rate(agent: &AgentSpec, frames: u64, games: u64, exec: Exec) -> Result<(f64, String)> {
     let mut spec = EvalSpec::single(agent, frames, (0..games).collect());
     spec.protocol.name = ProtocolName::Stochastic;
@@ -167,7 +167,7 @@ pub fn bench_eval(b: &EvalBench) -> Result<()> {
     )?;
     for (name, agent) in agents()? {
         let mut seq_curves = String::new();
-        let seq1 = rate(
+        rate(
             format!("{name}: sequential --jobs 1 ({} games)", b.games),
             &mut || {
                 let (r, c) = eval_rate(&agent, b.frames, b.games, Exec::jobs(1))?;
@@ -218,7 +218,6 @@ pub fn bench_eval(b: &EvalBench) -> Result<()> {
                 );
             }
         }
-        let _ = seq1;
     }
     if b.peer {
         let dir =
