@@ -79,6 +79,13 @@ pub trait Attacker {
     fn last_grad_steps(&self) -> Option<Vec<u64>> {
         None
     }
+    /// For attacks that run the victim on what they return (verified): the victim's action
+    /// on each row of the last [`Attacker::perturb`]'s output where one forward of that whole
+    /// output found it (None for a row changed after that check, which must be run again). A
+    /// lockstep evaluation takes these instead of a second victim forward of the same batch.
+    fn victim_rows(&self) -> Option<Vec<Option<i64>>> {
+        None
+    }
 }
 
 /// No attack.

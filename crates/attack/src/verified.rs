@@ -24,6 +24,9 @@ pub struct VerifiedAttack {
     tally: Tally,
     /// Gradient steps of each row of the last batch.
     last_steps: Vec<u64>,
+    /// The victim's action on each row of the last output where the batched check found it
+    /// (None for a refined row).
+    last_took: Vec<Option<i64>>,
 }
 
 /// An attack that cannot be verified: it does not say which action it wants.
@@ -51,6 +54,7 @@ impl VerifiedAttack {
             cfg,
             tally: Tally::default(),
             last_steps: Vec::new(),
+            last_took: Vec::new(),
         })
     }
 }
@@ -74,6 +78,7 @@ impl VerifiedAttack {
             (adv, took)
         });
         self.last_steps = vec![0; want.len()];
+        self.last_took = took.iter().map(|&a| Some(a)).collect();
         let mut rows: Vec<Tensor> = Vec::new();
         let misses: Vec<usize> = (0..want.len()).filter(|&i| took[i] != want[i]).collect();
         if misses.is_empty() {
@@ -96,6 +101,8 @@ impl VerifiedAttack {
             let out = pgd_targeted(&q, &x, &target, &self.threat, &self.cfg, Some(&s), true);
             self.tally.add(out.grad_steps);
             self.last_steps[i] = out.grad_steps;
+            // Checked at batch 1 inside the walk; the caller runs the batch again.
+            self.last_took[i] = None;
             rows.push(out.adv);
         }
         Tensor::cat(&rows, 0)
@@ -132,6 +139,7 @@ impl Attacker for VerifiedAttack {
         if let Some(adv) = checked {
             self.tally.add(0);
             self.last_steps = vec![0];
+            self.last_took = vec![Some(want)];
             return adv;
         }
         let out = pgd_targeted(
@@ -145,6 +153,7 @@ impl Attacker for VerifiedAttack {
         );
         self.tally.add(out.grad_steps);
         self.last_steps = vec![out.grad_steps];
+        self.last_took = vec![None];
         out.adv
     }
     fn name(&self) -> String {
@@ -158,6 +167,9 @@ impl Attacker for VerifiedAttack {
     }
     fn last_grad_steps(&self) -> Option<Vec<u64>> {
         Some(self.last_steps.clone())
+    }
+    fn victim_rows(&self) -> Option<Vec<Option<i64>>> {
+        Some(self.last_took.clone())
     }
     fn wanted(&self) -> Option<i64> {
         self.inner.wanted()

@@ -156,8 +156,19 @@ fn decide(agent: &mut GreedyAgent, obs: &[u8], n: usize, attacked: bool) -> Resu
     } else {
         Vec::new()
     };
-    let actions =
-        tch::no_grad(|| Vec::<i64>::try_from(agent.victim.q_values(&adv).argmax(1, false)))?;
+    // A verified attack ran the victim on this very batch: its actions, unless a row was
+    // refined after that check.
+    let checked: Option<Vec<i64>> = agent
+        .attacker
+        .victim_rows()
+        .filter(|rows| rows.len() == n)
+        .and_then(|rows| rows.into_iter().collect());
+    let actions = match checked {
+        Some(a) => a,
+        None => {
+            tch::no_grad(|| Vec::<i64>::try_from(agent.victim.q_values(&adv).argmax(1, false)))?
+        }
+    };
     anyhow::ensure!(
         actions.len() == n,
         "the victim gave {} actions for {n} games",

@@ -239,7 +239,7 @@ impl Tally {
             },
             curve: Vec::new(),
             r_a_curve: Vec::new(),
-            detector: LoopDetector::new(opts.stall_frames),
+            detector: LoopDetector::new(opts.stall_frames, !opts.env.is_sticky()),
             norms: Vec::new(),
             attack_s: 0.0,
             keep_actions: opts.keep_actions,
@@ -430,8 +430,15 @@ pub fn play(agent: &mut dyn Policy, opts: &PlayOptions) -> Result<PlayOutcome> {
 }
 
 /// Exact-repeat and no-point detection over one play.
+///
+/// An exact repeat of RAM and observation stack is a loop only where the game is a function of
+/// that state: with sticky actions (§5.2.3's protocol made stochastic, `env.sticky_actions`)
+/// the console's next frames also depend on the sticky-action draws, so a repeated state (two
+/// serves from the same position, say) is no cycle and is not reported; stalls still are.
 #[derive(Default)]
 pub(crate) struct LoopDetector {
+    /// Whether exact repeats are looked for (a deterministic game).
+    exact: bool,
     /// State hash → (frame, episode index) of its first occurrence.
     seen: std::collections::HashMap<u64, (u64, u64)>,
     report: LoopReport,
@@ -443,15 +450,18 @@ pub(crate) struct LoopDetector {
 }
 
 impl LoopDetector {
-    pub(crate) fn new(stall_frames: u64) -> Self {
+    /// A detector of stalls longer than `stall_frames`, and of exact repeats where `exact` (the
+    /// game is deterministic given its state).
+    pub(crate) fn new(stall_frames: u64, exact: bool) -> Self {
         LoopDetector {
+            exact,
             stall_frames,
             ..Default::default()
         }
     }
 
     pub(crate) fn see(&mut self, ram: &[u8], obs: &[u8], frame: u64, episode: u64) {
-        if self.report.loop_frame.is_some() {
+        if !self.exact || self.report.loop_frame.is_some() {
             return;
         }
         use std::hash::{Hash, Hasher};
@@ -565,7 +575,7 @@ mod tests {
 
     #[test]
     fn loop_detector_finds_the_first_exact_repeat_and_the_longest_pointless_stretch() {
-        let mut d = LoopDetector::new(100);
+        let mut d = LoopDetector::new(100, true);
         let ram = |i: u8| [i; 128];
         let obs = [0u8; 16];
         // States 0 1 2 3 then 1 again at frame 16: period 12 frames (4 per step).
@@ -591,7 +601,7 @@ mod tests {
     /// unfinished stretch included; r^C of short stretches does not.
     #[test]
     fn stall_share_counts_the_r_c_of_long_pointless_stretches() {
-        let mut d = LoopDetector::new(100);
+        let mut d = LoopDetector::new(100, true);
         // Frames 0-40: 2 r^C, point at 40 (short). 40-240: 3 r^C, point at 240 (200 > 100,
         // stalled). 240-300: 1 r^C, point. 300-500: 4 r^C, no point until the end (stalled).
         let steps: &[(u64, f64, bool)] = &[
@@ -611,9 +621,34 @@ mod tests {
         assert_eq!(r.longest_pointless_frames, 200);
     }
 
+    /// Under sticky actions a repeated state is no loop (the next frames depend on the draws),
+    /// while a stall is still a stall.
+    #[test]
+    fn a_stochastic_game_reports_stalls_but_no_exact_loops() {
+        let mut d = LoopDetector::new(10, false);
+        for step in 0..20u64 {
+            d.see(&[7u8; 128], &[1u8; 8], 4 * step, 0);
+            d.point(false, 1.0, 4 * step + 4);
+        }
+        let r = d.finish(80);
+        assert_eq!(r.loop_frame, None);
+        assert_eq!(r.longest_pointless_frames, 80);
+        assert_eq!(r.stalled_r_c, 20.0);
+        assert!(
+            r.warning(10)
+                .unwrap()
+                .contains("no point was scored for 80 frames")
+        );
+        // The same states in a deterministic game are a loop at the second one.
+        let mut d = LoopDetector::new(10, true);
+        d.see(&[7u8; 128], &[1u8; 8], 0, 0);
+        d.see(&[7u8; 128], &[1u8; 8], 4, 0);
+        assert_eq!(d.finish(8).loop_frame, Some(4));
+    }
+
     #[test]
     fn no_loop_and_short_gaps_give_no_warning() {
-        let mut d = LoopDetector::new(10_000);
+        let mut d = LoopDetector::new(10_000, true);
         for step in 0..50u64 {
             d.see(&[step as u8; 128], &[1u8; 8], 4 * step, step / 25);
             d.point(step % 10 == 9, 1.0, 4 * step + 4);

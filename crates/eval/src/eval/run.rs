@@ -247,11 +247,9 @@ pub fn pair_with(
     })
 }
 
-/// Run one condition of the protocol and write its outputs to `dir` (atomically: into a
-/// temporary directory renamed at the end, so an interrupted condition leaves nothing half
-/// written).
 /// How an evaluation uses the machine: `batch` > 1 plays up to that many seeds of an agent in
-/// lockstep ([`crate::lockstep`], one batched forward per step, the emulators on `jobs`
+/// lockstep ([`crate::lockstep`], one batched forward per step), `jobs` such groups at a time,
+/// each on its own thread with its own networks (one group alone steps its emulators on `jobs`
 /// threads); `batch` = 1 plays each game alone, `jobs` games at a time. The results are the
 /// same either way, up to the rounding of batched kernels (docs/evaluation.md).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -267,6 +265,9 @@ impl Exec {
     }
 }
 
+/// Run one condition of the protocol and write its outputs to `dir` (atomically: into a
+/// temporary directory renamed at the end, so an interrupted condition leaves nothing half
+/// written).
 pub fn run_condition(
     c: &Condition,
     protocol: &Protocol,
@@ -405,17 +406,30 @@ fn play_condition(
         Ok((spec, opts))
     };
     Ok(if exec.batch > 1 {
-        // Each agent's seeds in lockstep batches of up to `batch` games, in the serial order.
-        let mut all = Vec::with_capacity(tasks.len());
-        for (i, a) in c.agents.iter().enumerate() {
+        // Each agent's seeds in lockstep groups of up to `batch` games, in the serial order.
+        // The groups play `jobs` at a time, each on its own thread with its own networks and
+        // its share of the cores; fewer groups than jobs share the rest out as emulator
+        // threads. A game's result depends on neither (tests/lockstep.rs).
+        let groups: Vec<(usize, &[u64])> = (0..c.agents.len())
+            .flat_map(|i| protocol.seeds.chunks(exec.batch).map(move |ch| (i, ch)))
+            .collect();
+        let workers = jobs.clamp(1, groups.len().max(1));
+        let emulator_threads = (jobs / workers).max(1);
+        let played = parallel_map(&groups, workers, |&(i, seeds)| -> Result<_> {
             let (spec, opts) = options(i, 0)?;
-            let mut agent = spec.build().map_err(|source| in_condition(c, a, source))?;
-            for chunk in protocol.seeds.chunks(exec.batch) {
-                match crate::lockstep::play_lockstep(&mut agent, chunk, &opts, jobs) {
-                    Ok(outs) => all.extend(outs.into_iter().map(Ok)),
-                    Err(e) => return Err(e.into()),
-                }
-            }
+            let mut agent = spec
+                .build()
+                .map_err(|source| in_condition(c, &c.agents[i], source))?;
+            Ok(crate::lockstep::play_lockstep(
+                &mut agent,
+                seeds,
+                &opts,
+                emulator_threads,
+            )?)
+        });
+        let mut all = Vec::with_capacity(tasks.len());
+        for group in played {
+            all.extend(group?.into_iter().map(Ok));
         }
         all
     } else {
