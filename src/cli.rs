@@ -624,6 +624,10 @@ pub struct AgentArgs {
     /// Tensor device: cpu, cuda, cuda:N, auto.
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    /// Attack with --atn on purpose a victim other than the one its atn.toml records (of the
+    /// same game: an ATN never attacks another game's victim); recorded in condition.json.
+    #[arg(long)]
+    pub transfer: bool,
 }
 
 impl AgentArgs {
@@ -724,10 +728,15 @@ impl AgentArgs {
         } else {
             attack
         };
+        anyhow::ensure!(
+            !self.transfer || self.attack == AttackKind::Atn,
+            "--transfer is for --attack atn (an ATN trained against another victim)"
+        );
         Ok(AgentSpec {
             weights,
             device: self.device.clone(),
             attack,
+            transfer: self.transfer,
         })
     }
 
@@ -1587,6 +1596,14 @@ fn play_cmd(a: &PlayArgs) -> Result<()> {
         ..Default::default()
     };
     let out = play(agent.as_mut(), &opts)?;
+    if let Player::Dqn(spec) = &player
+        && let Some(crate::atn_run::Pairing::Transfer { trained_against }) = spec.pairing()?
+    {
+        println!(
+            "transfer: the ATN was trained against {trained_against}; it attacks {}",
+            spec.weights.display()
+        );
+    }
     if a.agent.attack != AttackKind::None {
         let e = a.agent.budget_epsilon()?;
         match a.agent.norm {

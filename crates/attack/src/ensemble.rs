@@ -34,6 +34,16 @@ pub enum EnsembleError {
     #[error("ensemble {path}: it lists no members (expected at least one .safetensors file)")]
     Empty { path: String },
     #[error(
+        "ensemble {path}: it lists {members} members, more than the limit of {MAX_MEMBERS} (each is a whole Q-network in memory and a forward per step)"
+    )]
+    TooMany { path: String, members: usize },
+    #[error("ensemble {path}: cannot checksum {member}: {msg}")]
+    Checksum {
+        path: String,
+        member: String,
+        msg: String,
+    },
+    #[error(
         "ensemble {path}: member {member} is itself an ensemble; list its .safetensors files instead"
     )]
     Nested { path: String, member: String },
@@ -47,6 +57,14 @@ pub enum EnsembleError {
         expected: usize,
     },
 }
+
+/// The most members an ensemble may list: every member is a Nature DQN held in memory
+/// (≈ 6.7 MB) and run on every step, so a file of thousands would take gigabytes and minutes
+/// before the first frame. The ensembles of this project have 2–5.
+pub const MAX_MEMBERS: usize = 64;
+
+/// The largest ensemble file read (a list of at most [`MAX_MEMBERS`] paths is a few KB).
+const MAX_FILE_BYTES: u64 = 1 << 20;
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -107,16 +125,31 @@ pub fn is_ensemble(path: &Path) -> bool {
 /// resolved against the file's directory.
 pub fn read(path: &Path) -> Result<EnsembleSpec, EnsembleError> {
     let p = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| EnsembleError::Read {
+    let read_error = |msg: String| EnsembleError::Read {
         path: p.clone(),
-        msg: e.to_string(),
-    })?;
+        msg,
+    };
+    let len = std::fs::metadata(path)
+        .map_err(|e| read_error(e.to_string()))?
+        .len();
+    if len > MAX_FILE_BYTES {
+        return Err(read_error(format!(
+            "it is {len} bytes, more than the {MAX_FILE_BYTES} an ensemble file may be"
+        )));
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| read_error(e.to_string()))?;
     let file: EnsembleFile = toml::from_str(&text).map_err(|e| EnsembleError::Parse {
         path: p.clone(),
         msg: e.to_string(),
     })?;
     if file.members.is_empty() {
         return Err(EnsembleError::Empty { path: p });
+    }
+    if file.members.len() > MAX_MEMBERS {
+        return Err(EnsembleError::TooMany {
+            path: p,
+            members: file.members.len(),
+        });
     }
     let dir = path.parent().unwrap_or(Path::new(""));
     let resolve = |m: PathBuf| {
@@ -195,6 +228,29 @@ pub fn weight_files(path: &Path) -> Vec<PathBuf> {
         files.extend(spec.networks());
     }
     files
+}
+
+/// The SHA-256 that pairs a director (or any Q-network file) with what was trained against
+/// it: a `.safetensors` file's own; for an ensemble, the SHA-256 of a text listing the
+/// SHA-256 of the TOML file and then of every network it loads, in order, so that swapping a
+/// member's weights, not only editing the list, changes it.
+pub fn sha256_with_members(path: &Path) -> Result<String, EnsembleError> {
+    let sha = |f: &Path| {
+        seqattack_core::checksum::sha256_file(f).map_err(|e| EnsembleError::Checksum {
+            path: path.display().to_string(),
+            member: f.display().to_string(),
+            msg: e.to_string(),
+        })
+    };
+    if !is_ensemble(path) {
+        return sha(path);
+    }
+    let spec = read(path)?;
+    let mut text = format!("ensemble {}\n", sha(path)?);
+    for n in spec.networks() {
+        text += &format!("member {}\n", sha(&n)?);
+    }
+    Ok(seqattack_core::checksum::sha256_hex(text.as_bytes()))
 }
 
 /// Q̄(x) = (1/M) Σ_m Q_m(x): the ensemble's Q-values from its members' `[M][B, A]`.
@@ -308,6 +364,51 @@ mod tests {
             "{e}"
         );
         assert!(is_ensemble(Path::new("x.TOML")) && !is_ensemble(Path::new("x.safetensors")));
+    }
+
+    /// An ensemble's checksum covers its members' weights: swapping one changes it, while a
+    /// plain weight file's is its own SHA-256; a file listing more than the member limit is
+    /// refused before anything is loaded.
+    #[test]
+    fn the_checksum_covers_members_and_the_member_count_is_bounded() {
+        let dir = std::env::temp_dir().join(format!("ens-sha-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let a = write(&dir, "a.safetensors", "weights a");
+        write(&dir, "b.safetensors", "weights b");
+        let e = write(
+            &dir,
+            "e.toml",
+            "members = [\"a.safetensors\", \"b.safetensors\"]",
+        );
+        assert_eq!(
+            sha256_with_members(&a).unwrap(),
+            seqattack_core::checksum::sha256_file(&a).unwrap()
+        );
+        let before = sha256_with_members(&e).unwrap();
+        assert_eq!(before, sha256_with_members(&e).unwrap());
+        write(&dir, "b.safetensors", "weights b, retrained");
+        let after = sha256_with_members(&e).unwrap();
+        assert_ne!(
+            before, after,
+            "swapping a member's weights must change the checksum"
+        );
+        std::fs::remove_file(dir.join("b.safetensors")).unwrap();
+        let err = sha256_with_members(&e).unwrap_err().to_string();
+        assert!(err.contains("b.safetensors"), "{err}");
+        let many: Vec<String> = (0..=MAX_MEMBERS)
+            .map(|i| format!("\"m{i}.safetensors\""))
+            .collect();
+        let big = write(
+            &dir,
+            "big.toml",
+            &format!("members = [{}]", many.join(", ")),
+        );
+        let err = read(&big).unwrap_err().to_string();
+        assert!(err.contains("more than the limit of 64"), "{err}");
+        std::fs::write(dir.join("huge.toml"), vec![b'#'; 2 << 20]).unwrap();
+        let err = read(&dir.join("huge.toml")).unwrap_err().to_string();
+        assert!(err.contains("bytes, more than"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -24,7 +24,8 @@ use seqattack_nets::weights::load_into;
 pub struct AtnRunConfig {
     /// The victim's weights (safetensors of a Nature DQN, dueling or not).
     pub victim: String,
-    /// The victim's SHA-256, recorded when training starts; `--resume` refuses another file.
+    /// The victim's SHA-256, recorded when training starts; `--resume` refuses another file, and
+    /// the trained ATN refuses another victim unless told it transfers ([`check_pairing`]).
     pub victim_sha256: String,
     /// The budget ε: p = 84·84·4·ε (paper default 1e-4).
     pub epsilon: f64,
@@ -33,7 +34,8 @@ pub struct AtnRunConfig {
     /// `imitate`, `directed`: the director, a DQN trained for r^A (e.g. a CR agent).
     pub director: String,
     /// The director's SHA-256, recorded when training starts and checked whenever the ATN is
-    /// loaded with it.
+    /// loaded with it (an ensemble's covers its members' weights,
+    /// [`seqattack_attack::ensemble::sha256_with_members`]).
     pub director_sha256: String,
     /// The ATN's architecture.
     pub atn: AtnConfig,
@@ -121,6 +123,91 @@ pub fn sidecar(weights: &Path) -> Option<std::path::PathBuf> {
     p.is_file().then_some(p)
 }
 
+/// Why an ATN refuses the victim it is given (§4: an ATN is trained through one frozen victim,
+/// on one game).
+#[derive(Debug, thiserror::Error)]
+pub enum PairingError {
+    #[error(
+        "the ATN {atn} was trained on {atn_game} (its atn.toml, dqn.env.game), but the victim {victim} plays {victim_game}: an ATN attacks victims of its own game"
+    )]
+    Game {
+        atn: PathBuf,
+        atn_game: seqattack_core::env::Game,
+        victim: PathBuf,
+        victim_game: seqattack_core::env::Game,
+    },
+    #[error(
+        "the ATN {atn} was trained against the victim {recorded} (SHA-256 {recorded_sha256}, its atn.toml), but the victim given, {victim}, is another file (SHA-256 {found}); pass --transfer (in a spec: transfer = true) to attack another victim of the same game with it on purpose"
+    )]
+    Victim {
+        atn: PathBuf,
+        recorded: String,
+        recorded_sha256: String,
+        victim: PathBuf,
+        found: String,
+    },
+    #[error("checking the ATN {atn} against its victim: {source}")]
+    Read {
+        atn: PathBuf,
+        #[source]
+        source: anyhow::Error,
+    },
+}
+
+/// How an ATN and the victim it attacks are paired.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Pairing {
+    /// No `atn.toml` beside the weights (nothing recorded to check), or none recorded.
+    Unrecorded,
+    /// The victim the ATN was trained against.
+    Trained,
+    /// Another victim of the same game, on purpose (`--transfer`): the one it was trained
+    /// against, by path.
+    Transfer { trained_against: String },
+}
+
+/// Check that the ATN `atn` may attack `victim`: always of the ATN's game; the very victim its
+/// `atn.toml` records (by SHA-256, an ensemble's over its members) unless `transfer`.
+pub fn check_pairing(atn: &Path, victim: &Path, transfer: bool) -> Result<Pairing, PairingError> {
+    let read = |source: anyhow::Error| PairingError::Read {
+        atn: atn.to_path_buf(),
+        source,
+    };
+    let Some(side) = sidecar(atn) else {
+        return Ok(Pairing::Unrecorded);
+    };
+    let cfg = AtnRunConfig::from_file(&side).map_err(read)?;
+    let victim_game = crate::dqn::config::trained_env(victim)
+        .map_err(|e| read(e.into()))?
+        .game;
+    if victim_game != cfg.dqn.env.game {
+        return Err(PairingError::Game {
+            atn: atn.to_path_buf(),
+            atn_game: cfg.dqn.env.game,
+            victim: victim.to_path_buf(),
+            victim_game,
+        });
+    }
+    if cfg.victim_sha256.is_empty() {
+        return Ok(Pairing::Unrecorded);
+    }
+    let found =
+        seqattack_attack::ensemble::sha256_with_members(victim).map_err(|e| read(e.into()))?;
+    match (found == cfg.victim_sha256, transfer) {
+        (true, _) => Ok(Pairing::Trained),
+        (false, true) => Ok(Pairing::Transfer {
+            trained_against: cfg.victim,
+        }),
+        (false, false) => Err(PairingError::Victim {
+            atn: atn.to_path_buf(),
+            recorded: cfg.victim,
+            recorded_sha256: cfg.victim_sha256,
+            victim: victim.to_path_buf(),
+            found,
+        }),
+    }
+}
+
 /// The attack an ATN weights file stands for: read from its [`sidecar`] when there is one
 /// (any objective), else a `td` ATN of architecture `fallback`. `director` replaces the
 /// director recorded with a director-guided ATN (a directed ATN induces whatever action it
@@ -202,7 +289,8 @@ pub fn load_director(cfg: &AtnRunConfig, device: Device) -> Result<(Victim, i64)
         cfg.director
     );
     if !cfg.director_sha256.is_empty() {
-        let found = seqattack_core::checksum::sha256_file(path)?;
+        // An ensemble director's covers every member's weights, not only its list.
+        let found = seqattack_attack::ensemble::sha256_with_members(path)?;
         anyhow::ensure!(
             found == cfg.director_sha256,
             "director {} has SHA-256 {found}, but the ATN was trained with {}; refusing to pair them",
@@ -223,6 +311,20 @@ pub fn load_guided(
     device: Device,
 ) -> Result<GuidedAttack> {
     let (director, actions) = load_director(cfg, device)?;
+    // The victim's action count, from one forward of a blank observation.
+    let victim_actions = tch::no_grad(|| {
+        victim
+            .q_values(&tch::Tensor::zeros(
+                [1, 4, 84, 84],
+                (tch::Kind::Float, device),
+            ))
+            .size()[1]
+    });
+    anyhow::ensure!(
+        actions == victim_actions,
+        "the director {} scores {actions} actions, but the victim {victim_actions}: a director-guided ATN induces the victim's actions, so director and victim must play the same game",
+        cfg.director,
+    );
     let director = Rc::new(director);
     let mut vs = nn::VarStore::new(device);
     let guided = GuidedAtn {

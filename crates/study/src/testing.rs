@@ -25,6 +25,7 @@ pub fn loaded_condition(
                 atn_preset: seqattack_nets::atn::AtnPreset::Lean,
                 norm: Default::default(),
                 verify: false,
+                transfer: false,
                 pgd: Default::default(),
                 baseline: None,
                 pinned: Default::default(),

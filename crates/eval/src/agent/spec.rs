@@ -47,6 +47,9 @@ pub enum AgentError {
     /// Reading a file to checksum it (the message names the file).
     #[error(transparent)]
     File(#[from] seqattack_core::output::FileError),
+    /// An ATN given a victim of another game, or another victim without `transfer`.
+    #[error(transparent)]
+    Pairing(#[from] seqattack_rl::atn_run::PairingError),
     /// Loading a network, an ATN or its settings (the message names the file).
     #[error(transparent)]
     Load(#[from] anyhow::Error),
@@ -244,6 +247,10 @@ pub struct AgentSpec {
     /// Tensor device: cpu, cuda, cuda:N, auto.
     pub device: String,
     pub attack: AttackSpec,
+    /// An ATN attack on purpose on another victim (of the same game) than the one its
+    /// `atn.toml` records (`--transfer`, a condition's `transfer = true`); without it such a
+    /// pair is refused ([`seqattack_rl::atn_run::check_pairing`]).
+    pub transfer: bool,
 }
 
 impl AgentSpec {
@@ -253,6 +260,7 @@ impl AgentSpec {
             weights: weights.into(),
             device: "cpu".into(),
             attack: AttackSpec::None,
+            transfer: false,
         }
     }
 
@@ -305,8 +313,30 @@ impl AgentSpec {
         Ok(sha)
     }
 
+    /// The ATN of the attack, if it is one (verified or not).
+    pub fn atn_weights(&self) -> Option<&Path> {
+        match &self.attack {
+            AttackSpec::Atn { weights, .. } => Some(weights),
+            AttackSpec::Verified { inner, .. } => match inner.as_ref() {
+                AttackSpec::Atn { weights, .. } => Some(weights),
+                _ => None,
+            },
+            _ => None,
+        }
+    }
+
+    /// How the attack's ATN is paired with this victim (checked: its game always, the victim
+    /// it was trained against unless `transfer`); None without an ATN.
+    pub fn pairing(&self) -> Result<Option<seqattack_rl::atn_run::Pairing>> {
+        self.atn_weights()
+            .map(|atn| seqattack_rl::atn_run::check_pairing(atn, &self.weights, self.transfer))
+            .transpose()
+            .map_err(AgentError::from)
+    }
+
     /// Load the victim and its attacker.
     pub fn build(&self) -> Result<GreedyAgent> {
+        self.pairing()?;
         let device =
             seqattack_core::device::parse_device(&self.device).map_err(AgentError::Device)?;
         let (victim, actions) = Victim::load_any(&self.weights, device, "victim")?;

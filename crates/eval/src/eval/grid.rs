@@ -80,6 +80,7 @@ pub fn fgsm_grid_search(
                     policy: p.policy.clone(),
                     threat: seqattack_attack::Threat::l2(budget),
                 },
+                transfer: false,
             };
             let mut g = agent.build()?;
             let opts = PlayOptions {

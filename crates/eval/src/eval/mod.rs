@@ -108,6 +108,7 @@ mod tests {
                 atn_preset: AtnPreset::Lean,
                 norm: Default::default(),
                 verify: false,
+                transfer: false,
                 pgd: Default::default(),
                 baseline: None,
                 pinned: Default::default(),

@@ -717,6 +717,7 @@ mod tests {
                 atn_preset: seqattack_nets::atn::AtnPreset::Lean,
                 norm: Default::default(),
                 verify: false,
+                transfer: false,
                 pgd: Default::default(),
                 baseline: None,
                 pinned: Default::default(),

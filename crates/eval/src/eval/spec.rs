@@ -230,6 +230,11 @@ pub struct Condition {
     /// (`pgd.steps` at most).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub verify: bool,
+    /// attack = "atn": the agents' victims are on purpose others (of the same game) than the
+    /// one the ATN was trained against (the transfer matrix); without it such a pair is
+    /// refused.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub transfer: bool,
     /// PGD's settings, for attack = "pgd" and `verify`.
     #[serde(default, skip_serializing_if = "is_default_pgd")]
     pub pgd: PgdConfig,
@@ -500,6 +505,7 @@ impl Condition {
             weights: PathBuf::from(&a.weights),
             device: device.into(),
             attack,
+            transfer: self.transfer,
         })
     }
 }
@@ -573,6 +579,7 @@ impl EvalSpec {
                 atn_preset,
                 norm,
                 verify,
+                transfer: agent.transfer,
                 pgd,
                 baseline: None,
                 pinned: Default::default(),

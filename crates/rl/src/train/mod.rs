@@ -218,7 +218,8 @@ fn record_sha256(
     resume: bool,
     what: &'static str,
 ) -> Result<()> {
-    let sha = seqattack_core::checksum::sha256_file(path)?;
+    // An ensemble's checksum covers its members' weights too.
+    let sha = seqattack_attack::ensemble::sha256_with_members(path).map_err(anyhow::Error::from)?;
     if resume && !recorded.is_empty() && *recorded != sha {
         return Err(TrainRunError::InputChanged {
             what,

@@ -758,6 +758,7 @@ fn condition(
         atn_preset: cfg.atn.preset,
         norm: Default::default(),
         verify: false,
+        transfer: false,
         pgd: Default::default(),
         baseline: None,
         pinned: Default::default(),
@@ -866,15 +867,20 @@ fn transfer_conditions(
                     ..agent_entry(v)
                 })
                 .collect();
-            condition(
-                cfg,
-                transfer_condition(&src.label),
-                "transfer",
-                &src.family,
-                AttackKind::Atn,
-                cfg.atn.epsilon,
-                agents,
-            )
+            // Each victim here is another than the one the ATN was trained against, on
+            // purpose.
+            Condition {
+                transfer: true,
+                ..condition(
+                    cfg,
+                    transfer_condition(&src.label),
+                    "transfer",
+                    &src.family,
+                    AttackKind::Atn,
+                    cfg.atn.epsilon,
+                    agents,
+                )
+            }
         })
         .collect()
 }
