@@ -1429,8 +1429,9 @@ fn export_cmd(e: ExportCmd) -> Result<()> {
             epsilon,
             out,
         } => {
-            let mut inputs = vec![atn.as_path()];
-            inputs.extend(policy.as_deref());
+            // Every file the export reads, what atn.toml and director files name included.
+            let read = crate::export::attack_inputs(&atn, policy.as_deref())?;
+            let inputs: Vec<&std::path::Path> = read.iter().map(|p| p.as_path()).collect();
             crate::output::check_output(&out, &inputs)?;
             crate::output::check_output(&crate::export::director_file(&out), &inputs)?;
             (
@@ -1439,7 +1440,9 @@ fn export_cmd(e: ExportCmd) -> Result<()> {
             )
         }
         ExportCmd::Victim { weights, out } => {
-            crate::output::check_output(&out, &[weights.as_path()])?;
+            let read = crate::export::victim_inputs(&weights);
+            let inputs: Vec<&std::path::Path> = read.iter().map(|p| p.as_path()).collect();
+            crate::output::check_output(&out, &inputs)?;
             (crate::export::export_victim(&weights, &out)?, out)
         }
     };

@@ -107,13 +107,14 @@ fn example(device: Device) -> Tensor {
     Tensor::rand([2, 4, 84, 84], (Kind::Float, device))
 }
 
-/// Trace `f` on an example batch and save it with `meta` as `out` (atomically).
-fn save_traced(
+/// Trace `f` on an example batch and write it with `meta` beside `out`, staged: nothing is at
+/// `out` until [`publish`] commits it.
+fn stage_traced(
     out: &Path,
     meta: &Metadata,
     device: Device,
     f: &mut dyn FnMut(&Tensor) -> Vec<Tensor>,
-) -> Result<()> {
+) -> Result<crate::output::Staged> {
     let module = tch::no_grad(|| {
         CModule::create_by_tracing("seqattack", "forward", &[example(device)], &mut |xs| {
             f(&xs[0])
@@ -125,10 +126,101 @@ fn save_traced(
         .save(staged.tmp())
         .with_context(|| format!("writing {}", out.display()))?;
     add_metadata(staged.tmp(), meta)?;
-    staged
-        .commit()
-        .with_context(|| format!("writing {}", out.display()))?;
+    Ok(staged)
+}
+
+/// Publish an export's files as one unit: every file was written in full first; a stop
+/// requested before this point (SIGINT, SIGTERM) publishes none of them and a stop during it
+/// waits for the renames (the process's signal handler only sets the stop flag). The main
+/// module is renamed last, so a module that names a director finds it beside it.
+fn publish(files: Vec<crate::output::Staged>) -> Result<()> {
+    let stop = crate::interrupt::flag();
+    if crate::interrupt::requested(&stop) {
+        bail!("interrupted: nothing exported (existing files are untouched)");
+    }
+    for f in files {
+        let dest = f.dest().to_path_buf();
+        f.commit()
+            .with_context(|| format!("writing {}", dest.display()))?;
+    }
     Ok(())
+}
+
+/// Before any work: the stop flag registered (a SIGINT or SIGTERM from here on publishes
+/// nothing and leaves no temporary), and the output's directory there and writable, so that
+/// neither surfaces as libtorch's C++ error at the end.
+fn prepare(out: &Path) -> Result<()> {
+    crate::interrupt::flag();
+    let dir = match out.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    if !dir.is_dir() {
+        bail!(
+            "--out {}: the directory {} does not exist (create it first)",
+            out.display(),
+            dir.display()
+        );
+    }
+    let probe = crate::output::Staged::new(out);
+    std::fs::write(probe.tmp(), b"").with_context(|| {
+        format!(
+            "--out {}: cannot write in {} (expected a writable directory)",
+            out.display(),
+            dir.display()
+        )
+    })?;
+    Ok(())
+}
+
+/// Every file an attack export reads: the ATN, its `atn.toml`, the victim it records (and
+/// that victim's training config), the director (given or recorded, an ensemble's networks
+/// included, and its config). An output must be none of them ([`crate::output::check_output`]).
+pub fn attack_inputs(atn: &Path, director: Option<&Path>) -> Result<Vec<PathBuf>> {
+    let mut files = vec![atn.to_path_buf()];
+    let Some(side) = sidecar(atn) else {
+        return Ok(files);
+    };
+    files.push(side.clone());
+    let cfg = AtnRunConfig::from_file(&side)?;
+    let mut with_config = |w: &Path| {
+        for f in crate::attack::ensemble::weight_files(w) {
+            if let Some(c) = f
+                .parent()
+                .map(|d| d.join("config.toml"))
+                .filter(|c| c.is_file())
+            {
+                files.push(c);
+            }
+            files.push(f);
+        }
+    };
+    if !cfg.victim.is_empty() {
+        with_config(Path::new(&cfg.victim));
+    }
+    match director {
+        Some(d) => with_config(d),
+        None if !cfg.director.is_empty() => with_config(&director_path(&cfg)),
+        None => {}
+    }
+    Ok(files)
+}
+
+/// Every file a victim export reads: the weights (an ensemble's networks included) and the
+/// training config beside each.
+pub fn victim_inputs(weights: &Path) -> Vec<PathBuf> {
+    let mut files = Vec::new();
+    for f in crate::attack::ensemble::weight_files(weights) {
+        if let Some(c) = f
+            .parent()
+            .map(|d| d.join("config.toml"))
+            .filter(|c| c.is_file())
+        {
+            files.push(c);
+        }
+        files.push(f);
+    }
+    files
 }
 
 /// Append `extra/seqattack.json` to a TorchScript archive (stored, as libtorch stores its
@@ -202,6 +294,7 @@ pub fn export_attack(
     epsilon: Option<f64>,
     out: &Path,
 ) -> Result<Metadata> {
+    prepare(out)?;
     let device = Device::Cpu;
     let Some(side) = sidecar(atn) else {
         bail!(
@@ -283,13 +376,14 @@ pub fn export_attack(
                 .map(|n| n.to_string_lossy().into_owned())
                 .unwrap_or_default()
         )];
-        save_traced(&director_out, &dmeta, device, &mut |x| {
+        let director_module = stage_traced(&director_out, &dmeta, device, &mut |x| {
             vec![dir.q_values(x)]
         })?;
-        save_traced(out, &meta, device, &mut |x| {
+        let module = stage_traced(out, &meta, device, &mut |x| {
             let want = dir.q_values(x).argmax(1, false);
             vec![guided.perturb(x, &want)]
         })?;
+        publish(vec![director_module, module])?;
     } else {
         cfg.atn
             .validate()
@@ -305,9 +399,10 @@ pub fn export_attack(
             "perturbed: float32 [N, 4, 84, 84] in [0, 1], clip01(obs + clip_p(g(obs)))".into(),
         ];
         let radius = budget.radius();
-        save_traced(out, &meta, device, &mut |x| {
+        let module = stage_traced(out, &meta, device, &mut |x| {
             vec![apply_perturbation(x, &net.forward(x), radius)]
         })?;
+        publish(vec![module])?;
     }
     Ok(meta)
 }
@@ -315,6 +410,7 @@ pub fn export_attack(
 /// Export a victim (any DQN weights this tool plays: trained here or imported) as
 /// `forward(obs) -> q`.
 pub fn export_victim(weights: &Path, out: &Path) -> Result<Metadata> {
+    prepare(out)?;
     let device = Device::Cpu;
     let (victim, actions) = Victim::load_any(weights, device, "victim")?;
     let meta = Metadata {
@@ -333,6 +429,8 @@ pub fn export_victim(weights: &Path, out: &Path) -> Result<Metadata> {
         seqattack: env!("CARGO_PKG_VERSION").into(),
         libtorch: crate::hardware::libtorch_version().into(),
     };
-    save_traced(out, &meta, device, &mut |x| vec![victim.q_values(x)])?;
+    publish(vec![stage_traced(out, &meta, device, &mut |x| {
+        vec![victim.q_values(x)]
+    })?])?;
     Ok(meta)
 }

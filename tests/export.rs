@@ -329,3 +329,115 @@ fn the_gymnasium_example_applies_the_exported_attack() {
     // DeepMind ones, so the bar is lower.
     assert!(v["followed"].as_f64().unwrap() > 0.9, "{v}");
 }
+
+/// Issue 41 item 2: an export's output may be none of the files it reads, the ones atn.toml
+/// names included (its own atn.toml, the victim and director it records, their configs), nor
+/// a shipped model's weights or config; an output directory that is not there is named. Each
+/// refusal leaves every input byte for byte as it was and writes nothing.
+#[test]
+fn an_export_never_overwrites_what_it_reads() {
+    let t = temp::TempDir::new("export-inputs");
+    let atn_dir = t.path().join("atn");
+    let victim_dir = t.path().join("victim");
+    let cr_dir = t.path().join("cr");
+    for d in [&atn_dir, &victim_dir, &cr_dir] {
+        std::fs::create_dir_all(d).unwrap();
+    }
+    let shipped = root().join("models/atn-directed-cr600k-centre-eps1e-4");
+    std::fs::copy(
+        shipped.join("online.safetensors"),
+        atn_dir.join("online.safetensors"),
+    )
+    .unwrap();
+    std::fs::copy(root().join(VICTIM), victim_dir.join("online.safetensors")).unwrap();
+    std::fs::copy(
+        root().join("models/pong-dqn-seed1/config.toml"),
+        victim_dir.join("config.toml"),
+    )
+    .unwrap();
+    let cr = root().join("models/cr-centre-scratch-seed21-600k");
+    std::fs::copy(
+        cr.join("online.safetensors"),
+        cr_dir.join("online.safetensors"),
+    )
+    .unwrap();
+    let side = std::fs::read_to_string(shipped.join("atn.toml")).unwrap();
+    let mut cfg: toml::Table = toml::from_str(&side).unwrap();
+    let victim = victim_dir.join("online.safetensors");
+    let director = cr_dir.join("online.safetensors");
+    cfg.insert("victim".into(), victim.display().to_string().into());
+    cfg.insert("director".into(), director.display().to_string().into());
+    std::fs::write(atn_dir.join("atn.toml"), toml::to_string(&cfg).unwrap()).unwrap();
+    let atn = atn_dir.join("online.safetensors");
+    let inputs = [
+        atn_dir.join("atn.toml"),
+        victim.clone(),
+        victim_dir.join("config.toml"),
+        director.clone(),
+    ];
+    let before: Vec<Vec<u8>> = inputs.iter().map(|p| std::fs::read(p).unwrap()).collect();
+    for out in &inputs {
+        let err = run::refused(
+            run::seqattack()
+                .args(["export", "attack", "--atn"])
+                .arg(&atn)
+                .arg("--out")
+                .arg(out),
+        );
+        assert!(
+            err.contains("is the same file as the input"),
+            "{}: {err}",
+            out.display()
+        );
+    }
+    // The director given with --policy, as the output.
+    let err = run::refused(
+        run::seqattack()
+            .args(["export", "attack", "--atn"])
+            .arg(&atn)
+            .arg("--policy")
+            .arg(&director)
+            .arg("--out")
+            .arg(&director),
+    );
+    assert!(err.contains("is the same file as the input"), "{err}");
+    for (p, b) in inputs.iter().zip(&before) {
+        assert_eq!(&std::fs::read(p).unwrap(), b, "{} changed", p.display());
+    }
+    // A shipped model's training config, exported over from another victim.
+    let err = run::refused(run::seqattack().args([
+        "export",
+        "victim",
+        "--weights",
+        "models/pong-dqn-or-seed2/online.safetensors",
+        "--out",
+        "models/pong-dqn-seed1/config.toml",
+    ]));
+    assert!(
+        err.contains("models/pong-dqn-seed1/config.toml") && err.contains("manifest"),
+        "{err}"
+    );
+    // A directory that is not there: named, before any tracing.
+    let err = run::refused(
+        run::seqattack()
+            .args(["export", "victim", "--weights", VICTIM, "--out"])
+            .arg(t.path().join("missing/victim.pt")),
+    );
+    assert!(err.contains("does not exist (create it first)"), "{err}");
+    // A good export publishes both modules and leaves no temporary beside them.
+    let out = t.path().join("attack.pt");
+    export(&[
+        "attack",
+        "--atn",
+        atn.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(out.is_file() && t.path().join("attack.director.pt").is_file());
+    let partial: Vec<_> = std::fs::read_dir(t.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains(".partial-"))
+        .collect();
+    assert!(partial.is_empty(), "temporaries left: {partial:?}");
+}

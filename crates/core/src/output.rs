@@ -175,14 +175,16 @@ pub fn check_output(out: &Path, inputs: &[&Path]) -> Result<(), OutputError> {
             .parent()
             .and_then(Path::parent)
             .unwrap_or(Path::new("."));
-        if let Some(e) = m
+        // A shipped model's weights and its training config both.
+        if let Some(listed) = m
             .model
             .iter()
-            .find(|e| identity(&base.join(&e.path)) == Some(id))
+            .flat_map(|e| [&e.path, &e.config])
+            .find(|p| !p.is_empty() && identity(&base.join(p)) == Some(id))
         {
             return Err(OutputError::Shipped {
                 out: out.display().to_string(),
-                listed: e.path.clone(),
+                listed: listed.clone(),
                 manifest: loc.display().to_string(),
             });
         }
