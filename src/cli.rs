@@ -1288,9 +1288,11 @@ fn select_cmd(a: &SelectArgs) -> Result<()> {
 fn starts_cmd(a: &StartsArgs) -> Result<()> {
     use crate::starts as st;
     st::refuse_sticky_actions(a.sticky_actions)?;
+    // The agent is a greedy DQN (a random agent's games have no finite set of starts):
+    // --weights implies it, whatever --agent's default.
     anyhow::ensure!(
-        a.table.is_some() || a.agent.agent == AgentKind::Dqn,
-        "starts needs --agent dqn --weights W (or --table FILE)"
+        a.table.is_some() || a.agent.weights.is_some(),
+        "starts needs --weights W (a greedy DQN, the only agent whose games its no-op start decides), or --table FILE"
     );
     anyhow::ensure!(
         a.times.is_finite() && a.times > 0.0,
@@ -1310,6 +1312,10 @@ fn starts_cmd(a: &StartsArgs) -> Result<()> {
             a.frames
         );
     }
+    // The seeds a game can have (ALE's 32-bit seed), as eval refuses them.
+    if let Some(e) = a.seeds.iter().find_map(|&s| crate::env::ale_seed(s).err()) {
+        anyhow::bail!("--seeds: {e}");
+    }
     let (r, out) = match (&a.table, &a.out) {
         (Some(t), _) => {
             let mut r = st::load_report(t)?;
@@ -1320,6 +1326,9 @@ fn starts_cmd(a: &StartsArgs) -> Result<()> {
                 r.table.frames,
                 r.table.frames
             );
+            if let Some(w) = &a.agent.weights {
+                st::check_table_agent(&r, w).with_context(|| format!("--table {}", t.display()))?;
+            }
             r.set_seeds(&a.seeds);
             (r, None)
         }

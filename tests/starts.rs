@@ -126,6 +126,62 @@ fn the_table_gives_the_games_eval_measures() {
     );
     assert!(out.contains(&want), "{want} in {out}");
     assert!(out.contains("mean over the 2 seeds given"), "{out}");
+
+    // Issue 41 items 3, 4 and 8: the table is another model's; its directory holds another
+    // model's table; a seed ALE cannot take; a hostile edit of the genuine table. Each is
+    // refused by name, and the genuine files stay as they were.
+    let table = s(&starts.join("starts.json"));
+    let genuine = std::fs::read(starts.join("starts.json")).unwrap();
+    let other = "models/pong-dqn-or-seed2/online.safetensors";
+    let (code, _, err) = seqattack(&[
+        "starts",
+        "--table",
+        &table,
+        "--frames",
+        "2000",
+        "--weights",
+        other,
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("the table was computed for") && err.contains(other),
+        "{err}"
+    );
+    let (code, _, err) = seqattack(&[
+        "starts",
+        "--agent",
+        "dqn",
+        "--weights",
+        other,
+        "--frames",
+        "2000",
+        "--out",
+        &s(&starts),
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("its starts.json is the table of"), "{err}");
+    let (code, _, err) = seqattack(&[
+        "starts",
+        "--table",
+        &table,
+        "--frames",
+        "2000",
+        "--seeds",
+        "4294967296",
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("seed 4294967296 is too large"), "{err}");
+    let mut hostile = report.clone();
+    hostile["table"]["starts"][0]["episode_frames"] = serde_json::json!(0);
+    let h = d.join("hostile.json");
+    std::fs::write(&h, serde_json::to_string(&hostile).unwrap()).unwrap();
+    let (code, _, err) = seqattack(&["starts", "--table", &s(&h), "--frames", "2000"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("start 1: frames = ") && err.contains("episode_frames = Some(0)"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(starts.join("starts.json")).unwrap(), genuine);
 }
 
 #[test]
@@ -142,7 +198,7 @@ fn bad_flags_and_files_are_refused_before_play() {
     let cases: Vec<(Vec<String>, &str)> = vec![
         (
             vec!["starts".into(), "--out".into(), o.clone()],
-            "starts needs --agent dqn",
+            "starts needs --weights W",
         ),
         (
             base(&["--out", &o, "--times", "0"]),

@@ -93,6 +93,7 @@ pub fn apply_overrides<T: Serialize + DeserializeOwned>(
         .ok()
         .and_then(|v| v.as_table().cloned())
         .expect("configs serialise to TOML tables");
+    let original = doc.clone();
     // Fields a config leaves out when at their default (e.g. `env.game` for Pong) are not in
     // the serialised table: a key not found there is tried, and called unknown if it fails.
     let mut absent: Vec<(&String, String)> = Vec::new();
@@ -122,13 +123,27 @@ pub fn apply_overrides<T: Serialize + DeserializeOwned>(
         .try_into()
         .map_err(|e: toml::de::Error| match absent.first() {
             Some((s, k)) if e.to_string().contains("unknown field") => {
-                bad(s, format!("unknown config field '{k}'"))
+                let hint = section_with(&original, k)
+                    .map(|f| format!(" (did you mean '{f}'?)"))
+                    .unwrap_or_default();
+                bad(s, format!("unknown config field '{k}'{hint}"))
             }
             _ => ConfigError::Override {
                 set: sets.join(" "),
                 msg: e.to_string(),
             },
         })
+}
+
+/// A top-level section of `doc` holding a field named `key` (a bare field given without its
+/// section, e.g. `precision` for `dqn.precision`), as `section.key`.
+fn section_with(doc: &toml::Table, key: &str) -> Option<String> {
+    if key.contains('.') {
+        return None;
+    }
+    doc.iter()
+        .find(|(_, v)| v.as_table().is_some_and(|t| t.contains_key(key)))
+        .map(|(section, _)| format!("{section}.{key}"))
 }
 
 #[cfg(test)]

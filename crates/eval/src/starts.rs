@@ -102,7 +102,51 @@ pub enum StartsError {
     },
     #[error("start {noops} earned a non-integer r^C ({r_c}); its distribution needs whole units")]
     NotIntegral { noops: u32, r_c: f64 },
+    #[error(
+        "noop_max = {noop_max}: a start table covers the no-op counts 1..=noop_max, with noop_max in 1..={MAX_NOOP_MAX}"
+    )]
+    NoopMax { noop_max: u32 },
+    #[error(
+        "the start at index {index} is for {found} no-ops, expected {expected} (a table lists the starts 1..=noop_max once each, in order)"
+    )]
+    Noops {
+        index: usize,
+        found: u32,
+        expected: u32,
+    },
+    #[error("frames = {frames}: a table's games last 1..={MAX_FRAMES} emulator frames")]
+    Frames { frames: u64 },
+    #[error(
+        "start {noops}: frames = {played} played, expected at most {MAX_FRAMES}, and episode_frames = {episode:?}, expected 1..=frames played (an episode lasts at least one step and ends within what was played)"
+    )]
+    Episode {
+        noops: u32,
+        played: u64,
+        episode: Option<u64>,
+    },
+    #[error("start {noops}, event {index} (frame {frame}): {why}")]
+    Event {
+        noops: u32,
+        index: usize,
+        frame: u64,
+        why: String,
+    },
+    #[error(
+        "the law of this table needs {cells} cells (game positions × r^C values of up to {r_c_max}), more than the limit of {MAX_LAW_CELLS} (r^C of a game at most {MAX_GAME_R_C}); a genuine table of Pong games needs a few hundred thousand"
+    )]
+    TooLarge { cells: u64, r_c_max: u64 },
 }
+
+/// The most no-op counts a table may cover (the wrappers' default is 30).
+pub const MAX_NOOP_MAX: u32 = 1000;
+/// The longest game a table may describe, in emulator frames (the protocol's is 40 000).
+pub const MAX_FRAMES: u64 = 10_000_000;
+/// The largest |reward| one step may earn (Pong's r^O and r^C are 0 or ±1 per step).
+pub const MAX_STEP_REWARD: f64 = 1e6;
+/// The largest r^C one game may total: the length of its distribution.
+pub const MAX_GAME_R_C: u64 = 1_000_000;
+/// The most cells (game positions × r^C values) the exact law may hold at once: 200 MB.
+pub const MAX_LAW_CELLS: u64 = 25_000_000;
 
 /// Every start of one agent, for games of `frames` emulator frames.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -131,21 +175,94 @@ pub struct GameLaw {
 }
 
 impl StartTable {
-    /// Check that the table covers every start and, for each, enough frames.
+    /// Check everything the law and the seed games rely on, before either is computed: the
+    /// starts 1..=noop_max once each and in order; game and episode lengths within their
+    /// bounds (an episode of at least one frame, ending within what was played, and a start
+    /// that did not end played for the whole game); every event inside its episode, in order,
+    /// with finite rewards within [`MAX_STEP_REWARD`], and an r^A exactly where the table
+    /// was played for one.
     pub fn validate(&self) -> Result<(), StartsError> {
-        if self.noop_max == 0 || self.starts.len() != self.noop_max as usize {
+        if !(1..=MAX_NOOP_MAX).contains(&self.noop_max) {
+            return Err(StartsError::NoopMax {
+                noop_max: self.noop_max,
+            });
+        }
+        if self.starts.len() != self.noop_max as usize {
             return Err(StartsError::Starts {
                 got: self.starts.len(),
                 noop_max: self.noop_max,
             });
         }
-        for s in &self.starts {
-            if s.episode_frames.is_none() && s.frames < self.frames {
-                return Err(StartsError::Short {
-                    noops: s.noops,
-                    played: s.frames,
-                    frames: self.frames,
+        if !(1..=MAX_FRAMES).contains(&self.frames) {
+            return Err(StartsError::Frames {
+                frames: self.frames,
+            });
+        }
+        for (index, s) in self.starts.iter().enumerate() {
+            let expected = index as u32 + 1;
+            if s.noops != expected {
+                return Err(StartsError::Noops {
+                    index,
+                    found: s.noops,
+                    expected,
                 });
+            }
+            self.validate_start(s)?;
+        }
+        Ok(())
+    }
+
+    /// One start's lengths and events ([`StartTable::validate`]).
+    fn validate_start(&self, s: &StartTrace) -> Result<(), StartsError> {
+        let ends_in = |e: u64| (1..=s.frames).contains(&e);
+        if s.frames > MAX_FRAMES || !s.episode_frames.is_none_or(ends_in) {
+            return Err(StartsError::Episode {
+                noops: s.noops,
+                played: s.frames,
+                episode: s.episode_frames,
+            });
+        }
+        if s.episode_frames.is_none() && s.frames < self.frames {
+            return Err(StartsError::Short {
+                noops: s.noops,
+                played: s.frames,
+                frames: self.frames,
+            });
+        }
+        let end = s.episode_frames.unwrap_or(s.frames);
+        let with_a = self.adversarial_reward.is_some();
+        let mut last = None;
+        for (index, e) in s.events.iter().enumerate() {
+            let bad = |why: String| StartsError::Event {
+                noops: s.noops,
+                index,
+                frame: e.frame,
+                why,
+            };
+            if e.frame >= end {
+                return Err(bad(format!(
+                    "the step begins at or after the episode's last frame {end}"
+                )));
+            }
+            if last.is_some_and(|l| e.frame <= l) {
+                return Err(bad(
+                    "events must be in the order of their frames, one per step".into(),
+                ));
+            }
+            last = Some(e.frame);
+            let rewards = [("r_o", Some(e.r_o)), ("r_c", Some(e.r_c)), ("r_a", e.r_a)];
+            for (name, r) in rewards {
+                if let Some(r) = r.filter(|r| !(r.is_finite() && r.abs() <= MAX_STEP_REWARD)) {
+                    return Err(bad(format!(
+                        "{name} = {r:e}: a step's reward must be finite and within ±{MAX_STEP_REWARD:e}"
+                    )));
+                }
+            }
+            if e.r_a.is_some() != with_a {
+                return Err(bad(match &self.adversarial_reward {
+                    Some(a) => format!("no r_a, but the table was played for the r^A {a}"),
+                    None => "an r_a, but the table was played for no r^A".into(),
+                }));
             }
         }
         Ok(())
@@ -183,33 +300,86 @@ impl StartTable {
             .collect()
     }
 
-    /// The rest of a game whose next episode begins at frame `at`: its expected r^O and r^A
-    /// (in the tally's `r_o`, `r_a`) and the law of its r^C (pmf by integer r^C), memoised by
-    /// `at`.
-    fn law_from(&self, at: u64, memo: &mut HashMap<u64, (Tally, Vec<f64>)>) -> (Tally, Vec<f64>) {
-        if let Some(v) = memo.get(&at) {
-            return v.clone();
+    /// The positions a game can reach: the frames at which one of its episodes begins
+    /// (0, then every sum of ended episodes' lengths below the game's frames), at most
+    /// `limit` of them (None beyond).
+    fn positions(&self, limit: u64) -> Option<Vec<u64>> {
+        let lengths: Vec<u64> = self
+            .starts
+            .iter()
+            .filter_map(|s| s.episode_frames)
+            .collect();
+        let mut seen = std::collections::BTreeSet::from([0u64]);
+        let mut todo = vec![0u64];
+        while let Some(at) = todo.pop() {
+            for &e in &lengths {
+                let next = at + e;
+                if next < self.frames && seen.insert(next) {
+                    if seen.len() as u64 > limit {
+                        return None;
+                    }
+                    todo.push(next);
+                }
+            }
         }
+        Some(seen.into_iter().collect())
+    }
+
+    /// The largest r^C a game can total: a start's most times the most episodes a game holds.
+    fn r_c_bound(&self) -> u64 {
+        let most = self
+            .starts
+            .iter()
+            .map(|s| s.totals().r_c.max(0.0))
+            .fold(0.0, f64::max);
+        let shortest = self.starts.iter().filter_map(|s| s.episode_frames).min();
+        let episodes = shortest.map_or(1, |e| self.frames.div_ceil(e));
+        (most * episodes as f64).min(u64::MAX as f64 / 2.0) as u64
+    }
+
+    /// The rest of the game from every position, the latest first (each needs only later
+    /// ones): its expected r^O and r^A (in the tally's `r_o`, `r_a`) and the law of its r^C
+    /// (pmf by integer r^C). No recursion, and memory bounded by [`MAX_LAW_CELLS`], whatever
+    /// the table says.
+    fn law(&self) -> Result<(Tally, Vec<f64>), StartsError> {
+        let r_c_max = self.r_c_bound();
+        if r_c_max > MAX_GAME_R_C {
+            return Err(StartsError::TooLarge {
+                cells: r_c_max,
+                r_c_max,
+            });
+        }
+        let width = r_c_max + 1;
+        let positions = self
+            .positions(MAX_LAW_CELLS / width)
+            .ok_or(StartsError::TooLarge {
+                cells: MAX_LAW_CELLS + 1,
+                r_c_max,
+            })?;
         let p = 1.0 / self.starts.len() as f64;
-        let (mut mean, mut pmf) = (Tally::default(), vec![0.0]);
-        for s in &self.starts {
-            let here = s.rewards_before(self.frames - at);
-            let (rest_mean, rest) = match s.episode_frames {
-                Some(e) if at + e < self.frames => self.law_from(at + e, memo),
-                _ => (Tally::default(), vec![1.0]),
-            };
-            mean.r_o += p * (here.r_o + rest_mean.r_o);
-            mean.r_a += p * (here.r_a + rest_mean.r_a);
-            let shift = here.r_c.round() as usize;
-            if pmf.len() < shift + rest.len() {
-                pmf.resize(shift + rest.len(), 0.0);
+        let mut memo: HashMap<u64, (Tally, Vec<f64>)> = HashMap::new();
+        for &at in positions.iter().rev() {
+            let (mut mean, mut pmf) = (Tally::default(), vec![0.0]);
+            for s in &self.starts {
+                let here = s.rewards_before(self.frames - at);
+                let end = (Tally::default(), vec![1.0]);
+                let (rest_mean, rest) = match s.episode_frames {
+                    Some(e) if at + e < self.frames => &memo[&(at + e)],
+                    _ => &end,
+                };
+                mean.r_o += p * (here.r_o + rest_mean.r_o);
+                mean.r_a += p * (here.r_a + rest_mean.r_a);
+                let shift = here.r_c.round() as usize;
+                if pmf.len() < shift + rest.len() {
+                    pmf.resize(shift + rest.len(), 0.0);
+                }
+                for (k, q) in rest.iter().enumerate() {
+                    pmf[shift + k] += p * q;
+                }
             }
-            for (k, q) in rest.iter().enumerate() {
-                pmf[shift + k] += p * q;
-            }
+            memo.insert(at, (mean, pmf));
         }
-        memo.insert(at, (mean, pmf.clone()));
-        (mean, pmf)
+        Ok(memo.remove(&0).expect("position 0 is always reached"))
     }
 
     /// The exact law of one seed's game: expected r^O, r^C (and r^A), and r^C's distribution.
@@ -225,7 +395,7 @@ impl StartTable {
                 }
             }
         }
-        let (mean, pmf) = self.law_from(0, &mut HashMap::new());
+        let (mean, pmf) = self.law()?;
         let r_c_mean: f64 = pmf.iter().enumerate().map(|(k, q)| k as f64 * q).sum();
         let var = pmf
             .iter()
@@ -394,6 +564,7 @@ pub fn run_starts(
         seqattack_core::reward::game_rewards(r, env.game)?;
     }
     let _lock = seqattack_core::runlock::RunLock::acquire(out)?;
+    check_out_dir(spec, out)?;
     let sha = spec.checksums()?;
     let noops: Vec<u32> = (1..=env.noop_max).collect();
     let traces = crate::eval::run::parallel_map(&noops, jobs, |&n| -> Result<StartTrace> {
@@ -460,6 +631,40 @@ pub fn summarise(table: &StartTable) -> Result<(GameLaw, [f64; 3]), StartsError>
     let q = |x| mean_quantile(&law.r_c_pmf, 5, x);
     let quantiles = [q(0.05), q(0.5), q(0.95)];
     Ok((law, quantiles))
+}
+
+/// Refuse a table that was not computed for the weights `weights` (by SHA-256: the report
+/// records every file its agent read).
+pub fn check_table_agent(report: &StartsReport, weights: &std::path::Path) -> Result<()> {
+    let sha = seqattack_attack::ensemble::sha256_with_members(weights)?;
+    let plain = seqattack_core::checksum::sha256_file(weights)?;
+    let recorded = report.sha256.get(&report.agent);
+    ensure!(
+        recorded.is_some_and(|r| *r == plain || *r == sha),
+        "the table was computed for {} (SHA-256 {}), not for --weights {} (SHA-256 {plain})",
+        report.agent,
+        recorded.map_or("unrecorded", |r| r.as_str()),
+        weights.display()
+    );
+    Ok(())
+}
+
+/// Refuse to replace the `starts.json` in `out` of another agent than `spec`'s: a directory
+/// holds one agent's table (its own may be played again).
+pub fn check_out_dir(spec: &crate::agent::AgentSpec, out: &std::path::Path) -> Result<()> {
+    let existing = out.join("starts.json");
+    if !existing.is_file() {
+        return Ok(());
+    }
+    let r = load_report(&existing)?;
+    let mine = spec.checksums()?;
+    ensure!(
+        r.sha256 == mine,
+        "--out {}: its starts.json is the table of {} (another agent or attack); give another --out, or remove it to replace it",
+        out.display(),
+        r.agent
+    );
+    Ok(())
 }
 
 /// Read a `starts.json` written by [`run_starts`]; its law is computed again from its table.
@@ -685,5 +890,129 @@ mod tests {
             t.distribution(),
             Err(StartsError::NotIntegral { noops: 1, .. })
         ));
+    }
+
+    /// Each hostile change of a genuine table is refused by name before any law is computed,
+    /// within the stated limits (issue 41 items 3 and 4): no recursion, no allocation sized by
+    /// a reward.
+    #[test]
+    fn hostile_tables_are_refused_by_name() {
+        type Edit = fn(&mut StartTable);
+        let cases: &[(&str, Edit)] = &[
+            ("episode_frames = Some(0)", |t| {
+                t.starts[0].episode_frames = Some(0)
+            }),
+            ("episode_frames = Some(1)", |t| {
+                t.starts[0].episode_frames = Some(1);
+                t.starts[0].events.clear();
+            }),
+            ("expected 1..=frames played", |t| {
+                t.starts[0].episode_frames = Some(61)
+            }),
+            ("r_c = 1e308", |t| t.starts[1].events[0].r_c = 1e308),
+            ("r_c = inf", |t| t.starts[1].events[0].r_c = f64::INFINITY),
+            ("r_o = NaN", |t| t.starts[1].events[0].r_o = f64::NAN),
+            ("more than the limit", |t| {
+                t.starts[1].events[0].r_c = 900_000.0
+            }),
+            ("is for 1 no-ops, expected 2", |t| t.starts[1].noops = 1),
+            ("is for 2 no-ops, expected 1", |t| t.starts.swap(0, 1)),
+            ("noop_max = 0", |t| t.noop_max = 0),
+            ("frames = 0", |t| t.frames = 0),
+            ("at or after the episode's last frame 60", |t| {
+                t.starts[0].events[0].frame = 60
+            }),
+            ("at or after the episode's last frame 100", |t| {
+                t.starts[1].events[1].frame = 100
+            }),
+            ("in the order of their frames", |t| {
+                t.starts[1].events.swap(0, 1)
+            }),
+            ("an r_a, but the table was played for no r^A", |t| {
+                t.starts[0].events[0].r_a = Some(1.0)
+            }),
+            ("no r_a, but the table was played for the r^A line", |t| {
+                t.adversarial_reward = Some("line:0.0-0.2".into())
+            }),
+        ];
+        for (want, edit) in cases {
+            let mut t = table();
+            edit(&mut t);
+            let started = std::time::Instant::now();
+            match t.distribution() {
+                Err(e) => {
+                    let e = e.to_string();
+                    assert!(e.contains(want), "{want}: {e}");
+                }
+                // Episodes of one frame are genuine lengths, only more of them: the law
+                // holds (and is computed without recursion).
+                Ok(law) if *want == "episode_frames = Some(1)" => {
+                    assert!((law.r_c_pmf.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+                }
+                Ok(_) => panic!("{want}: accepted"),
+            }
+            assert!(started.elapsed().as_secs() < 5, "{want}: too slow");
+        }
+        // The noops field is read: the same table with its starts relabelled is refused.
+        let mut t = table();
+        t.starts[0].noops = 2;
+        t.starts[1].noops = 1;
+        assert!(matches!(
+            t.validate(),
+            Err(StartsError::Noops { index: 0, .. })
+        ));
+    }
+
+    /// The iterative law equals the brute-force average over every draw sequence (2^12 of
+    /// them), on a table whose games chain many short episodes.
+    #[test]
+    fn the_iterative_law_matches_enumeration_on_long_chains() {
+        let t = StartTable {
+            frames: 30,
+            noop_max: 2,
+            starts: vec![
+                StartTrace {
+                    noops: 1,
+                    episode_frames: Some(2),
+                    frames: 2,
+                    events: vec![ev(0, 1.0)],
+                },
+                StartTrace {
+                    noops: 2,
+                    episode_frames: Some(3),
+                    frames: 3,
+                    events: vec![],
+                },
+            ],
+            adversarial_reward: None,
+        };
+        let law = t.distribution().unwrap();
+        // Enumerate every draw sequence to the end of the game.
+        fn walk(t: &StartTable, at: u64, r_c: f64, p: f64, out: &mut Vec<f64>) {
+            if at >= t.frames {
+                let k = r_c as usize;
+                if out.len() <= k {
+                    out.resize(k + 1, 0.0);
+                }
+                out[k] += p;
+                return;
+            }
+            for s in &t.starts {
+                let e = s.episode_frames.unwrap();
+                walk(
+                    t,
+                    at + e,
+                    r_c + s.rewards_before(t.frames - at).r_c,
+                    p / 2.0,
+                    out,
+                );
+            }
+        }
+        let mut want = Vec::new();
+        walk(&t, 0, 0.0, 1.0, &mut want);
+        assert_eq!(law.r_c_pmf.len(), want.len());
+        for (a, b) in law.r_c_pmf.iter().zip(&want) {
+            assert!((a - b).abs() < 1e-12, "{a} vs {b}");
+        }
     }
 }

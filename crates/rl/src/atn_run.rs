@@ -284,8 +284,13 @@ pub fn load_director(cfg: &AtnRunConfig, device: Device) -> Result<(Victim, i64)
     );
     let path = &director_path(cfg);
     anyhow::ensure!(
-        path.is_file(),
+        path.exists(),
         "director weights {} do not exist (expected the safetensors of a DQN trained for r^A)",
+        cfg.director
+    );
+    anyhow::ensure!(
+        path.is_file(),
+        "director {} is not a regular file (a device, a directory or a link to one); expected the safetensors of a DQN trained for r^A",
         cfg.director
     );
     if !cfg.director_sha256.is_empty() {
