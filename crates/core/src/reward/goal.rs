@@ -331,7 +331,85 @@ impl RamGoal {
 fn term(t: &TermFile) -> Result<Term, String> {
     let source = term_source(t)?;
     let test = term_test(t, &source)?;
-    Ok(Term { source, test })
+    let term = Term { source, test };
+    if let Some(values) = term.byte_values()
+        && !term.can_hold(&values)
+    {
+        let (lo, hi) = values
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(l, h), &v| (l.min(v), h.max(v)));
+        return Err(format!(
+            "{} can never hold: the byte it reads (after its mask, signed or not) takes {} values in {lo}..={hi}, none of which meets it",
+            term.test.as_written(),
+            values.len()
+        ));
+    }
+    Ok(term)
+}
+
+impl Test {
+    /// The test as a goal file writes it.
+    fn as_written(&self) -> String {
+        match self {
+            Test::Cmp(c, v) => {
+                let key = match c {
+                    Cmp::Eq => "eq",
+                    Cmp::Ne => "ne",
+                    Cmp::Lt => "lt",
+                    Cmp::Le => "le",
+                    Cmp::Gt => "gt",
+                    Cmp::Ge => "ge",
+                };
+                format!("{key} = {v}")
+            }
+            Test::In(lo, hi) => format!("in = [{lo}, {hi}]"),
+            Test::FallsTo(t) => format!("falls_to = {t}"),
+            Test::RisesTo(t) => format!("rises_to = {t}"),
+            Test::Changed => "changed = true".into(),
+        }
+    }
+}
+
+impl Term {
+    /// Every value a RAM term's byte can take, after its mask and sign (None for the other
+    /// sources).
+    fn byte_values(&self) -> Option<Vec<f64>> {
+        let (mask, signed) = match self.source {
+            Source::Ram { mask, signed, .. } | Source::RamBefore { mask, signed, .. } => {
+                (mask, signed)
+            }
+            _ => return None,
+        };
+        let mut ram = [0u8; RAM_LEN];
+        let mut values: Vec<f64> = (0..=255u8)
+            .map(|v| {
+                ram[0] = v;
+                byte(&ram, 0, mask, signed)
+            })
+            .collect();
+        values.sort_by(f64::total_cmp);
+        values.dedup();
+        Some(values)
+    }
+
+    /// Whether some byte values (before and after a frame) meet the test.
+    fn can_hold(&self, values: &[f64]) -> bool {
+        let any = |f: &dyn Fn(f64) -> bool| values.iter().any(|&v| f(v));
+        match self.test {
+            Test::Cmp(c, x) => any(&|v| match c {
+                Cmp::Eq => v == x,
+                Cmp::Ne => v != x,
+                Cmp::Lt => v < x,
+                Cmp::Le => v <= x,
+                Cmp::Gt => v > x,
+                Cmp::Ge => v >= x,
+            }),
+            Test::In(lo, hi) => any(&|v| lo <= v && v <= hi),
+            Test::FallsTo(t) => any(&|v| v > t) && any(&|v| v <= t),
+            Test::RisesTo(t) => any(&|v| v < t) && any(&|v| v >= t),
+            Test::Changed => values.len() > 1,
+        }
+    }
 }
 
 /// The term's one source (`ram`, `ram_before`, `game_reward` or `frames_since_reset`), with
@@ -385,8 +463,9 @@ fn term_source(t: &TermFile) -> Result<Source, String> {
 fn ram_mask(mask: Option<i64>) -> Result<u8, String> {
     match mask {
         None => Ok(0xFF),
-        Some(m) if (0..=255).contains(&m) => Ok(m as u8),
-        Some(m) => Err(format!("mask = {m}: expected 0-255")),
+        Some(0) => Err("mask = 0 reads every byte as 0: expected 1-255".into()),
+        Some(m) if (1..=255).contains(&m) => Ok(m as u8),
+        Some(m) => Err(format!("mask = {m}: expected 1-255")),
     }
 }
 
@@ -671,7 +750,36 @@ all = [{ ram = 6, rises_to = 200 }]
             ),
             (
                 "name = \"x\"\ngames = [\"pong\"]\n[[event]]\nreward = 1\nall = [{ ram = 1, mask = 300, eq = 1 }]\n",
-                "mask = 300: expected 0-255",
+                "mask = 300: expected 1-255",
+            ),
+            (
+                "name = \"x\"\ngames = [\"pong\"]\n[[event]]\nreward = 1\nall = [{ ram = 1, mask = 0, eq = 0 }]\n",
+                "mask = 0 reads every byte as 0",
+            ),
+            // Tests no byte can meet (issue 41 item 8).
+            (
+                "name = \"x\"\ngames = [\"pong\"]\n[[event]]\nreward = 1\nall = [{ ram = 1, eq = 256 }]\n",
+                "eq = 256 can never hold: the byte it reads (after its mask, signed or not) takes 256 values in 0..=255",
+            ),
+            (
+                "name = \"x\"\ngames = [\"pong\"]\n[[event]]\nreward = 1\nall = [{ ram = 1, eq = -5 }]\n",
+                "eq = -5 can never hold",
+            ),
+            (
+                "name = \"x\"\ngames = [\"pong\"]\n[[event]]\nreward = 1\nall = [{ ram = 1, eq = 1.5 }]\n",
+                "eq = 1.5 can never hold",
+            ),
+            (
+                "name = \"x\"\ngames = [\"pong\"]\n[[event]]\nreward = 1\nall = [{ ram = 1, mask = 0x0f, gt = 15 }]\n",
+                "takes 16 values in 0..=15",
+            ),
+            (
+                "name = \"x\"\ngames = [\"pong\"]\n[[event]]\nreward = 1\nall = [{ ram = 1, signed = true, rises_to = 128 }]\n",
+                "rises_to = 128 can never hold: the byte it reads (after its mask, signed or not) takes 256 values in -128..=127",
+            ),
+            (
+                "name = \"x\"\ngames = [\"pong\"]\n[[event]]\nreward = 1\nall = [{ ram = 1, mask = 1, in = [2, 9] }]\n",
+                "in = [2, 9] can never hold",
             ),
             (
                 "name = \"x\"\ngames = [\"pong\"]\n[[event]]\nreward = 1\nall = [{ ram = 1, eqq = 1 }]\n",
@@ -682,6 +790,17 @@ all = [{ ram = 6, rises_to = 200 }]
                 "event 1: all has 0 terms",
             ),
         ];
+        // What a byte can meet is kept: a signed byte below zero, a masked bit.
+        for ok in [
+            "{ ram = 1, signed = true, eq = -5 }",
+            "{ ram = 1, mask = 0x80, eq = 128 }",
+            "{ ram = 1, mask = 1, changed = true }",
+        ] {
+            let text = format!(
+                "name = \"x\"\ngames = [\"pong\"]\n[[event]]\nreward = 1\nall = [{ok}]\n"
+            );
+            assert!(RamGoal::parse(&text, "g.toml").is_ok(), "{ok}");
+        }
         for (text, want) in cases {
             let e = RamGoal::parse(text, "g.toml").unwrap_err().to_string();
             assert!(e.contains(want), "{text}\n→ {e}\n(want {want})");
