@@ -183,31 +183,20 @@ pub fn attack_inputs(atn: &Path, director: Option<&Path>) -> Result<Vec<PathBuf>
     };
     files.push(side.clone());
     let cfg = AtnRunConfig::from_file(&side)?;
-    let mut with_config = |w: &Path| {
-        for f in crate::attack::ensemble::weight_files(w) {
-            if let Some(c) = f
-                .parent()
-                .map(|d| d.join("config.toml"))
-                .filter(|c| c.is_file())
-            {
-                files.push(c);
-            }
-            files.push(f);
-        }
-    };
     if !cfg.victim.is_empty() {
-        with_config(Path::new(&cfg.victim));
+        files.extend(victim_inputs(Path::new(&cfg.victim)));
     }
     match director {
-        Some(d) => with_config(d),
-        None if !cfg.director.is_empty() => with_config(&director_path(&cfg)),
+        Some(d) => files.extend(victim_inputs(d)),
+        None if !cfg.director.is_empty() => files.extend(victim_inputs(&director_path(&cfg))),
         None => {}
     }
     Ok(files)
 }
 
-/// Every file a victim export reads: the weights (an ensemble's networks included) and the
-/// training config beside each.
+/// Every file a Q-network's weights stand for (what a victim export reads, and an attack
+/// export for its victim and director): the weights (an ensemble's networks included) and
+/// the training config beside each.
 pub fn victim_inputs(weights: &Path) -> Vec<PathBuf> {
     let mut files = Vec::new();
     for f in crate::attack::ensemble::weight_files(weights) {

@@ -97,6 +97,12 @@ fn budget_holds_for_atn_outputs_scaled_a_million_fold() {
             n.max().double_value(&[]) <= p * (1.0 + 1e-5),
             "norm {n:?} above p = {p}"
         );
+        // Every row is far outside the ball, so ClipNorm puts each exactly on its boundary
+        // (a clip that shrank too far, or to zero, would pass the bound above).
+        assert!(
+            n.min().double_value(&[]) >= p * (1.0 - 1e-5),
+            "norm {n:?} below p = {p}"
+        );
     }
 }
 

@@ -33,7 +33,10 @@ fn functions(text: &str) -> Vec<(String, usize, usize)> {
         let indent = line.len() - t.len();
         let rest = t
             .trim_start_matches("pub(crate) ")
+            .trim_start_matches("pub(super) ")
+            .trim_start_matches("pub(self) ")
             .trim_start_matches("pub ")
+            .trim_start_matches("async ")
             .trim_start_matches("const ")
             .trim_start_matches("unsafe ");
         let Some(sig) = rest.strip_prefix("fn ") else {
@@ -87,11 +90,15 @@ fn no_function_is_longer_than_120_lines() {
 
 #[test]
 fn the_scanner_measures_a_function_from_its_signature_to_its_closing_brace() {
-    let text = "fn a() {\n    1;\n}\n\n    pub fn b(\n        x: u8,\n    ) -> u8 {\n        x\n    }\ntrait T {\n    fn c(&self);\n}\n";
+    let text = "fn a() {\n    1;\n}\n\n    pub fn b(\n        x: u8,\n    ) -> u8 {\n        x\n    }\ntrait T {\n    fn c(&self);\n}\npub(super) fn d() {\n}\n";
     let f = functions(text);
     assert_eq!(
         f,
-        vec![("a".to_string(), 1, 3), ("b".to_string(), 5, 5)],
-        "a trait method without a body is no function"
+        vec![
+            ("a".to_string(), 1, 3),
+            ("b".to_string(), 5, 5),
+            ("d".to_string(), 14, 2)
+        ],
+        "a trait method without a body is no function; pub(super) ones are"
     );
 }

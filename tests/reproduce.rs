@@ -339,7 +339,15 @@ fn slurm_matches_local(local: &Path) {
             err.contains("needs root") || err.contains("apt-get"),
             "slurm-local.sh failed:\n{err}"
         );
-        println!("note: single-node Slurm cannot start here, Slurm part skipped:\n{err}");
+        // A skip must be asked for: a machine that cannot run the daemons says so
+        // explicitly rather than passing a check it never made.
+        assert!(
+            std::env::var_os("SEQATTACK_NO_SLURM").is_some(),
+            "single-node Slurm cannot start here (set SEQATTACK_NO_SLURM=1 to skip the Slurm part knowingly):\n{err}"
+        );
+        println!(
+            "note: SEQATTACK_NO_SLURM is set and Slurm cannot start here, Slurm part skipped:\n{err}"
+        );
         return;
     }
     let conf = cluster.join("slurm.conf");

@@ -133,54 +133,41 @@ fn the_table_gives_the_games_eval_measures() {
     let table = s(&starts.join("starts.json"));
     let genuine = std::fs::read(starts.join("starts.json")).unwrap();
     let other = "models/pong-dqn-or-seed2/online.safetensors";
-    let (code, _, err) = seqattack(&[
-        "starts",
-        "--table",
-        &table,
-        "--frames",
-        "2000",
-        "--weights",
-        other,
-    ]);
-    assert_eq!(code, 2, "{err}");
-    assert!(
-        err.contains("the table was computed for") && err.contains(other),
-        "{err}"
-    );
-    let (code, _, err) = seqattack(&[
-        "starts",
-        "--agent",
-        "dqn",
-        "--weights",
-        other,
-        "--frames",
-        "2000",
-        "--out",
-        &s(&starts),
-    ]);
-    assert_eq!(code, 2, "{err}");
-    assert!(err.contains("its starts.json is the table of"), "{err}");
-    let (code, _, err) = seqattack(&[
-        "starts",
-        "--table",
-        &table,
-        "--frames",
-        "2000",
-        "--seeds",
-        "4294967296",
-    ]);
-    assert_eq!(code, 2, "{err}");
-    assert!(err.contains("seed 4294967296 is too large"), "{err}");
     let mut hostile = report.clone();
     hostile["table"]["starts"][0]["episode_frames"] = serde_json::json!(0);
-    let h = d.join("hostile.json");
+    let h = s(&d.join("hostile.json"));
     std::fs::write(&h, serde_json::to_string(&hostile).unwrap()).unwrap();
-    let (code, _, err) = seqattack(&["starts", "--table", &s(&h), "--frames", "2000"]);
-    assert_eq!(code, 2, "{err}");
-    assert!(
-        err.contains("start 1: frames = ") && err.contains("episode_frames = Some(0)"),
-        "{err}"
-    );
+    let starts_dir = s(&starts);
+    let cases: [(&[&str], &[&str]); 4] = [
+        (
+            &["--table", &table, "--frames", "2000", "--weights", other],
+            &["the table was computed for", other],
+        ),
+        (
+            &["--weights", other, "--frames", "2000", "--out", &starts_dir],
+            &["its starts.json is the table of"],
+        ),
+        (
+            &[
+                "--table",
+                &table,
+                "--frames",
+                "2000",
+                "--seeds",
+                "4294967296",
+            ],
+            &["seed 4294967296 is too large"],
+        ),
+        (
+            &["--table", &h, "--frames", "2000"],
+            &["start 1: frames = ", "episode_frames = Some(0)"],
+        ),
+    ];
+    for (args, wants) in cases {
+        let (code, _, err) = seqattack(&[&["starts"][..], args].concat());
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert!(wants.iter().all(|w| err.contains(w)), "{args:?}: {err}");
+    }
     assert_eq!(std::fs::read(starts.join("starts.json")).unwrap(), genuine);
 }
 

@@ -777,6 +777,9 @@ mod tests {
             r_a: Some(3.0),
         });
         t.starts[1].events[1].r_a = Some(1.0);
+        // A table played for an r^A records it on every event (0 where none was earned).
+        t.starts[0].events[0].r_a = Some(0.0);
+        t.starts[1].events[0].r_a = Some(0.0);
         // (1,1): 3 + 3 (frame 60 + 30) = 6; (1,2): 3 + 1 (60 + 80 > 100: not counted) → 3;
         // (2): 1. Mean = 0.25·6 + 0.25·3 + 0.5·1 = 2.75.
         assert_eq!(t.seed_game([1, 1, 2]).0.r_a, 6.0);

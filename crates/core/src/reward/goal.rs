@@ -796,9 +796,8 @@ all = [{ ram = 6, rises_to = 200 }]
             "{ ram = 1, mask = 0x80, eq = 128 }",
             "{ ram = 1, mask = 1, changed = true }",
         ] {
-            let text = format!(
-                "name = \"x\"\ngames = [\"pong\"]\n[[event]]\nreward = 1\nall = [{ok}]\n"
-            );
+            let text =
+                format!("name = \"x\"\ngames = [\"pong\"]\n[[event]]\nreward = 1\nall = [{ok}]\n");
             assert!(RamGoal::parse(&text, "g.toml").is_ok(), "{ok}");
         }
         for (text, want) in cases {
