@@ -97,7 +97,7 @@ fn the_scanner_measures_a_function_from_its_signature_to_its_closing_brace() {
         vec![
             ("a".to_string(), 1, 3),
             ("b".to_string(), 5, 5),
-            ("d".to_string(), 14, 2)
+            ("d".to_string(), 13, 2)
         ],
         "a trait method without a body is no function; pub(super) ones are"
     );
