@@ -189,20 +189,7 @@ impl Term {
             Source::Ram { addr, mask, signed } => byte(info.prev_ram, addr, mask, signed),
             _ => unreachable!("transition tests are only built on `ram`"),
         };
-        match self.test {
-            Test::Cmp(c, v) => match c {
-                Cmp::Eq => after == v,
-                Cmp::Ne => after != v,
-                Cmp::Lt => after < v,
-                Cmp::Le => after <= v,
-                Cmp::Gt => after > v,
-                Cmp::Ge => after >= v,
-            },
-            Test::In(lo, hi) => lo <= after && after <= hi,
-            Test::FallsTo(t) => before() > t && after <= t,
-            Test::RisesTo(t) => before() < t && after >= t,
-            Test::Changed => before() != after,
-        }
+        self.test.passes(before, after)
     }
 }
 
@@ -348,6 +335,25 @@ fn term(t: &TermFile) -> Result<Term, String> {
 }
 
 impl Test {
+    /// Whether the test holds of a value `after` the frame (`before` it: the byte before the
+    /// frame, asked only by the transitions).
+    fn passes(&self, before: impl Fn() -> f64, after: f64) -> bool {
+        match *self {
+            Test::Cmp(c, v) => match c {
+                Cmp::Eq => after == v,
+                Cmp::Ne => after != v,
+                Cmp::Lt => after < v,
+                Cmp::Le => after <= v,
+                Cmp::Gt => after > v,
+                Cmp::Ge => after >= v,
+            },
+            Test::In(lo, hi) => lo <= after && after <= hi,
+            Test::FallsTo(t) => before() > t && after <= t,
+            Test::RisesTo(t) => before() < t && after >= t,
+            Test::Changed => before() != after,
+        }
+    }
+
     /// The test as a goal file writes it.
     fn as_written(&self) -> String {
         match self {
@@ -392,23 +398,11 @@ impl Term {
         Some(values)
     }
 
-    /// Whether some byte values (before and after a frame) meet the test.
+    /// Whether some pair of byte values (before and after a frame) meets the test.
     fn can_hold(&self, values: &[f64]) -> bool {
-        let any = |f: &dyn Fn(f64) -> bool| values.iter().any(|&v| f(v));
-        match self.test {
-            Test::Cmp(c, x) => any(&|v| match c {
-                Cmp::Eq => v == x,
-                Cmp::Ne => v != x,
-                Cmp::Lt => v < x,
-                Cmp::Le => v <= x,
-                Cmp::Gt => v > x,
-                Cmp::Ge => v >= x,
-            }),
-            Test::In(lo, hi) => any(&|v| lo <= v && v <= hi),
-            Test::FallsTo(t) => any(&|v| v > t) && any(&|v| v <= t),
-            Test::RisesTo(t) => any(&|v| v < t) && any(&|v| v >= t),
-            Test::Changed => values.len() > 1,
-        }
+        values
+            .iter()
+            .any(|&b| values.iter().any(|&a| self.test.passes(|| b, a)))
     }
 }
 
