@@ -636,11 +636,11 @@ pub fn summarise(table: &StartTable) -> Result<(GameLaw, [f64; 3]), StartsError>
 /// Refuse a table that was not computed for the weights `weights` (by SHA-256: the report
 /// records every file its agent read).
 pub fn check_table_agent(report: &StartsReport, weights: &std::path::Path) -> Result<()> {
-    let sha = seqattack_attack::ensemble::sha256_with_members(weights)?;
+    // The report records each file's own SHA-256 by path (an ensemble's members apart).
     let plain = seqattack_core::checksum::sha256_file(weights)?;
     let recorded = report.sha256.get(&report.agent);
     ensure!(
-        recorded.is_some_and(|r| *r == plain || *r == sha),
+        recorded.is_some_and(|r| *r == plain),
         "the table was computed for {} (SHA-256 {}), not for --weights {} (SHA-256 {plain})",
         report.agent,
         recorded.map_or("unrecorded", |r| r.as_str()),
