@@ -1,13 +1,14 @@
 #!/usr/bin/env python3
-"""Record a raw ALE Pong trajectory with ale-py, for a bit-exact comparison with the Rust
-ALE 0.6 binding.
+"""Record a raw ALE trajectory (Pong by default, or --game) with ale-py, for a bit-exact
+comparison with the Rust ALE 0.6 binding.
 
 Setup: ``ALEInterface`` with logger mode Error, ``random_seed`` = --seed,
-``repeat_action_probability`` = 0 (set before ``loadROM``), Pong ROM shipped with ale-py.
+``repeat_action_probability`` = 0 (set before ``loadROM``), the game's ROM shipped with ale-py.
 Actions are indices into the minimal action set drawn from
-``np.random.default_rng(seed).integers(0, 6, steps)``.
+``np.random.default_rng(action_seed).integers(0, len(minimal), steps)`` (``action_seed``
+defaults to ``seed``; giving it apart shows what the emulator's seed alone changes).
 
-For each step i: if ``i == reset_at`` or ``ale.game_over()``, call ``reset_game()`` and set
+For each step i: if ``i == reset_at``, ``ale.game_over()`` or (with --reset-first) ``i == 0``, call ``reset_game()`` and set
 ``reset[i] = 1``; then ``reward = ale.act(minimal_actions[actions[i]])`` and record the state
 *after* the action.
 
@@ -46,8 +47,13 @@ def main():
     p.add_argument("--seed", type=int, default=0, help="ALE random_seed and action RNG seed (default 0)")
     p.add_argument("--reset-at", type=int, default=1200,
                    help="step index at which reset_game() is forced (default 1200; -1 = never)")
+    p.add_argument("--reset-first", action="store_true",
+                   help="also call reset_game() before step 0 (where every episode of ours begins)")
     p.add_argument("--screen-every", type=int, default=100,
                    help="store the full RGB screen every this many steps (default 100)")
+    p.add_argument("--action-seed", type=int, default=None,
+                   help="seed of the action sequence (default: --seed)")
+    p.add_argument("--game", default="pong", help="ROM name in ale-py's roms (default pong)")
     p.add_argument("--out", required=True, help="output .npz path")
     args = p.parse_args()
 
@@ -56,17 +62,18 @@ def main():
     ale = ALEInterface()
     ale.setInt("random_seed", args.seed)
     ale.setFloat("repeat_action_probability", 0.0)
-    ale.loadROM(roms.get_rom_path("pong"))
+    ale.loadROM(roms.get_rom_path(args.game))
 
     minimal = np.asarray([int(a.value) for a in ale.getMinimalActionSet()], dtype=np.int64)
-    if minimal.tolist() != [0, 1, 3, 4, 11, 12]:
+    if args.game == "pong" and minimal.tolist() != [0, 1, 3, 4, 11, 12]:
         import sys
         print(f"warning: unexpected minimal action set {minimal.tolist()}", file=sys.stderr)
     screen0 = ale.getScreenRGB().copy()
     ram0 = ale.getRAM().copy()
 
     n = args.steps
-    actions = np.random.default_rng(args.seed).integers(0, len(minimal), n).astype(np.int64)
+    actions = np.random.default_rng(
+        args.seed if args.action_seed is None else args.action_seed).integers(0, len(minimal), n).astype(np.int64)
     reset = np.zeros(n, dtype=np.uint8)
     reward = np.zeros(n, dtype=np.int32)
     ram = np.zeros((n, 128), dtype=np.uint8)
@@ -77,7 +84,7 @@ def main():
     action_objs = list(ale.getMinimalActionSet())
 
     for i in range(n):
-        if i == args.reset_at or ale.game_over():
+        if i == args.reset_at or ale.game_over() or (i == 0 and args.reset_first):
             ale.reset_game()
             reset[i] = 1
         reward[i] = ale.act(action_objs[actions[i]])

@@ -1,12 +1,16 @@
 //! The RAM centre detector (reward.rs, the recipe of docs/design.md) against an independent pixel
-//! detector on every enemy-line event of seeded random play on real Pong.
+//! detector on every enemy-line event of seeded random play on real Pong; and the other bands
+//! of the enemy's line (`line:FROM-TO`, the r^A a user names) against the same pixel oracle.
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use seqattack::env::emulator::{
     Console, Emulator, PONG_ACTIONS, RAM_LEN, SCREEN_RGB_LEN, SCREEN_W,
 };
-use seqattack::reward::{FrameInfo, Reward, centre_reward, enemy_line_event};
+use seqattack::reward::{EnemyLineRegion, FrameInfo, Reward, centre_reward, enemy_line_event};
+
+/// Bands other than r^C's, checked beside it: the top fifth, the lower 40 % and the fifth above r^C's.
+const BANDS: [(f64, f64); 3] = [(0.0, 0.2), (0.6, 1.0), (0.2, 0.4)];
 
 const BALL: [u8; 3] = [236, 236, 236];
 
@@ -32,6 +36,8 @@ fn ball_from_pixels(screen: &[u8]) -> Option<(usize, f64)> {
 struct Event {
     frame: u64,
     centre: bool,
+    /// Whether the event falls in each of [`BANDS`].
+    bands: [bool; BANDS.len()],
     row: f64,
 }
 
@@ -41,6 +47,10 @@ fn ram_and_pixel_detectors_agree_on_every_event() {
     let mut emu = Emulator::pong(3).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let mut centre = centre_reward();
+    let mut bands: Vec<EnemyLineRegion> = BANDS
+        .iter()
+        .map(|&(a, b)| EnemyLineRegion::new(a, b).unwrap())
+        .collect();
     let (mut screen, mut ram) = (vec![0u8; SCREEN_RGB_LEN], [0u8; RAM_LEN]);
     let (mut ram_events, mut px_events) = (Vec::new(), Vec::new());
     let mut prev_px: Option<(usize, f64)> = None;
@@ -55,22 +65,28 @@ fn ram_and_pixel_detectors_agree_on_every_event() {
         let prev = ram;
         emu.ram(&mut ram);
         emu.screen_rgb(&mut screen);
-        let hit = centre.frame(&FrameInfo {
+        let info = FrameInfo {
             ram: &ram,
             prev_ram: &prev,
             game_reward: g,
             frame: ep_frame,
-        }) > 0.0;
+        };
+        let hit = centre.frame(&info) > 0.0;
+        let mut in_band = [false; BANDS.len()];
+        for (b, r) in in_band.iter_mut().zip(&mut bands) {
+            *b = r.frame(&info) > 0.0;
+        }
         if ep_frame > 2 && enemy_line_event(prev[49], &ram) {
             ram_events.push(Event {
                 frame: f,
                 centre: hit,
+                bands: in_band,
                 row: seqattack::reward::ball_centre_row(&ram),
             });
         } else {
             assert!(
-                !hit,
-                "centre reward without an enemy-line event at frame {f}"
+                !hit && !in_band.contains(&true),
+                "band reward without an enemy-line event at frame {f}"
             );
         }
         let px = ball_from_pixels(&screen);
@@ -79,9 +95,12 @@ fn ram_and_pixel_detectors_agree_on_every_event() {
             && pl > 19
             && l <= 19
         {
+            // The pixel oracle's bands: rows 34 + 160·from up to 34 + 160·to.
+            let rows = |(a, b): (f64, f64)| (34.0 + 160.0 * a)..(34.0 + 160.0 * b);
             px_events.push(Event {
                 frame: f,
                 centre: (98.0..130.0).contains(&row),
+                bands: BANDS.map(|band| rows(band).contains(&row)),
                 row,
             });
         }
@@ -121,5 +140,15 @@ fn ram_and_pixel_detectors_agree_on_every_event() {
             r.centre, p.centre,
             "centre classification differs: RAM {r:?}, pixels {p:?}"
         );
+        assert_eq!(
+            r.bands, p.bands,
+            "band classification ({BANDS:?}) differs: RAM {r:?}, pixels {p:?}"
+        );
+    }
+    // Every band is met at least once, so each comparison above has seen both outcomes.
+    for (k, band) in BANDS.iter().enumerate() {
+        let n = ram_events.iter().filter(|e| e.bands[k]).count();
+        println!("band {band:?}: {n} events");
+        assert!(n >= 1, "no event in band {band:?}");
     }
 }

@@ -57,13 +57,28 @@ fn an_ensemble_scores_the_mean_of_its_members_and_passes_gradients() {
     assert_eq!(got.size(), vec![3, 6]);
     let diff = (&got - &want).abs().max().double_value(&[]);
     assert!(diff < 1e-6, "ensemble Q differs from the mean by {diff}");
-    // The attacks differentiate through the ensemble: its input gradient is the mean's.
-    got.sum(Kind::Float).backward();
-    let g = x.grad();
+    // The attacks differentiate through the ensemble: its input gradient is the mean of the
+    // members' own gradients, taken on separate leaves of the same input.
+    let weights = Tensor::rand([3, 6], (Kind::Float, Device::Cpu));
+    let grad_of = |f: &dyn Fn(&Tensor) -> Tensor| {
+        let leaf = x.detach().set_requires_grad(true);
+        (f(&leaf) * &weights).sum(Kind::Float).backward();
+        leaf.grad()
+    };
+    let g = grad_of(&|t| ens.q_values(t));
+    let ga = grad_of(&|t| va.q_values(t));
+    let gb = grad_of(&|t| vb.q_values(t));
+    let want_g = (&ga + &gb) / 2.0;
+    let scale = want_g.abs().max().double_value(&[]);
+    assert!(scale > 0.0, "the members pass no gradient");
+    let gdiff = (&g - &want_g).abs().max().double_value(&[]);
     assert!(
-        g.abs().sum(Kind::Float).double_value(&[]) > 0.0,
-        "no gradient"
+        gdiff <= 1e-5 * scale,
+        "ensemble input gradient differs from the members' mean by {gdiff} (scale {scale})"
     );
+    // Not one member's alone: the two members' gradients differ by far more than the tolerance.
+    let apart = (&ga - &gb).abs().max().double_value(&[]);
+    assert!(apart > 1e-2 * scale, "members too alike to tell: {apart}");
 }
 
 #[test]

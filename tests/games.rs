@@ -231,6 +231,13 @@ fn a_directed_atn_trains_and_attacks_on_boxing() {
     let held = std::fs::read_to_string(atn_run.join("holdout.csv")).unwrap();
     assert!(held.lines().count() == 3, "{held}");
     let atn = atn_run.join("online.safetensors");
+    // g_θ(x, a*) reads the 4 frames of the stack and one target plane per Boxing action.
+    let header = seqattack::nets::weights::check_file(&atn).unwrap();
+    assert_eq!(
+        header["l0.weight"]["shape"],
+        serde_json::json!([32, 4 + 18, 8, 8]),
+        "the lean ATN's first layer does not read 4 + 18 planes"
+    );
     let (rc, out, err) = seqattack(&[
         "play",
         "--agent",

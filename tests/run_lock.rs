@@ -83,6 +83,15 @@ fn a_second_writer_is_refused_naming_the_first() {
             "the holder is not named: {err}"
         );
     }
+    // Let the holder write a checkpoint, so that the resume below has one to take.
+    let t0 = Instant::now();
+    while !run.join("checkpoints/latest").exists() && t0.elapsed() < Duration::from_secs(120) {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(
+        run.join("checkpoints/latest").exists(),
+        "no checkpoint in 120 s"
+    );
     let _ = first.kill();
     let _ = first.wait();
     // The refused runs changed nothing the first one had (it may have written more itself).
@@ -91,8 +100,10 @@ fn a_second_writer_is_refused_naming_the_first() {
         before.iter().all(|n| after.contains(n)),
         "{before:?} -> {after:?}"
     );
-    // Once the holder is gone (killed: the kernel releases its lock), the directory is free.
-    let (rc, _, err) = seqattack(&[
+    // Once the holder is gone (killed: the kernel releases its lock), the directory is free:
+    // the resume takes the lock, loads the killed run's checkpoint and ends (its 1 step is
+    // behind the checkpoint) with rc 0.
+    let (rc, out, err) = seqattack(&[
         "train",
         "--resume",
         run.to_str().unwrap(),
@@ -100,6 +111,8 @@ fn a_second_writer_is_refused_naming_the_first() {
         "1",
     ]);
     assert!(!err.contains("in use"), "{rc}: {err}");
+    assert_eq!(rc, 0, "{err}");
+    assert!(out.contains("finished after"), "{out}");
 }
 
 /// Hold `dir`'s lock in this process, as another run would.

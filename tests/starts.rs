@@ -99,15 +99,27 @@ fn the_table_gives_the_games_eval_measures() {
         csv.starts_with("noops,episode_frames,frames_played,r_o,r_c,r_a\n"),
         "{csv}"
     );
-    // Compared with itself: ratio 1.
-    let (code, out, err) = victim_starts(&[
-        "--out",
-        &s(&d.join("again")),
-        "--against",
-        &s(&starts.join("starts.json")),
-    ]);
+    // Against a reference whose every r^C event is worth twice as much (its expectation is
+    // recomputed from its table, so twice ours): ratio 0.5, and the reference's expectation
+    // printed is twice this table's.
+    let mut doubled = report.clone();
+    for start in doubled["table"]["starts"].as_array_mut().unwrap() {
+        for e in start["events"].as_array_mut().unwrap() {
+            e["r_c"] = serde_json::json!(2.0 * e["r_c"].as_f64().unwrap());
+        }
+    }
+    let reference = d.join("doubled.json");
+    std::fs::write(&reference, serde_json::to_string(&doubled).unwrap()).unwrap();
+    let own = report["law"]["r_c_mean"].as_f64().unwrap();
+    assert!(
+        own > 0.0,
+        "the clean victim earns no r^C in 2000 frames: {own}"
+    );
+    let (code, out, err) =
+        victim_starts(&["--out", &s(&d.join("again")), "--against", &s(&reference)]);
     assert_eq!(code, 0, "{out}{err}");
-    assert!(out.contains("ratio 1.000"), "{out}");
+    let want = format!("expected r_c {:.2}, ratio 0.500;", 2.0 * own);
+    assert!(out.contains(&want), "{want} in {out}");
     // From the table alone, without playing: the same seeds, and the mean over them.
     let (code, out, err) = seqattack(&[
         "starts",
