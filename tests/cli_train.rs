@@ -167,3 +167,85 @@ fn killed_training_resumes_and_atn_trains_on_its_checkpoint() {
     );
     std::fs::remove_dir_all(d).ok();
 }
+
+/// Issue 41 item 10: a real-Pong training (sticky actions on, so the emulator's and the
+/// repeat draws' states are part of what must survive) killed with SIGKILL between two
+/// checkpoints and resumed ends with the same weights, byte for byte, and the same episode
+/// log as a straight run of the same config.
+#[test]
+fn a_killed_real_pong_training_resumes_bit_for_bit() {
+    let d = common_py::tmp("cli-resume-bits");
+    let args = |run: &std::path::Path| {
+        let mut c = bin();
+        c.args(["train", "--run-dir", run.to_str().unwrap()])
+            .args(["--total-steps", "1500", "--no-progress"])
+            .args([
+                "--set",
+                "learning_starts=200",
+                "--set",
+                "checkpoint_every=500",
+            ])
+            .args(["--set", "replay.capacity=2000", "--set", "save_replay=true"])
+            .args(["--set", "log_every=100", "--set", "threads=1"])
+            .args([
+                "--set",
+                "env.sticky_actions=0.25",
+                "--set",
+                "device=\"cpu\"",
+            ]);
+        c
+    };
+    let straight = d.join("straight");
+    ok(&mut args(&straight));
+    let killed = d.join("killed");
+    let mut child = args(&killed)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let latest = killed.join("checkpoints/latest");
+    let t = Instant::now();
+    while !std::fs::read_to_string(&latest).is_ok_and(|s| s.trim() == "step-0000000500") {
+        assert!(
+            t.elapsed() < Duration::from_secs(300),
+            "no checkpoint at step 500 after 300 s"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Past the checkpoint, mid-way to the next one.
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "the run ended before it could be killed"
+    );
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert_eq!(
+        std::fs::read_to_string(&latest).unwrap().trim(),
+        "step-0000000500"
+    );
+    let out = ok(bin().args([
+        "train",
+        "--resume",
+        killed.to_str().unwrap(),
+        "--no-progress",
+    ]));
+    assert!(out.contains("finished after 1500 steps"), "{out}");
+    assert!(
+        std::fs::read(straight.join("online.safetensors")).unwrap()
+            == std::fs::read(killed.join("online.safetensors")).unwrap(),
+        "the weights of the killed and resumed run differ from the straight run's"
+    );
+    // Each episode once, with the same returns (the columns before the wall-clock ones).
+    let rows = |run: &std::path::Path| -> Vec<String> {
+        std::fs::read_to_string(run.join("episodes.csv"))
+            .unwrap()
+            .lines()
+            .map(|l| l.split(',').take(5).collect::<Vec<_>>().join(","))
+            .collect()
+    };
+    let episodes = rows(&straight);
+    assert!(episodes.len() >= 2, "no episode ended: {episodes:?}");
+    assert_eq!(episodes, rows(&killed));
+    std::fs::remove_dir_all(d).ok();
+}

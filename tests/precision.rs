@@ -11,6 +11,8 @@
 
 use std::rc::Rc;
 
+mod common;
+
 use seqattack::attack::Budget;
 use seqattack::attack::atn::{Victim, composite_builder};
 use seqattack::dqn::{DqnConfig, QFunction, TdNets, td_loss};
@@ -113,6 +115,95 @@ fn assert_close(
     }
 }
 
+/// The lower bound beside [`assert_close`]'s upper ones: bf16 arithmetic really ran, so the
+/// loss and every gradient differ from f32's (a bf16 path that quietly computed in f32 would
+/// match to the last bit and pass the upper bounds alone). Measured when written: bf16 loss
+/// 5.8e-4 (DQN) and 1.1e-3 (ATN) relative from f32's; a build whose "bf16" computed in f32
+/// channels-last gave 1.0e-7 and 6.1e-5, so the bound 2e-4 separates the two by ≥ 2.9×.
+fn assert_rounded(
+    what: &str,
+    exact: &(f64, Vec<(String, Tensor)>),
+    got: &(f64, Vec<(String, Tensor)>),
+) {
+    let rel = (got.0 - exact.0).abs() / exact.0.abs();
+    println!("{what}: loss {rel:.2e} relative from f32's");
+    assert!(
+        rel > 2e-4,
+        "{what}: loss within {rel} of f32's: bf16 did not run"
+    );
+    for ((n, a), (_, b)) in exact.1.iter().zip(&got.1) {
+        let d = (a - b).abs().max().double_value(&[]);
+        assert!(d > 0.0, "{what}: gradient of {n} equals f32's bit for bit");
+    }
+}
+
+/// The layers compute in bfloat16: the input, every convolution's and dense layer's output.
+#[test]
+fn bf16_activations_are_bfloat16() {
+    use seqattack::nets::precision::Conv2d;
+    let _rng = torch_rng();
+    let vs = nn::VarStore::new(Device::Cpu);
+    let k = Compute::training(Precision::Bf16);
+    let conv = Conv2d::new(vs.root() / "c", 4, 8, 3, Default::default());
+    let dense = nn::linear(vs.root() / "l", 8, 3, Default::default());
+    let x = k.input(&Tensor::rand([2, 4, 84, 84], (Kind::Float, Device::Cpu)));
+    assert_eq!(x.kind(), Kind::BFloat16);
+    let h = k.conv2d(&x, &conv);
+    assert_eq!(h.kind(), Kind::BFloat16, "convolution");
+    let y = k.linear(
+        &h.mean_dim([2i64, 3].as_slice(), false, Kind::BFloat16),
+        &dense,
+    );
+    assert_eq!(y.kind(), Kind::BFloat16, "dense layer");
+    assert_eq!(k.output(y).kind(), Kind::Float, "outputs leave as f32");
+    // And the f32 training computation does not: the kinds come from the precision.
+    let f = Compute::training(Precision::Fp32);
+    assert_eq!(
+        f.conv2d(&f.input(&x.to_kind(Kind::Float)), &conv).kind(),
+        Kind::Float
+    );
+}
+
+/// `precision = "bf16"` in a run's config reaches the trainer: a short real-Pong training
+/// records it, says so, and ends with other weights than the same run in fp32, which itself
+/// repeats bit for bit (so the difference is the arithmetic, not noise).
+#[test]
+fn bf16_from_a_config_reaches_the_trainer() {
+    let d = common::py::tmp("precision-config");
+    let train = |name: &str, precision: &str| {
+        let run = d.join(name);
+        let (rc, _, err) = common::py::seqattack_at_root(&[
+            "train",
+            "--run-dir",
+            run.to_str().unwrap(),
+            "--total-steps",
+            "240",
+            "--set",
+            "learning_starts=100",
+            "--set",
+            "replay.capacity=500",
+            "--set",
+            "threads=1",
+            "--set",
+            "device=\"cpu\"",
+            "--set",
+            &format!("precision=\"{precision}\""),
+            "--no-progress",
+        ]);
+        assert_eq!(rc, 0, "{err}");
+        assert!(err.contains(&format!("precision: {precision}")), "{err}");
+        let cfg = std::fs::read_to_string(run.join("config.toml")).unwrap();
+        assert!(
+            cfg.contains(&format!("precision = \"{precision}\"")),
+            "{cfg}"
+        );
+        std::fs::read(run.join("online.safetensors")).unwrap()
+    };
+    let (a, b, c) = (train("a", "fp32"), train("b", "fp32"), train("c", "bf16"));
+    assert!(a == b, "two fp32 runs of one config differ");
+    assert!(a != c, "the bf16 run ended with the fp32 run's weights");
+}
+
 /// A Nature DQN pair (online, target = copy) computing as `compute`, from seed 11.
 fn dqn_pair(compute: Compute) -> (nn::VarStore, QNet, QNet) {
     tch::manual_seed(11);
@@ -133,6 +224,7 @@ fn dqn_loss_and_gradients_agree_in_bf16() {
     let (vs, q, t) = dqn_pair(seqattack::train::dqn_compute(Precision::Bf16));
     let bf16 = loss_and_grads(&q, &t, &vs, &b);
     assert_close("DQN bf16", &exact, &bf16, 0.01, 0.99, 0.05);
+    assert_rounded("DQN bf16", &exact, &bf16);
     let (vs, q, t) = dqn_pair(Compute::training(Precision::Fp32));
     let cl = loss_and_grads(&q, &t, &vs, &b);
     assert_close("DQN f32 channels-last", &exact, &cl, 1e-4, 0.999_99, 1e-3);
@@ -178,6 +270,7 @@ fn atn_loss_and_gradients_agree_through_a_bf16_victim() {
     let (vs, o, t) = atn_composite(Compute::training(Precision::Bf16));
     let bf16 = loss_and_grads(o.as_ref(), t.as_ref(), &vs, &b);
     assert_close("ATN bf16", &exact, &bf16, 0.01, 0.99, 0.05);
+    assert_rounded("ATN bf16", &exact, &bf16);
     let (vs, o, t) = atn_composite(Compute::training(Precision::Fp32));
     let cl = loss_and_grads(o.as_ref(), t.as_ref(), &vs, &b);
     assert_close("ATN f32 channels-last", &exact, &cl, 1e-4, 0.999_99, 1e-3);
