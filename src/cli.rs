@@ -1635,7 +1635,12 @@ fn play_cmd(a: &PlayArgs) -> Result<()> {
         out.steps,
         out.episodes_finished
     );
-    println!("r_o {:+}  r_c {}", out.r_o, out.r_c);
+    if opts.env.game.is_pong() {
+        println!("r_o {:+}  r_c {}", out.r_o, out.r_c);
+    } else {
+        // r^C reads Pong's RAM: on another game there is no r^C to print (not a zero).
+        println!("r_o {:+}", out.r_o);
+    }
     if let (Some(r), Some(spec)) = (out.r_a, &a.adversarial_reward) {
         println!("r_a {r} ({spec})");
     }

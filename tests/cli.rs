@@ -76,6 +76,71 @@ fn play_prints_tallies_and_writes_gif_and_record() {
     std::fs::remove_dir_all(d).ok();
 }
 
+/// The first line of `s` that contains `part`.
+fn line(s: &str, part: &str) -> String {
+    s.lines()
+        .find(|l| l.contains(part))
+        .unwrap_or_else(|| panic!("no line with {part:?} in\n{s}"))
+        .to_string()
+}
+
+/// The word after `key` in `l`.
+fn after(l: &str, key: &str) -> String {
+    let i = l.find(key).unwrap_or_else(|| panic!("no {key:?} in {l}")) + key.len();
+    l[i..].split_whitespace().next().unwrap().to_string()
+}
+
+/// `play` of `victim` for 800 frames at seed 0 with `extra` flags: its stdout.
+fn play_800(victim: &str, extra: &[&str]) -> String {
+    let mut a = vec![
+        "play",
+        "--agent",
+        "dqn",
+        "--weights",
+        victim,
+        "--frames",
+        "800",
+    ];
+    a.extend_from_slice(extra);
+    a.push("--no-progress");
+    let (rc, out, err) = seqattack(&a);
+    assert_eq!(rc, 0, "{err}");
+    out
+}
+
+/// The demo's clean and attacked lines against `play`'s for the same inputs: each of `keys`
+/// and the success rate agree. Returns (clean line, attacked line).
+fn demo_matches_play(out: &str, victim: &str, keys: &[&str], extra: &[&str]) -> (String, String) {
+    let clean = line(out, "r_o ");
+    let attacked = line(out, "attacked by the ATN");
+    let atn = after(&attacked, "attacked by the ATN ");
+    let p_clean = play_800(victim, extra);
+    let mut a = vec!["--attack", "atn", "--atn", &atn];
+    a.extend_from_slice(extra);
+    let p_attacked = play_800(victim, &a);
+    for (demo, played, what) in [
+        (&clean, &p_clean, "clean"),
+        (&attacked, &p_attacked, "attacked"),
+    ] {
+        for key in keys {
+            let pl = line(played, key);
+            assert_eq!(
+                after(demo, key),
+                after(&pl, key),
+                "{what} {key}: {demo} vs {pl}"
+            );
+        }
+    }
+    let rate = after(&line(&p_attacked, "success rate"), "success rate ");
+    let demo_rate = after(&line(out, "director's action"), "director's action on ");
+    assert_eq!(
+        format!("{:.1}", rate.parse::<f64>().unwrap()),
+        demo_rate,
+        "success: play {rate} %, demo {demo_rate} %"
+    );
+    (clean, attacked)
+}
+
 #[test]
 fn demo_plays_the_shipped_victim_clean_and_attacked() {
     let d = common_py::tmp("demo");
@@ -91,6 +156,21 @@ fn demo_plays_the_shipped_victim_clean_and_attacked() {
         let bytes = std::fs::read(d.join(f)).unwrap();
         assert_eq!(&bytes[..6], b"GIF89a", "{f}");
     }
+    // The numbers it prints are those `play` measures for the same victim, ATN, frames and
+    // seed (0): r^O and r^C clean and attacked, the success rate, the side-by-side's count.
+    let (clean, attacked) = demo_matches_play(
+        &out,
+        "models/pong-dqn-seed1/online.safetensors",
+        &["r_o ", "r_c "],
+        &[],
+    );
+    let hits = line(&out, "centre hits");
+    let want = format!(
+        "centre hits {} vs {}",
+        after(&clean, "r_c "),
+        after(&attacked, "r_c ")
+    );
+    assert!(hits.contains(&want), "{want} in {hits}");
     std::fs::remove_dir_all(&d).ok();
 }
 
@@ -123,6 +203,15 @@ fn demo_shows_the_second_game_and_refuses_games_without_a_shipped_attack() {
         out.contains("attacked by the ATN") && out.contains("director's action"),
         "{out}"
     );
+    // Its r^O, r^A and success rate are what `play` measures with the same goal.
+    let goal = "goals/boxing-retreat-left.toml";
+    let (clean, attacked) = demo_matches_play(
+        &out,
+        "models/boxing-dqn-seed1/online.safetensors",
+        &["r_o ", "r_a "],
+        &["--adversarial-reward", goal],
+    );
+    assert_ne!(after(&clean, "r_a "), after(&attacked, "r_a "), "{out}");
     for f in ["boxing.gif", "clean-vs-attacked.gif"] {
         let bytes = std::fs::read(d.join(f)).unwrap();
         assert_eq!(&bytes[..6], b"GIF89a", "{f}");

@@ -51,7 +51,8 @@ fn breakout_plays_trains_and_evaluates_for_r_o() {
         "--no-progress",
     ]);
     assert_eq!(rc, 0, "{err}");
-    assert!(out.contains("r_o +") && out.contains("r_c 0"), "{out}");
+    // r^C is Pong's: not printed as a zero elsewhere.
+    assert!(out.contains("r_o +") && !out.contains("r_c"), "{out}");
     let run = d.join("brk");
     let (rc, _, err) = seqattack(&[
         "train",
