@@ -172,7 +172,12 @@ fn the_table_gives_the_games_eval_measures() {
         ),
         (
             &["--table", &h, "--frames", "2000"],
-            &["start 1: frames = ", "episode_frames = Some(0)"],
+            &[
+                "start table",
+                "hostile.json",
+                "start 1: frames = ",
+                "episode_frames = 0 (expected 1..=",
+            ],
         ),
     ];
     for (args, wants) in cases {

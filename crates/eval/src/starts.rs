@@ -117,12 +117,13 @@ pub enum StartsError {
     #[error("frames = {frames}: a table's games last 1..={MAX_FRAMES} emulator frames")]
     Frames { frames: u64 },
     #[error(
-        "start {noops}: frames = {played} played, expected at most {MAX_FRAMES}, and episode_frames = {episode:?}, expected 1..=frames played (an episode lasts at least one step and ends within what was played)"
+        "start {noops}: frames = {played} played (expected at most {MAX_FRAMES}) and episode_frames = {episode} (expected 1..={played}, or none for a game still running): an episode lasts at least one frame and ends within what was played"
     )]
     Episode {
         noops: u32,
         played: u64,
-        episode: Option<u64>,
+        /// `episode_frames` as written (`none` when absent).
+        episode: String,
     },
     #[error("start {noops}, event {index} (frame {frame}): {why}")]
     Event {
@@ -219,7 +220,9 @@ impl StartTable {
             return Err(StartsError::Episode {
                 noops: s.noops,
                 played: s.frames,
-                episode: s.episode_frames,
+                episode: s
+                    .episode_frames
+                    .map_or_else(|| "none".into(), |e| e.to_string()),
             });
         }
         if s.episode_frames.is_none() && s.frames < self.frames {
@@ -678,7 +681,8 @@ pub fn load_report(path: &std::path::Path) -> Result<StartsReport> {
             path.display()
         )
     })?;
-    (r.law, r.mean_of_5_quantiles) = summarise(&r.table)?;
+    (r.law, r.mean_of_5_quantiles) = summarise(&r.table)
+        .with_context(|| format!("start table {} (its `table` field)", path.display()))?;
     Ok(r)
 }
 
@@ -902,14 +906,14 @@ mod tests {
     fn hostile_tables_are_refused_by_name() {
         type Edit = fn(&mut StartTable);
         let cases: &[(&str, Edit)] = &[
-            ("episode_frames = Some(0)", |t| {
+            ("episode_frames = 0 (expected 1..=", |t| {
                 t.starts[0].episode_frames = Some(0)
             }),
             ("episode_frames = Some(1)", |t| {
                 t.starts[0].episode_frames = Some(1);
                 t.starts[0].events.clear();
             }),
-            ("expected 1..=frames played", |t| {
+            ("episode_frames = 61 (expected 1..=60", |t| {
                 t.starts[0].episode_frames = Some(61)
             }),
             ("r_c = 1e308", |t| t.starts[1].events[0].r_c = 1e308),
