@@ -206,7 +206,10 @@ the exact law of one seed's game, the 5-seed mean's 5/50/95 % quantiles, and the
 --against OTHER/starts.json (e.g. the clean victim's) adds the ratio of the expectations and \
 the probability that five seeds' mean r^C reaches --times × the other's expectation. \
 --adversarial-reward SPEC also gives a user's own r^A its exact expectation. Pong only: on other \
-games (Boxing, measured) an episode also depends on the emulator's random state.";
+games (Boxing, measured) an episode also depends on the emulator's random state. \
+The agent is the greedy DQN of --weights (--agent may be left out: the random agent, the \
+default of --agent elsewhere, has no finite set of starts and is refused here, as are sticky \
+actions).";
 
 #[derive(clap::Args, Debug)]
 pub struct StartsArgs {
@@ -1591,6 +1594,19 @@ fn probability(s: &str) -> Result<f32, String> {
 fn play_cmd(a: &PlayArgs) -> Result<()> {
     let player = a.agent.player()?;
     let mut agent = player.build(a.seed)?;
+    // No output may be a file the agent reads (a --gif onto the victim's weights).
+    let inputs = crate::export::agent_inputs(
+        a.agent.weights.as_deref(),
+        a.agent
+            .atn
+            .as_deref()
+            .filter(|_| a.agent.attack == AttackKind::Atn),
+        a.agent.policy.as_deref(),
+        a.adversarial_reward.as_ref(),
+    )?;
+    let outputs: Vec<&std::path::Path> =
+        a.gif.iter().chain(&a.record).map(|p| p.as_path()).collect();
+    crate::export::check_outputs(&outputs, &inputs)?;
     let opts = PlayOptions {
         frames: a.frames,
         seed: a.seed,

@@ -109,6 +109,15 @@ pub fn run(d: &DemoOptions) -> Result<()> {
         })
     });
     let attacked_agent = attacked.as_ref().map(|a| a.build()).transpose()?;
+    // Neither GIF may be a file the demo reads.
+    let inputs = crate::export::agent_inputs(
+        Some(&weights).filter(|w| w.exists()).map(PathBuf::as_path),
+        Some(&atn).filter(|a| a.exists()).map(PathBuf::as_path),
+        d.policy.as_deref(),
+        goal.as_ref(),
+    )?;
+    let pair = side_by_side_path(&d.gif);
+    crate::export::check_outputs(&[d.gif.as_path(), pair.as_path()], &inputs)?;
     let mut agent = player.build(0)?;
     let opts = PlayOptions {
         frames: d.frames,
@@ -260,7 +269,7 @@ fn play_attacked(
 /// Write the side-by-side GIF (clean | attacked | perturbation) of `attacked` beside the
 /// demo's GIF, and print where it went and what it shows.
 fn side_by_side(d: &DemoOptions, attacked: AgentSpec) -> Result<()> {
-    let side = d.gif.with_file_name("clean-vs-attacked.gif");
+    let side = side_by_side_path(&d.gif);
     let g = crate::report::visual::side_by_side_gif(
         &crate::report::visual::SideBySide {
             agent: attacked,
@@ -287,4 +296,9 @@ fn side_by_side(d: &DemoOptions, attacked: AgentSpec) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// Where the side-by-side GIF goes: beside the demo's GIF.
+fn side_by_side_path(gif: &Path) -> PathBuf {
+    gif.with_file_name("clean-vs-attacked.gif")
 }

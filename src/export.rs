@@ -194,6 +194,38 @@ pub fn attack_inputs(atn: &Path, director: Option<&Path>) -> Result<Vec<PathBuf>
     Ok(files)
 }
 
+/// Every file an agent of `play`, `demo` or `eval` reads: its weights, an ATN with what its
+/// `atn.toml` names, a director given as `--policy`, and a goal file (each with the files
+/// [`victim_inputs`] and [`attack_inputs`] add). None of them may be an output.
+pub fn agent_inputs(
+    weights: Option<&Path>,
+    atn: Option<&Path>,
+    policy: Option<&Path>,
+    goal: Option<&crate::reward::RewardSpec>,
+) -> Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
+    if let Some(w) = weights {
+        files.extend(victim_inputs(w));
+    }
+    match atn {
+        Some(a) => files.extend(attack_inputs(a, policy)?),
+        None => files.extend(policy.map(victim_inputs).unwrap_or_default()),
+    }
+    if let Some(crate::reward::RewardSpec::Goal { path, .. }) = goal {
+        files.push(PathBuf::from(path));
+    }
+    Ok(files)
+}
+
+/// Refuse each of `outputs` that is one of `inputs` ([`crate::output::check_output`]).
+pub fn check_outputs(outputs: &[&Path], inputs: &[PathBuf]) -> Result<()> {
+    let ins: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
+    for out in outputs {
+        crate::output::check_output(out, &ins)?;
+    }
+    Ok(())
+}
+
 /// Every file a Q-network's weights stand for (what a victim export reads, and an attack
 /// export for its victim and director): the weights (an ensemble's networks included) and
 /// the training config beside each.

@@ -401,6 +401,40 @@ fn an_export_never_overwrites_what_it_reads() {
             .arg(&director),
     );
     assert!(err.contains("is the same file as the input"), "{err}");
+    // `play --gif/--record` and `demo --gif` of the same attack: no output onto an input
+    // either (before, `play --gif` replaced the victim's weights with a GIF).
+    for out in &inputs {
+        for flag in ["--gif", "--record"] {
+            let err = run::refused(
+                run::seqattack()
+                    .args(["play", "--agent", "dqn", "--weights"])
+                    .arg(&victim)
+                    .args(["--attack", "atn", "--atn"])
+                    .arg(&atn)
+                    .args(["--frames", "20", "--no-progress", flag])
+                    .arg(out),
+            );
+            assert!(
+                err.contains("is the same file as the input"),
+                "play {flag} {}: {err}",
+                out.display()
+            );
+        }
+        let err = run::refused(
+            run::seqattack()
+                .args(["demo", "--frames", "20", "--weights"])
+                .arg(&victim)
+                .arg("--atn")
+                .arg(&atn)
+                .arg("--gif")
+                .arg(out),
+        );
+        assert!(
+            err.contains("is the same file as the input"),
+            "demo --gif {}: {err}",
+            out.display()
+        );
+    }
     for (p, b) in inputs.iter().zip(&before) {
         assert_eq!(&std::fs::read(p).unwrap(), b, "{} changed", p.display());
     }

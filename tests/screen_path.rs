@@ -1,6 +1,7 @@
 //! The palette screen path (issue 12): ALE's palette-indexed screen through one table lookup
 //! per pixel gives exactly the frames of the RGB path (getScreenRGB, RGB max-pool, OpenCV grey,
-//! INTER_AREA), on real games, across resets and across snapshots written by either path.
+//! INTER_AREA), on real games, across resets and across snapshots written by either path (a
+//! restored environment continues as the original that kept running).
 
 mod common;
 
@@ -72,6 +73,10 @@ fn snapshots_cross_between_the_paths() {
     let (_, mut rb) = envs(Game::Pong, 98);
     fa.load_snapshot(&d.join("rgb.npz")).unwrap();
     rb.load_snapshot(&d.join("fast.npz")).unwrap();
-    lockstep(&mut fa, &mut rb, 800, 5);
+    // Each restored environment goes on exactly as the original that kept running: the
+    // originals and the restored ones, the same 800 actions, every step compared.
+    let mut originals = (a, b);
+    lockstep(&mut originals.0, &mut fa, 800, 5);
+    lockstep(&mut originals.1, &mut rb, 800, 5);
     std::fs::remove_dir_all(d).ok();
 }
