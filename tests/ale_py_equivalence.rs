@@ -184,7 +184,7 @@ fn compare(game: Game, seed: i32, steps: usize) -> usize {
         actions.len()
     );
     assert!(
-        resets >= 1 + usize::from(game != Game::Pong),
+        resets >= if game == Game::Pong { 1 } else { 2 },
         "the forced resets are missing"
     );
     resets
