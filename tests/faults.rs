@@ -290,3 +290,52 @@ fn bootstrap_hides_the_expected_pip_resolver_block_but_not_real_errors() {
     assert!(err.contains("No matching distribution"), "{err}");
     std::fs::remove_dir_all(d).ok();
 }
+
+/// Issue 41 item 9: a SIGTERM while `train-atn` sets up (its settings written, its networks
+/// and clean states not yet ready) is not silent: the run ends at its first step with a
+/// checkpoint, says so, exits 130, and resumes.
+#[test]
+fn sigterm_while_train_atn_sets_up_is_reported_and_resumable() {
+    let d = common_py::tmp("sigterm-atn-setup");
+    let r = d.join("run");
+    let cfg = d.join("atn.toml");
+    std::fs::write(
+        &cfg,
+        "victim = \"models/pong-dqn-seed1/online.safetensors\"\nepsilon = 1e-4\n\
+         objective = \"directed\"\ndirector = \"models/cr-centre-scratch-seed21-600k/online.safetensors\"\n\
+         [atn]\npreset = \"lean\"\nconditioned = true\n\
+         [imitation]\nbuffer = 100\nholdout_states = 8\nholdout_every = 20\n\
+         [dqn]\ntotal_steps = 100000\nlearning_starts = 20\nreward = \"centre\"\ntrain_freq = 2\n\
+         batch_size = 8\nlog_every = 20\ncheckpoint_every = 100000\nthreads = 1\ndevice = \"cpu\"\n",
+    )
+    .unwrap();
+    let out = d.join("stdout");
+    let child = bin()
+        .current_dir(common_py::repo())
+        .args(["train-atn", "--config"])
+        .arg(&cfg)
+        .arg("--run-dir")
+        .arg(&r)
+        .arg("--no-progress")
+        .stdout(std::fs::File::create(&out).unwrap())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The settings are the first file a run writes; the stop handler is in place before.
+    wait_for("no atn.toml", 120, || r.join("atn.toml").exists());
+    signal(&child, "-TERM");
+    let (rc, err) = wait_exit(child, 120);
+    let said = std::fs::read_to_string(&out).unwrap();
+    assert_eq!(rc, 130, "{said}{err}");
+    assert!(
+        said.contains("interrupted (checkpoint written)"),
+        "nothing said: {said}{err}"
+    );
+    let (rc, err) = run(bin()
+        .current_dir(common_py::repo())
+        .args(["train-atn", "--resume"])
+        .arg(&r)
+        .args(["--total-steps", "30", "--no-progress"]));
+    assert_eq!(rc, 0, "{err}");
+    std::fs::remove_dir_all(d).ok();
+}
