@@ -23,7 +23,7 @@ use crate::nets::{Compute, Precision, QNet, QNetConfig};
 use crate::replay::Batch;
 use crate::reward::{OriginalReward, centre_reward};
 
-pub use crate::repo_root;
+pub use crate::data_home;
 
 mod eval;
 pub use eval::{EvalBench, bench_eval};
@@ -32,13 +32,13 @@ pub use eval::{EvalBench, bench_eval};
 pub fn python() -> PathBuf {
     std::env::var_os("SEQATTACK_PYTHON")
         .map(PathBuf::from)
-        .unwrap_or_else(|| repo_root().join(".venv/bin/python"))
+        .unwrap_or_else(|| data_home().join(".venv/bin/python"))
 }
 
 /// Run a committed peer script and parse the JSON line it prints last.
 pub fn run_peer(script: &str, args: &[String]) -> Result<serde_json::Value> {
     let py = python();
-    let path = repo_root().join("scripts").join(script);
+    let path = data_home().join("scripts").join(script);
     let out = Command::new(&py)
         .arg(&path)
         .args(args)
@@ -344,7 +344,7 @@ pub fn bench_atn_train(
         "--learning-starts must be below --steps"
     );
     anyhow::ensure!(!precisions.is_empty(), "--precisions names none");
-    let victim = repo_root().join("models/pong-dqn-seed1/online.safetensors");
+    let victim = data_home().join("models/pong-dqn-seed1/online.safetensors");
     let mut rates: Vec<(PrecisionSetting, crate::nets::Precision, f64)> = Vec::new();
     for &precision in precisions {
         let resolved = crate::hardware::resolve(precision, tch::Device::Cpu).precision;

@@ -981,7 +981,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             let atn: PathBuf = d.atn.unwrap_or_else(|| shipped.atn.into());
             let epsilon = match (
                 d.epsilon,
-                trained_epsilon(&crate::repo_root().join(&atn))
+                trained_epsilon(&crate::data_home().join(&atn))
                     .ok()
                     .flatten(),
             ) {

@@ -75,10 +75,11 @@ pub struct DemoOptions {
     pub sticky_actions: f32,
 }
 
-/// A relative path from the repository root (the demo runs from anywhere in the checkout).
+/// A relative path from the data home ([`crate::data_home`]: `SEQATTACK_HOME`, else the
+/// checkout around the working directory or the executable), so the demo runs from anywhere.
 fn in_repo(p: &Path) -> PathBuf {
     if p.is_relative() {
-        crate::repo_root().join(p)
+        crate::data_home().join(p)
     } else {
         p.to_path_buf()
     }
@@ -155,8 +156,13 @@ fn checked_inputs(d: &DemoOptions) -> Result<(PathBuf, PathBuf)> {
         d.weights.display()
     );
     if !weights.exists() {
+        let home = match crate::data_home_found() {
+            Some((p, how)) => format!("{} (found by the {how})", p.display()),
+            None => "the working directory (no seqattack checkout around it or the binary)".into(),
+        };
         println!(
-            "note: the shipped victim {} is missing; a random agent plays instead",
+            "note: the shipped victim {} is missing under {home}; a random agent plays instead \
+             (set SEQATTACK_HOME to a seqattack checkout to play the shipped models)",
             d.shipped.victim
         );
     }

@@ -7,8 +7,8 @@
 
 pub use seqattack_attack as attack;
 pub use seqattack_core::{
-    checksum, config, device, env, game, interrupt, manifest, npy, output, progress, render,
-    repo_root, reward, runlock,
+    checksum, config, data_home, data_home_found, device, env, game, interrupt, manifest, npy,
+    output, progress, render, reward, runlock,
 };
 pub use seqattack_eval::{agent, eval, lockstep, play, select, starts};
 pub use seqattack_nets as nets;

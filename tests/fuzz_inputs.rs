@@ -143,8 +143,21 @@ fn mutate_json(genuine: &Value, all: &[Vec<PathStep>], rng: &mut ChaCha8Rng) -> 
     bytes
 }
 
-/// A panic, a slow case, or an error that does not name `file`.
+/// Fail on a panic, a slow case, or an error that does not name `file`; else count the case
+/// as loaded (`counts[0]`) or refused (`counts[1]`), and remove `file`.
 fn judge<T>(
+    what: &str,
+    file: &Path,
+    (n, took): (u64, Duration),
+    r: std::thread::Result<anyhow::Result<T>>,
+    counts: &mut [u64; 2],
+) {
+    let loaded = judged(what, file, n, took, r);
+    counts[usize::from(!loaded)] += 1;
+    std::fs::remove_file(file).ok();
+}
+
+fn judged<T>(
     what: &str,
     file: &Path,
     n: u64,
@@ -180,7 +193,7 @@ fn fuzz_start_tables() {
     let mut all = Vec::new();
     paths(&genuine, &mut all, Vec::new(), 100_000);
     let mut rng = rng(1);
-    let (mut ok, mut refused) = (0, 0);
+    let mut counts = [0u64; 2];
     for n in 0..cases(300) {
         let f = d.join(format!("case-{n}.json"));
         std::fs::write(&f, mutate_json(&genuine, &all, &mut rng)).unwrap();
@@ -193,13 +206,9 @@ fn fuzz_start_tables() {
                 (games.len(), p)
             })
         });
-        if judge("start table", &f, n, t.elapsed(), r) {
-            ok += 1;
-        } else {
-            refused += 1;
-        }
-        std::fs::remove_file(&f).ok();
+        judge("start table", &f, (n, t.elapsed()), r, &mut counts);
     }
+    let [ok, refused] = counts;
     println!("start tables: {ok} loaded, {refused} refused by name");
     assert!(
         refused > ok,
@@ -292,7 +301,7 @@ fn fuzz_director_files() {
     let net_path = common_py::repo().join(NET);
     let net = std::fs::read(&net_path).unwrap();
     let mut rng = rng(2);
-    let (mut ok, mut refused) = (0, 0);
+    let mut counts = [0u64; 2];
     for n in 0..cases(160) {
         let ensemble = rng.random_range(0..2) == 0;
         let f = if ensemble {
@@ -308,13 +317,9 @@ fn fuzz_director_files() {
         let r = std::panic::catch_unwind(|| {
             Victim::load_any(&f, tch::Device::Cpu, "director").map(|(v, a)| (v.members(), a))
         });
-        if judge("director file", &f, n, t.elapsed(), r) {
-            ok += 1;
-        } else {
-            refused += 1;
-        }
-        std::fs::remove_file(&f).ok();
+        judge("director file", &f, (n, t.elapsed()), r, &mut counts);
     }
+    let [ok, refused] = counts;
     println!("director files: {ok} loaded, {refused} refused by name");
     assert!(ok >= 1 && refused > ok, "{ok} loaded, {refused} refused");
     std::fs::remove_dir_all(d).ok();

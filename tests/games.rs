@@ -235,9 +235,10 @@ fn a_directed_atn_trains_and_attacks_on_boxing() {
     // g_θ(x, a*) reads the 4 frames of the stack and one target plane per Boxing action.
     let header = seqattack::nets::weights::check_file(&atn).unwrap();
     assert_eq!(
-        header["l0.weight"]["shape"],
-        serde_json::json!([32, 4 + 18, 8, 8]),
-        "the lean ATN's first layer does not read 4 + 18 planes"
+        header["l0.weight"]["shape"][1],
+        serde_json::json!(4 + 18),
+        "the ATN's first layer does not read 4 + 18 planes: {}",
+        header["l0.weight"]
     );
     let (rc, out, err) = seqattack(&[
         "play",

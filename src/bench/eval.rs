@@ -12,7 +12,7 @@ use anyhow::{Context, Result};
 
 use crate::agent::{AgentSpec, AttackSpec};
 use crate::eval::{EvalSpec, Exec, ProtocolName};
-use seqattack_core::repo_root;
+use seqattack_core::data_home;
 
 const VICTIM: &str = "models/pong-dqn-seed1/online.safetensors";
 const HOURGLASS: &str = "models/atn-hourglass-bl-seed1-centre-eps1e-5/online.safetensors";
@@ -36,7 +36,7 @@ pub struct EvalBench {
 
 /// The two attacks measured.
 fn agents() -> Result<Vec<(&'static str, AgentSpec)>> {
-    let root = repo_root();
+    let root = data_home();
     let clean = AgentSpec::clean(root.join(VICTIM));
     let hourglass = AttackSpec::Atn {
         weights: root.join(HOURGLASS),
@@ -132,7 +132,7 @@ fn range(xs: &[f64]) -> String {
 /// The TorchScript modules the peer plays: the victim, and the hourglass ATN with its
 /// director (exported once into a temporary directory).
 fn exported(dir: &Path) -> Result<(PathBuf, PathBuf)> {
-    let root = repo_root();
+    let root = data_home();
     std::fs::create_dir_all(dir)?;
     let victim = dir.join("victim.pt");
     let attack = dir.join("attack.pt");

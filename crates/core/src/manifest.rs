@@ -70,7 +70,7 @@ pub struct Manifest {
 pub fn location() -> PathBuf {
     std::env::var_os("SEQATTACK_MANIFEST")
         .map(PathBuf::from)
-        .unwrap_or_else(|| crate::repo_root().join("models/manifest.toml"))
+        .unwrap_or_else(|| crate::data_home().join("models/manifest.toml"))
 }
 
 impl Manifest {

@@ -813,7 +813,7 @@ mod tests {
     /// agent loses its episodes in 6 193 to 9 244 frames where it does not rally.
     #[test]
     fn the_start_table_reconstructs_real_games() {
-        let weights = seqattack_core::repo_root()
+        let weights = seqattack_core::data_home()
             .join("models/cr-centre-scratch-seed21-630k/online.safetensors");
         let spec = crate::agent::AgentSpec::clean(&weights);
         let mut agent = spec.build().unwrap();
@@ -857,7 +857,7 @@ mod tests {
     /// centre band given as a line band is r^C, `original` is r^O.
     #[test]
     fn a_start_tallies_the_adversarial_reward_it_is_given() {
-        let weights = seqattack_core::repo_root().join("models/pong-dqn-seed1/online.safetensors");
+        let weights = seqattack_core::data_home().join("models/pong-dqn-seed1/online.safetensors");
         let mut agent = crate::agent::AgentSpec::clean(&weights).build().unwrap();
         let env = AtariConfig::default();
         for (spec, pick) in [

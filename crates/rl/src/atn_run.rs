@@ -265,7 +265,7 @@ pub fn load_attack(
 /// else from the repository root (shipped models name their director as `models/…`).
 pub fn director_path(cfg: &AtnRunConfig) -> PathBuf {
     let given = Path::new(&cfg.director);
-    let root = seqattack_core::repo_root().join(given);
+    let root = seqattack_core::data_home().join(given);
     if given.is_relative() && !given.is_file() && root.is_file() {
         root
     } else {

@@ -125,7 +125,7 @@ mod tests {
 
     #[test]
     fn specs_are_refused_with_the_reason() {
-        let shipped = seqattack_core::repo_root().join("models/pong-dqn-seed1/online.safetensors");
+        let shipped = seqattack_core::data_home().join("models/pong-dqn-seed1/online.safetensors");
         let shipped = shipped.to_str().unwrap();
         assert!(spec(0.0, shipped, AttackKind::None).validate().is_ok());
         let e = spec(-1e-4, shipped, AttackKind::None)

@@ -756,7 +756,7 @@ mod tests {
     /// A study config of these tests with its shipped-model paths made absolute (unit tests
     /// run in the crate's directory, not the repository root).
     fn at_root(text: &str) -> String {
-        let root = seqattack_core::repo_root();
+        let root = seqattack_core::data_home();
         text.replace("\"models/", &format!("\"{}/models/", root.display()))
     }
 
