@@ -185,13 +185,19 @@ fn judged<T>(
     }
 }
 
-#[test]
-fn fuzz_start_tables() {
-    let d = common_py::tmp("fuzz-starts");
+/// The genuine table and every path into it.
+fn genuine_table() -> (Value, Vec<Vec<PathStep>>) {
     let genuine: Value =
         serde_json::from_slice(&std::fs::read(common_py::repo().join(TABLE)).unwrap()).unwrap();
     let mut all = Vec::new();
     paths(&genuine, &mut all, Vec::new(), 100_000);
+    (genuine, all)
+}
+
+#[test]
+fn fuzz_start_tables() {
+    let d = common_py::tmp("fuzz-starts");
+    let (genuine, all) = genuine_table();
     let mut rng = rng(1);
     let mut counts = [0u64; 2];
     for n in 0..cases(300) {
@@ -349,10 +355,7 @@ fn limited(args: &[&str]) -> (i32, String, Duration) {
 #[test]
 fn fuzzed_inputs_through_the_binary_end_cleanly_under_4_gib() {
     let d = common_py::tmp("fuzz-cli");
-    let genuine: Value =
-        serde_json::from_slice(&std::fs::read(common_py::repo().join(TABLE)).unwrap()).unwrap();
-    let mut all = Vec::new();
-    paths(&genuine, &mut all, Vec::new(), 100_000);
+    let (genuine, all) = genuine_table();
     let net_path = common_py::repo().join(NET);
     let net = std::fs::read(&net_path).unwrap();
     let mut rng = rng(3);
