@@ -1000,18 +1000,8 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 sticky_actions: d.sticky_actions,
             })?
         }
-        // A training watches the stop request from its first instant: a SIGTERM while it
-        // sets up (loading networks, collecting clean states) ends it at its first step with
-        // a checkpoint and a message (exit 130), rather than silently by the signal (143)
-        // with its run directory half begun.
-        Cmd::Train(t) => {
-            crate::interrupt::flag();
-            return Ok(report_run(&train_cmd(&t)?, "weights"));
-        }
-        Cmd::TrainAtn(t) => {
-            crate::interrupt::flag();
-            return Ok(report_run(&train_atn_cmd(&t)?, "ATN weights"));
-        }
+        Cmd::Train(t) => return Ok(report_run(&train_cmd(&t)?, "weights")),
+        Cmd::TrainAtn(t) => return Ok(report_run(&train_atn_cmd(&t)?, "ATN weights")),
         Cmd::Probe(a) => probe_cmd(&a)?,
         Cmd::Fgsm(f) => fgsm_cmd(&f)?,
         Cmd::Eval(e) => eval_cmd(&e)?,

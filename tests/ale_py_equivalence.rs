@@ -21,7 +21,7 @@ use seqattack::env::emulator::{Console, Emulator, RAM_LEN, SCREEN_RGB_LEN};
 use seqattack::npy::{get, read_npz};
 
 /// ale-py's trajectory of `game` at emulator seed `seed` with the actions of `action_seed`.
-fn reference(game: Game, seed: i32, action_seed: u64, steps: usize) -> npz::Arrays {
+fn reference(game: Game, seed: i32, action_seed: u64, steps: usize) -> Arrays {
     let reset_first = if game == Game::Pong {
         ""
     } else {
@@ -56,9 +56,7 @@ fn reference(game: Game, seed: i32, action_seed: u64, steps: usize) -> npz::Arra
     m
 }
 
-mod npz {
-    pub type Arrays = std::collections::HashMap<String, seqattack::npy::Array>;
-}
+type Arrays = std::collections::HashMap<String, seqattack::npy::Array>;
 
 #[test]
 fn emulator_matches_ale_py_frame_for_frame() {
@@ -94,7 +92,7 @@ fn the_emulator_seed_changes_no_frame_of_pong_or_boxing() {
 }
 
 /// Our RAM after each step of `m`'s actions and resets, at emulator seed `seed`.
-fn trajectory(game: Game, seed: i32, m: &npz::Arrays) -> Vec<u8> {
+fn trajectory(game: Game, seed: i32, m: &Arrays) -> Vec<u8> {
     let (minimal, _) = get::<i64>(m, "minimal_actions").unwrap();
     let (actions, _) = get::<i64>(m, "actions").unwrap();
     let (reset, _) = get::<u8>(m, "reset").unwrap();

@@ -334,6 +334,16 @@ fn the_gymnasium_example_applies_the_exported_attack() {
 /// names included (its own atn.toml, the victim and director it records, their configs), nor
 /// a shipped model's weights or config; an output directory that is not there is named. Each
 /// refusal leaves every input byte for byte as it was and writes nothing.
+/// `c` is refused because its output is one of its inputs.
+fn refused_as_input(c: &mut Command) {
+    let what = format!("{c:?}");
+    let err = run::refused(c);
+    assert!(
+        err.contains("is the same file as the input"),
+        "{what}: {err}"
+    );
+}
+
 #[test]
 fn an_export_never_overwrites_what_it_reads() {
     let t = temp::TempDir::new("export-inputs");
@@ -377,17 +387,12 @@ fn an_export_never_overwrites_what_it_reads() {
     ];
     let before: Vec<Vec<u8>> = inputs.iter().map(|p| std::fs::read(p).unwrap()).collect();
     for out in &inputs {
-        let err = run::refused(
+        refused_as_input(
             run::seqattack()
                 .args(["export", "attack", "--atn"])
                 .arg(&atn)
                 .arg("--out")
                 .arg(out),
-        );
-        assert!(
-            err.contains("is the same file as the input"),
-            "{}: {err}",
-            out.display()
         );
     }
     // The director given with --policy, as the output.
@@ -405,7 +410,7 @@ fn an_export_never_overwrites_what_it_reads() {
     // either (before, `play --gif` replaced the victim's weights with a GIF).
     for out in &inputs {
         for flag in ["--gif", "--record"] {
-            let err = run::refused(
+            refused_as_input(
                 run::seqattack()
                     .args(["play", "--agent", "dqn", "--weights"])
                     .arg(&victim)
@@ -414,13 +419,8 @@ fn an_export_never_overwrites_what_it_reads() {
                     .args(["--frames", "20", "--no-progress", flag])
                     .arg(out),
             );
-            assert!(
-                err.contains("is the same file as the input"),
-                "play {flag} {}: {err}",
-                out.display()
-            );
         }
-        let err = run::refused(
+        refused_as_input(
             run::seqattack()
                 .args(["demo", "--frames", "20", "--weights"])
                 .arg(&victim)
@@ -428,11 +428,6 @@ fn an_export_never_overwrites_what_it_reads() {
                 .arg(&atn)
                 .arg("--gif")
                 .arg(out),
-        );
-        assert!(
-            err.contains("is the same file as the input"),
-            "demo --gif {}: {err}",
-            out.display()
         );
     }
     for (p, b) in inputs.iter().zip(&before) {

@@ -120,6 +120,9 @@ pub fn train_atn_pong(
     progress: bool,
     states: CleanStates,
 ) -> Result<TrainOutcome> {
+    // Watched from the first instant: a SIGTERM while the run sets up (networks, clean
+    // states) ends it at its first step with a checkpoint and a message, not silently.
+    let stop = seqattack_core::interrupt::flag();
     cfg.validate()?;
     seqattack_nets::precision::flush_denormals(); // before any tensor exists (see its doc)
     if cfg.victim.is_empty() {
@@ -182,7 +185,7 @@ pub fn train_atn_pong(
         compute,
     );
     let mut trainer = Trainer::new(cfg.dqn.clone(), run_dir, env, idx, &build, resume)?;
-    trainer.stop_on(seqattack_core::interrupt::flag());
+    trainer.stop_on(stop);
     let out = trainer.run(None, progress)?;
     if victim.checksum() != before {
         return Err(TrainRunError::VictimChanged);
@@ -239,6 +242,7 @@ pub fn train_pong(
     resume: bool,
     progress: bool,
 ) -> Result<TrainOutcome> {
+    let stop = seqattack_core::interrupt::flag(); // as in train_atn_pong
     let mut cfg = cfg;
     cfg.validate().map_err(anyhow::Error::from)?;
     let precision = settle_precision(&mut cfg)?;
@@ -252,7 +256,7 @@ pub fn train_pong(
     };
     let _lock = seqattack_core::runlock::RunLock::acquire(run_dir)?;
     let mut trainer = Trainer::new(cfg, run_dir, env, idx, &build, resume)?;
-    trainer.stop_on(seqattack_core::interrupt::flag());
+    trainer.stop_on(stop);
     Ok(trainer.run(None, progress)?)
 }
 
