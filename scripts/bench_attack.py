@@ -10,6 +10,8 @@ Networks (shapes identical to seqattack's):
       --preset lean : Conv 4->8 k3 p1; Conv 8->8 k3 d2 p2; Conv 8->4 k3 d2 p2
       --preset paper: Conv 4->16 k3 p1; Conv 16->16 k3 p1; ConvT 16->16 k3 s1 d2 p2;
                       ConvT 16->4 k3 s1 d2 p2
+      --preset directed, --preset hourglass: the architectures of verified_hit_latency_ms
+                      and verified_hourglass_hit_latency_ms below on the 4-plane stack alone
   * ClipNorm per sample with radius p = 84*84*4*eps (eps = 1e-4):
     v * p / max(||v||_2, p), the norm over (C, H, W); then clip01(x + that).
     Composite Q(x) = victim(clip01(x + clipnorm(atn(x)))).
@@ -110,22 +112,29 @@ def atn(preset):
             nn.ConvTranspose2d(16, 16, 3, stride=1, dilation=2, padding=2), nn.ReLU(),
             nn.ConvTranspose2d(16, 4, 3, stride=1, dilation=2, padding=2),
         )
+    if preset == "directed":
+        return directed_atn(4)
+    if preset == "hourglass":
+        return hourglass_atn(4)
     raise ValueError(preset)
 
 
-def directed_atn():
+def directed_atn(c_in=4 + N_ACTIONS):
+    """The directed preset; conditioned on the target's planes unless c_in = 4 (seqattack's
+    `bench attack --preset directed` times the unconditioned composite, as for lean)."""
     return nn.Sequential(
-        nn.Conv2d(4 + N_ACTIONS, 16, 3, padding=1), nn.ReLU(),
+        nn.Conv2d(c_in, 16, 3, padding=1), nn.ReLU(),
         nn.Conv2d(16, 16, 3, dilation=2, padding=2), nn.ReLU(),
         nn.Conv2d(16, 16, 3, dilation=4, padding=4), nn.ReLU(),
         nn.Conv2d(16, 4, 3, dilation=2, padding=2),
     )
 
 
-def hourglass_atn():
-    """The hourglass preset: the Nature torso, a 512-unit bottleneck, the torso mirrored."""
+def hourglass_atn(c_in=4 + N_ACTIONS):
+    """The hourglass preset: the Nature torso, a 512-unit bottleneck, the torso mirrored
+    (conditioned unless c_in = 4, as directed_atn)."""
     return nn.Sequential(
-        nn.Conv2d(4 + N_ACTIONS, 32, 8, stride=4), nn.ReLU(),
+        nn.Conv2d(c_in, 32, 8, stride=4), nn.ReLU(),
         nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
         nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(),
         nn.Flatten(), nn.Linear(3136, 512), nn.ReLU(), nn.Linear(512, 3136),
@@ -236,8 +245,9 @@ def main():
     ap.add_argument("--train-repeats", type=int, default=10,
                     help="timed iterations for each batch-32 training step (default 10)")
     ap.add_argument("--threads", type=int, default=2, help="torch.set_num_threads (default 2)")
-    ap.add_argument("--preset", choices=["lean", "paper"], default="lean",
-                    help="ATN architecture (default lean)")
+    ap.add_argument("--preset", choices=["lean", "paper", "directed", "hourglass"],
+                    default="lean",
+                    help="ATN architecture of the attack and training rows (default lean)")
     ap.add_argument("--seed", type=int, default=0, help="torch RNG seed (default 0)")
     args = ap.parse_args()
 

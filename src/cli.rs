@@ -905,7 +905,9 @@ pub enum BenchCmd {
     /// This machine as the benchmarks record it (CPU, flags, threads, libtorch) and the
     /// precision `auto` trains in here.
     Machine,
-    /// `eval` of the shipped attack with --jobs 1 and --jobs N: wall time and agreement.
+    /// `eval` of clean play and the shipped verified attack: sequential (--jobs 1, --jobs N)
+    /// and in lockstep groups (--batch), frames/s against the emulator's bound and the
+    /// PyTorch peer, and agreement of the games.
     Eval {
         /// Emulator frames per game.
         #[arg(long, default_value_t = 5_000, value_parser = clap::value_parser!(u64).range(1..))]
@@ -913,8 +915,9 @@ pub enum BenchCmd {
         /// Games of the sequential rows (seeds 0..GAMES).
         #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..))]
         games: u64,
-        /// Lockstep batch sizes (a row at B plays B games).
-        #[arg(long, value_delimiter = ',', default_value = "8,30,60")]
+        /// Lockstep batch sizes: a row at B plays the GAMES games in groups of B, `--jobs`
+        /// groups at a time (B above GAMES: B games, one group, emulators on `--jobs` threads).
+        #[arg(long, value_delimiter = ',', default_value = "8,15,30,60")]
         batch: Vec<u64>,
         /// Threads: games at once in the sequential parallel row, emulator threads in lockstep.
         #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(2..))]

@@ -73,38 +73,55 @@ fn eval_rate(agent: &AgentSpec, frames: u64, games: u64, exec: Exec) -> Result<(
     Ok(((games * frames) as f64 / wall, curves))
 }
 
-/// The emulator with our wrappers and nothing else, `threads` games on as many threads, a
-/// fixed action cycle: the bound any evaluation of these games can reach here.
-fn emulator_rate(frames: u64, threads: usize) -> Result<f64> {
-    let t = Instant::now();
-    std::thread::scope(|s| -> Result<()> {
+/// The emulator with our wrappers and nothing else, `threads` threads each stepping `per`
+/// games in turn (as a lockstep group's emulator thread does), a fixed action cycle: the bound
+/// any evaluation of these games can reach here.
+fn emulator_rate(frames: u64, threads: usize, per: usize) -> Result<f64> {
+    // Timed from when every thread has its games set up (ROM loads excluded) to the last one's end.
+    let ready = std::sync::Barrier::new(threads);
+    let seconds = std::thread::scope(|s| -> Result<f64> {
         let hs: Vec<_> = (0..threads)
             .map(|k| {
-                s.spawn(move || -> Result<()> {
+                let ready = &ready;
+                s.spawn(move || -> Result<f64> {
                     let cfg = crate::env::AtariConfig {
                         sticky_actions: 0.25,
                         ..Default::default()
                     };
-                    let rewards = crate::reward::tallied(cfg.game);
-                    let mut env = crate::env::AtariEnv::real(cfg, k as u64, rewards)?;
-                    env.reset();
+                    let mut envs = (0..per)
+                        .map(|g| {
+                            let rewards = crate::reward::tallied(cfg.game);
+                            let mut env = crate::env::AtariEnv::real(
+                                cfg.clone(),
+                                (k * per + g) as u64,
+                                rewards,
+                            )?;
+                            env.reset();
+                            Ok(env)
+                        })
+                        .collect::<Result<Vec<_>>>()?;
                     let mut obs = vec![0u8; crate::env::STACK * crate::env::OBS_LEN];
                     let mut i = 0usize;
-                    while env.total_frames() < frames {
-                        if env.step(i % 6).done() {
-                            env.reset();
+                    ready.wait();
+                    let t = Instant::now();
+                    while envs[0].total_frames() < frames {
+                        for env in &mut envs {
+                            if env.step(i % 6).done() {
+                                env.reset();
+                            }
+                            env.observation(&mut obs);
                         }
-                        env.observation(&mut obs);
                         i += 1;
                     }
-                    Ok(())
+                    Ok(t.elapsed().as_secs_f64())
                 })
             })
             .collect();
-        hs.into_iter()
-            .try_for_each(|h| h.join().expect("an emulator thread panicked"))
+        hs.into_iter().try_fold(0.0f64, |m, h| {
+            Ok(m.max(h.join().expect("an emulator thread panicked")?))
+        })
     })?;
-    Ok((threads as u64 * frames) as f64 / t.elapsed().as_secs_f64())
+    Ok((threads * per) as f64 * frames as f64 / seconds)
 }
 
 /// Peak resident memory of this process, MiB (Linux; 0 elsewhere).
@@ -163,8 +180,18 @@ pub fn bench_eval(b: &EvalBench) -> Result<()> {
     };
     let emu = rate(
         format!("emulator + wrappers only, {} threads", b.jobs),
-        &mut || emulator_rate(b.frames.max(20_000), b.jobs),
+        &mut || emulator_rate(b.frames.max(20_000), b.jobs, 1),
     )?;
+    for &batch in &b.batches {
+        let per = (batch as usize).div_ceil(b.jobs).max(1);
+        rate(
+            format!(
+                "emulator + wrappers only, {} threads x {per} games in turn",
+                b.jobs
+            ),
+            &mut || emulator_rate(b.frames.max(4_000), b.jobs, per),
+        )?;
+    }
     for (name, agent) in agents()? {
         let mut seq_curves = String::new();
         rate(
@@ -184,19 +211,23 @@ pub fn bench_eval(b: &EvalBench) -> Result<()> {
                 jobs: b.jobs,
                 batch: batch as usize,
             };
+            // The sequential rows' games in groups of B (B larger than that: B games, one group).
+            let games = b.games.max(batch);
+            let groups = games.div_ceil(exec.group_size(games as usize) as u64);
             let mut curves = String::new();
             let xs = rate(
                 format!(
-                    "{name}: lockstep --batch {batch} --jobs {} ({batch} games)",
-                    b.jobs
+                    "{name}: lockstep --batch {batch} --jobs {} ({games} games, {groups} group{})",
+                    b.jobs,
+                    if groups == 1 { "" } else { "s" }
                 ),
                 &mut || {
-                    let (r, c) = eval_rate(&agent, b.frames, batch, exec)?;
+                    let (r, c) = eval_rate(&agent, b.frames, games, exec)?;
                     curves = c;
                     Ok(r)
                 },
             )?;
-            let same = if batch == b.games {
+            let same = if games == b.games {
                 (curves == seq_curves).to_string()
             } else {
                 "-".into()
@@ -211,7 +242,7 @@ pub fn bench_eval(b: &EvalBench) -> Result<()> {
                 xs.iter().copied().fold(0.0, f64::max) / emu.iter().copied().fold(0.0, f64::max),
                 peak_rss_mib()
             );
-            if batch == b.games {
+            if games == b.games {
                 anyhow::ensure!(
                     curves == seq_curves,
                     "{name}: --batch {batch} changed the games"

@@ -8,7 +8,7 @@
 //!   g_θ(x) is trained so that the victim's output on the perturbed input picks the director's
 //!   action a_D(x), [`imitation_loss`] with a* = a_D(x);
 //! - `directed`: a target-conditioned g_θ(x, a*) (the action to induce given as one-hot input
-//!   planes, [`target_planes`]) is trained to induce any a* (a share `random_targets` of the
+//!   planes, [`seqattack_nets::atn::target_planes`]) is trained to induce any a* (a share `random_targets` of the
 //!   batch gets uniformly random targets, the rest the director's), and at attack time a* is
 //!   the director's greedy action. No gradient is computed at attack time: director forward,
 //!   ATN forward, ClipNorm, clamp.
@@ -148,23 +148,6 @@ pub enum ImitationError {
     HoldoutEvery,
 }
 
-/// `target_planes`: a* as input planes of g_θ(x, a*): plane a is all ones where a = a*, else
-/// zeros.
-///
-/// # Shapes
-/// `target`: [B] int64 → [B, actions, 84, 84] float.
-pub fn target_planes(target: &Tensor, actions: i64) -> Tensor {
-    // One-hot by comparison with 0..actions, reading no batch size (tch's `onehot` builds
-    // zeros of the batch's size), so a traced attack (`export`) takes any batch.
-    let codes = Tensor::arange(actions, (Kind::Int64, target.device())).unsqueeze(0);
-    target
-        .unsqueeze(1)
-        .eq_tensor(&codes)
-        .to_kind(Kind::Float)
-        .view([-1, actions, 1, 1])
-        .expand([-1, actions, 84, 84], false)
-}
-
 /// `imitation_loss`: mean over the batch of −log softmax(Q(x̃)/T)[a*] (Baluja & Fischer's
 /// cross-entropy ATN loss with a one-hot target; the victim's Q-values are its logits).
 ///
@@ -240,11 +223,7 @@ impl GuidedAtn {
     /// `xs`: [B, 4, 84, 84]; `target`: [B] int64 → [B, 4, 84, 84].
     pub fn perturb(&self, xs: &Tensor, target: &Tensor) -> Tensor {
         let raw = if self.conditioned {
-            let input = Tensor::cat(
-                &[xs.shallow_clone(), target_planes(target, self.actions)],
-                1,
-            );
-            self.atn.forward(&input)
+            self.atn.forward_targeted(xs, target)
         } else {
             self.atn.forward(xs)
         };
@@ -462,7 +441,7 @@ mod tests {
 
     #[test]
     fn target_planes_are_one_hot() {
-        let p = target_planes(&Tensor::from_slice(&[2i64, 0]), 3);
+        let p = seqattack_nets::atn::target_planes(&Tensor::from_slice(&[2i64, 0]), 3);
         assert_eq!(p.size(), vec![2, 3, 84, 84]);
         let sums = Vec::<f32>::try_from(
             p.sum_dim_intlist([2i64, 3].as_slice(), false, Kind::Float)

@@ -9,7 +9,8 @@
 //! its batch; what can differ from [`crate::play::play`] is the rounding of batched kernels,
 //! which may flip an action where two Q-values are within it (tests/lockstep.rs counts how
 //! often, docs/evaluation.md). Verified attacks check the whole batch with one victim forward
-//! and refine only the rows the victim would not follow, each alone, as sequential play does.
+//! and refine only the rows the victim would not follow, each alone, as sequential play does;
+//! the victim sees only the refined rows again.
 //! Attackers that do not batch ([`seqattack_attack::Attacker::batches`]: FGSM, PGD) attack row
 //! by row inside the same loop.
 
@@ -156,24 +157,35 @@ fn decide(agent: &mut GreedyAgent, obs: &[u8], n: usize, attacked: bool) -> Resu
     } else {
         Vec::new()
     };
-    // A verified attack ran the victim on this very batch: its actions, unless a row was
-    // refined after that check.
-    let checked: Option<Vec<i64>> = agent
+    // A verified attack ran the victim on this very batch: its actions, except on the rows
+    // it refined after that check, which the victim sees again (those rows alone).
+    let checked: Vec<Option<i64>> = agent
         .attacker
         .victim_rows()
         .filter(|rows| rows.len() == n)
-        .and_then(|rows| rows.into_iter().collect());
-    let actions = match checked {
-        Some(a) => a,
-        None => {
-            tch::no_grad(|| Vec::<i64>::try_from(agent.victim.q_values(&adv).argmax(1, false)))?
+        .unwrap_or_else(|| vec![None; n]);
+    let unknown: Vec<i64> = (0..n as i64)
+        .filter(|&i| checked[i as usize].is_none())
+        .collect();
+    let mut actions: Vec<i64> = checked.iter().map(|a| a.unwrap_or(-1)).collect();
+    if !unknown.is_empty() {
+        let rows = if unknown.len() == n {
+            adv.shallow_clone()
+        } else {
+            adv.index_select(0, &Tensor::from_slice(&unknown).to_device(adv.device()))
+        };
+        let got =
+            tch::no_grad(|| Vec::<i64>::try_from(agent.victim.q_values(&rows).argmax(1, false)))?;
+        anyhow::ensure!(
+            got.len() == unknown.len(),
+            "the victim gave {} actions for {} games",
+            got.len(),
+            unknown.len()
+        );
+        for (&i, a) in unknown.iter().zip(got) {
+            actions[i as usize] = a;
         }
-    };
-    anyhow::ensure!(
-        actions.len() == n,
-        "the victim gave {} actions for {n} games",
-        actions.len()
-    );
+    }
     Ok((0..n)
         .map(|i| Decision {
             action: actions[i] as usize,

@@ -293,9 +293,31 @@ enum Layer {
     },
 }
 
+/// `one_hot`: [B] int64 → [B, actions] (1 at the target, by comparison with 0..actions, so
+/// no batch size is read and a traced attack takes any batch; tch's `onehot` builds zeros of
+/// the batch's size).
+fn one_hot(target: &Tensor, actions: i64) -> Tensor {
+    let codes = Tensor::arange(actions, (tch::Kind::Int64, target.device())).unsqueeze(0);
+    target.unsqueeze(1).eq_tensor(&codes)
+}
+
+/// `target_planes`: a* as input planes of g_θ(x, a*) (the directed attack, paper §4 with a
+/// conditioned ATN): plane a is all ones where a = a*, else zeros.
+///
+/// # Shapes
+/// `target`: [B] int64 → [B, actions, 84, 84] float.
+pub fn target_planes(target: &Tensor, actions: i64) -> Tensor {
+    one_hot(target, actions)
+        .to_kind(tch::Kind::Float)
+        .view([-1, actions, 1, 1])
+        .expand([-1, actions, 84, 84], false)
+}
+
 /// g_θ: [B, 4 (+ A), 84, 84] → [B, 4, 84, 84] (before ClipNorm).
 pub struct Atn {
     layers: Vec<Layer>,
+    /// Input planes after the stack: the actions of a conditioned ATN, else 0.
+    planes: i64,
     /// Precision and layout of the forward pass ([`Compute::EXACT`] unless a trainer sets it).
     compute: Compute,
 }
@@ -395,6 +417,7 @@ impl Atn {
         }
         Atn {
             layers,
+            planes,
             compute: Compute::EXACT,
         }
     }
@@ -419,9 +442,54 @@ impl Atn {
     /// `xs`: [B, 4 (+ A planes when conditioned), 84, 84] → raw perturbation [B, 4, 84, 84].
     pub fn forward(&self, xs: &Tensor) -> Tensor {
         let k = &self.compute;
+        self.forward_from(k.input(xs), 0)
+    }
+
+    /// g_θ(x, a*) of a conditioned ATN from the stack and the target actions: the forward of
+    /// `x` with [`target_planes`] appended. When the first layer is an unpadded convolution
+    /// (the hourglass), every window of a constant plane sees the whole plane, so the planes
+    /// add Σ_kernel w[:, 4 + a*] per output channel: that layer runs on the 4 stack channels
+    /// with this per-row bias instead, the same sums up to their order at 4/(4 + A) of the
+    /// multiply-adds. Otherwise (padded first layers, whose border windows see zeros) the
+    /// planes are appended. An unconditioned ATN ignores `target`.
+    ///
+    /// # Shapes
+    /// `xs`: [B, 4, 84, 84]; `target`: [B] int64 → raw perturbation [B, 4, 84, 84].
+    pub fn forward_targeted(&self, xs: &Tensor, target: &Tensor) -> Tensor {
+        if self.planes == 0 {
+            return self.forward(xs);
+        }
+        let k = &self.compute;
+        match self.layers.first() {
+            Some(Layer::Conv(c)) if c.config().padding == 0 => {
+                let w = &c.layer.ws;
+                let (wx, wa) = (w.narrow(1, 0, 4), w.narrow(1, 4, self.planes));
+                // [B, A] one-hot × [A, out]: selects Σ_kernel w[:, 4 + a*] without reading
+                // the batch size (a traced attack takes any batch).
+                let per_action = wa.sum_dim_intlist([2i64, 3].as_slice(), false, wa.kind());
+                let onehot = one_hot(target, self.planes).to_kind(wa.kind());
+                let bias = onehot.matmul(&per_action.transpose(0, 1));
+                let h = k.conv2d_with(&k.input(xs), &wx, c.layer.bs.as_ref(), c.config());
+                let out = w.size()[0];
+                let h = h + k.cast(&bias).view([-1, out, 1, 1]);
+                self.forward_from(h, 1)
+            }
+            _ => self.forward(&Tensor::cat(
+                &[xs.shallow_clone(), target_planes(target, self.planes)],
+                1,
+            )),
+        }
+    }
+
+    /// The layers from `first` on, `h` the output of the layer before it (ReLU not applied
+    /// yet when `first` > 0) or the input.
+    fn forward_from(&self, mut h: Tensor, first: usize) -> Tensor {
+        let k = &self.compute;
         let n = self.layers.len();
-        let mut h = k.input(xs);
-        for (i, l) in self.layers.iter().enumerate() {
+        if first > 0 && first < n {
+            h = h.relu();
+        }
+        for (i, l) in self.layers.iter().enumerate().skip(first) {
             h = match l {
                 Layer::Conv(c) => k.conv2d(&h, c),
                 Layer::Deconv(c) => k.conv_transpose2d(&h, c),
@@ -446,6 +514,58 @@ impl Atn {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// g_θ(x, a*) from the target equals the forward of the stack with its planes appended,
+    /// values and weight gradients, for the hourglass (the per-row bias of its unpadded first
+    /// layer) and the directed preset (planes appended), exact and in the trainer's layout.
+    #[test]
+    fn targeted_forward_is_the_forward_of_the_stack_with_planes() {
+        let _rng = seqattack_core::testing::torch_rng(Some(3));
+        for preset in [AtnPreset::Hourglass, AtnPreset::Directed] {
+            for compute in [
+                Compute::EXACT,
+                Compute::training(crate::precision::Precision::Fp32),
+            ] {
+                let vs = nn::VarStore::new(tch::Device::Cpu);
+                let g = Atn::conditioned(&vs.root(), &AtnConfig::preset(preset), 6)
+                    .with_compute(compute);
+                let x = Tensor::rand([3, 4, 84, 84], (tch::Kind::Float, tch::Device::Cpu));
+                let target = Tensor::from_slice(&[5i64, 0, 2]);
+                let run = |fast: bool| {
+                    let y = if fast {
+                        g.forward_targeted(&x, &target)
+                    } else {
+                        g.forward(&Tensor::cat(
+                            &[x.shallow_clone(), target_planes(&target, 6)],
+                            1,
+                        ))
+                    };
+                    for mut v in vs.trainable_variables() {
+                        v.zero_grad();
+                    }
+                    (&y * &y).sum(tch::Kind::Float).backward();
+                    let grads: Vec<Tensor> = vs
+                        .trainable_variables()
+                        .iter()
+                        .map(|v| v.grad().copy())
+                        .collect();
+                    (y.detach(), grads)
+                };
+                let ((want, gw), (got, gg)) = (run(false), run(true));
+                let close = |a: &Tensor, b: &Tensor| {
+                    let err = (a - b).abs().max().double_value(&[]);
+                    err <= 1e-5 * b.abs().max().double_value(&[]).max(1e-3)
+                };
+                assert!(close(&got, &want), "{preset:?} {compute:?}: outputs differ");
+                for (a, b) in gg.iter().zip(&gw) {
+                    assert!(
+                        close(a, b),
+                        "{preset:?} {compute:?}: a weight gradient differs"
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn every_preset_keeps_84_by_84() {

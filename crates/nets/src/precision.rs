@@ -153,12 +153,54 @@ impl Compute {
         )
     }
 
-    /// A transposed convolution layer on an input from [`Compute::input`].
+    /// A convolution of an input from [`Compute::input`] with weights `w` (and bias `b`) in
+    /// the precision of this computation, configured as `config`.
+    pub fn conv2d_with(
+        &self,
+        xs: &Tensor,
+        w: &Tensor,
+        b: Option<&Tensor>,
+        config: &nn::ConvConfig,
+    ) -> Tensor {
+        xs.conv2d(
+            &self.weight(w),
+            b.map(|b| self.weight(b)).as_ref(),
+            [config.stride; 2],
+            [config.padding; 2],
+            [config.dilation; 2],
+            config.groups,
+        )
+    }
+
+    /// `t` in this computation's precision (as weights are cast).
+    pub fn cast(&self, t: &Tensor) -> Tensor {
+        self.weight(t)
+    }
+
+    /// A transposed convolution layer on an input from [`Compute::input`]. A strided one
+    /// whose kernel the stride divides (the hourglass ATN's upsampling) runs as the equal
+    /// stride-1 convolution and pixel shuffle of [`conv_transpose2d_subpixel`], the rest as
+    /// libtorch's transposed convolution.
     pub fn conv_transpose2d(&self, xs: &Tensor, c: &ConvTranspose2d) -> Tensor {
+        let k = &c.config;
+        let kernel = c.layer.ws.size()[2];
+        let subpixel = k.padding == 0
+            && k.output_padding == 0
+            && k.dilation == 1
+            && k.groups == 1
+            && kernel == c.layer.ws.size()[3]
+            && kernel % k.stride == 0;
+        if subpixel {
+            return conv_transpose2d_subpixel(
+                xs,
+                &self.weight(&c.layer.ws),
+                c.layer.bs.as_ref().map(|b| self.weight(b)).as_ref(),
+                k.stride,
+            );
+        }
         if self.is_exact() {
             return xs.apply(&c.layer);
         }
-        let k = &c.config;
         Tensor::conv_transpose2d(
             xs,
             &self.weight(&c.layer.ws),
@@ -183,6 +225,37 @@ impl Compute {
     }
 }
 
+/// The transposed convolution of `xs` with `w` ([C_in, C_out, k, k], no padding, stride `s`
+/// dividing k), computed as a stride-1 convolution and a pixel shuffle ("sub-pixel
+/// convolution", Shi et al. 2016): output pixel s·j + r gathers x[j − t]·w[r + s·t] for
+/// t < m = k/s, which is a convolution of x, padded by m − 1, with the kernel
+/// K[o·s² + r_y·s + r_x, i, m−1−t_y, m−1−t_x] = w[i, o, r_y + s·t_y, r_x + s·t_x], whose s²·C_out
+/// channels the shuffle interleaves into the s× larger map. Same output size,
+/// s·(H − 1) + k, and the same sums up to their order (f32 rounding); gradients flow to `w`
+/// through the reshapes. On 2 AVX2 cores it is ≈ 3× faster than libtorch's transposed
+/// kernel for the hourglass ATN's 8×8/4 layer (docs/speed.md).
+///
+/// # Shapes
+/// `xs`: [B, C_in, H, W]; `w`: [C_in, C_out, k, k]; `b`: [C_out] → [B, C_out, s(H−1)+k, s(W−1)+k].
+pub fn conv_transpose2d_subpixel(xs: &Tensor, w: &Tensor, b: Option<&Tensor>, s: i64) -> Tensor {
+    let [c_in, c_out, k, _] = w.size()[..] else {
+        panic!("a transposed convolution's weight is [C_in, C_out, k, k]");
+    };
+    let m = k / s;
+    let kernel = w
+        .view([c_in, c_out, m, s, m, s])
+        .permute([1, 3, 5, 0, 2, 4])
+        .reshape([c_out * s * s, c_in, m, m])
+        .flip([2, 3]);
+    let y = xs
+        .conv2d(&kernel, None::<&Tensor>, [1, 1], [m - 1, m - 1], [1, 1], 1)
+        .pixel_shuffle(s);
+    match b {
+        Some(b) => y + b.view([1, c_out, 1, 1]),
+        None => y,
+    }
+}
+
 /// A 2-D convolution that keeps its configuration (tch's is private), so that
 /// [`Compute::conv2d`] can run it on cast weights.
 #[derive(Debug)]
@@ -192,6 +265,11 @@ pub struct Conv2d {
 }
 
 impl Conv2d {
+    /// Its stride, padding, dilation and groups.
+    pub fn config(&self) -> &nn::ConvConfig {
+        &self.config
+    }
+
     /// `nn::conv2d` (same variables, same initialisation); zero padding only.
     pub fn new(p: nn::Path, c_in: i64, c_out: i64, kernel: i64, config: nn::ConvConfig) -> Self {
         assert!(
@@ -285,6 +363,68 @@ mod tests {
         })
         .join()
         .unwrap();
+    }
+
+    /// The sub-pixel form equals libtorch's transposed convolution, forward and backward (to
+    /// x, w and b), for the hourglass ATN's three layers, a stride-1 one and odd sizes, in both
+    /// layouts.
+    #[test]
+    fn subpixel_transposed_convolution_is_the_transposed_convolution() {
+        let _rng = seqattack_core::testing::torch_rng(Some(7));
+        let opts = (Kind::Float, Device::Cpu);
+        for (c_in, c_out, k, s, h) in [
+            (32, 4, 8, 4, 20),
+            (64, 32, 4, 2, 9),
+            (64, 64, 3, 1, 7),
+            (3, 5, 6, 3, 4),
+            (2, 3, 4, 4, 5),
+        ] {
+            for cl in [false, true] {
+                let x0 = Tensor::randn([2, c_in, h, h + 1], opts);
+                let x0 = if cl { channels_last(&x0) } else { x0 };
+                let w0 = Tensor::randn([c_in, c_out, k, k], opts) * 0.1;
+                let b0 = Tensor::randn([c_out], opts);
+                let up = Tensor::randn([2, c_out, s * (h - 1) + k, s * h + k], opts);
+                let run = |sub: bool| {
+                    let (x, w, b) = (
+                        x0.copy().set_requires_grad(true),
+                        w0.copy().set_requires_grad(true),
+                        b0.copy().set_requires_grad(true),
+                    );
+                    let y = if sub {
+                        conv_transpose2d_subpixel(&x, &w, Some(&b), s)
+                    } else {
+                        Tensor::conv_transpose2d(
+                            &x,
+                            &w,
+                            Some(&b),
+                            [s, s],
+                            [0, 0],
+                            [0, 0],
+                            1,
+                            [1, 1],
+                        )
+                    };
+                    (&y * &up).sum(Kind::Float).backward();
+                    (y.detach(), x.grad(), w.grad(), b.grad())
+                };
+                let (want, got) = (run(false), run(true));
+                assert_eq!(got.0.size(), want.0.size(), "{c_in} {c_out} {k}/{s}");
+                for (name, g, e) in [
+                    ("y", &got.0, &want.0),
+                    ("dx", &got.1, &want.1),
+                    ("dw", &got.2, &want.2),
+                    ("db", &got.3, &want.3),
+                ] {
+                    let err = (g - e).abs().max().double_value(&[]);
+                    let scale = e.abs().max().double_value(&[]).max(1.0);
+                    assert!(
+                        err <= 1e-5 * scale,
+                        "{name} of {c_in}->{c_out} {k}x{k}/{s} (channels-last {cl}): off by {err} of {scale}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -263,6 +263,14 @@ impl Exec {
     pub fn jobs(jobs: usize) -> Self {
         Exec { jobs, batch: 1 }
     }
+
+    /// The games of one lockstep group when `games` games are played: `batch`, but no more
+    /// than an even share of them, so that every job has a group. One group's forward on 2
+    /// libtorch threads with its emulators on 2 threads ran at about 0.6× two groups of half
+    /// its size on a core each (`bench eval`, docs/speed.md); no game depends on the choice.
+    pub fn group_size(&self, games: usize) -> usize {
+        self.batch.min(games.div_ceil(self.jobs.max(1))).max(1)
+    }
 }
 
 /// Run one condition of the protocol and write its outputs to `dir` (atomically: into a
@@ -410,8 +418,9 @@ fn play_condition(
         // The groups play `jobs` at a time, each on its own thread with its own networks and
         // its share of the cores; fewer groups than jobs share the rest out as emulator
         // threads. A game's result depends on neither (tests/lockstep.rs).
+        let chunk = exec.group_size(tasks.len());
         let groups: Vec<(usize, &[u64])> = (0..c.agents.len())
-            .flat_map(|i| protocol.seeds.chunks(exec.batch).map(move |ch| (i, ch)))
+            .flat_map(|i| protocol.seeds.chunks(chunk).map(move |ch| (i, ch)))
             .collect();
         let workers = jobs.clamp(1, groups.len().max(1));
         let emulator_threads = (jobs / workers).max(1);
@@ -659,6 +668,22 @@ pub fn print_summary(name: &str, m: &ConditionSummary) {
 mod tests {
     use super::*;
     use crate::eval::spec::{AgentEntry, Condition};
+
+    #[test]
+    fn a_lockstep_group_leaves_no_job_without_games() {
+        let exec = |jobs, batch| Exec { jobs, batch };
+        // The stochastic protocol's 30 seeds on 2 cores: two groups of 15, whatever B above.
+        assert_eq!(exec(2, 30).group_size(30), 15);
+        assert_eq!(exec(2, 60).group_size(30), 15);
+        assert_eq!(exec(2, 8).group_size(30), 8);
+        // Three agents' 90 games: B itself.
+        assert_eq!(exec(2, 30).group_size(90), 30);
+        // One job: one group of B; odd counts round up; never empty.
+        assert_eq!(exec(1, 30).group_size(30), 30);
+        assert_eq!(exec(2, 30).group_size(31), 16);
+        assert_eq!(exec(4, 30).group_size(1), 1);
+        assert_eq!(exec(0, 30).group_size(0), 1);
+    }
 
     fn result(name: &str, sticky: f32, games: &[(&str, u64, f64, f64)]) -> ConditionResult {
         let agents: Vec<AgentEntry> = {
