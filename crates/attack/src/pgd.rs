@@ -132,9 +132,15 @@ pub fn pgd_targeted(
     let alpha = cfg.alpha(threat);
     let mut grad_steps = 0u64;
     for k in 0..=cfg.steps {
-        let d = delta.detach().set_requires_grad(true);
+        // The last pass only evaluates the result: no graph.
+        let last = k == cfg.steps || threat.radius <= 0.0;
+        let d = delta.detach().set_requires_grad(!last);
         let adv = clip_elementwise(&(&x + &d));
-        let logits = q(&adv);
+        let logits = if last {
+            tch::no_grad(|| q(&adv))
+        } else {
+            q(&adv)
+        };
         let hit = logits.detach().argmax(1, false).eq_tensor(target);
         let active = if early_exit {
             hit.logical_not()
@@ -145,7 +151,7 @@ pub fn pgd_targeted(
             .to_kind(Kind::Int64)
             .sum(Kind::Int64)
             .int64_value(&[]);
-        if k == cfg.steps || n_active == 0 || threat.radius <= 0.0 {
+        if last || n_active == 0 {
             return PgdOutcome {
                 adv: adv.detach(),
                 induced: hit,
