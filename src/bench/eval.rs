@@ -251,37 +251,47 @@ pub fn bench_eval(b: &EvalBench) -> Result<()> {
         }
     }
     if b.peer {
-        let dir =
-            std::env::temp_dir().join(format!("seqattack-bench-eval-peer-{}", std::process::id()));
-        let (victim, attack) = exported(&dir)?;
-        for &batch in &b.batches {
-            for (name, with_attack) in [("clean", false), ("hourglass ATN 1e-5", true)] {
-                let mut args = vec![
-                    "--victim".to_string(),
-                    victim.display().to_string(),
-                    "--games".into(),
-                    batch.to_string(),
-                    "--frames".into(),
-                    b.frames.to_string(),
-                    "--threads".into(),
-                    b.jobs.to_string(),
-                ];
-                if with_attack {
-                    args.extend(["--attack".into(), attack.display().to_string()]);
-                }
-                rate(
-                    format!("PyTorch peer {name}: {batch} games, one batched forward"),
-                    &mut || {
-                        let v = crate::bench::run_peer("bench_eval.py", &args)
-                            .context(crate::bench::TORCH_PEER_HINT)?;
-                        v["frames_per_s"]
-                            .as_f64()
-                            .context("the peer printed no frames_per_s")
-                    },
-                )?;
-            }
-        }
-        let _ = std::fs::remove_dir_all(&dir);
+        peer_rows(b, &rate)?;
     }
+    Ok(())
+}
+
+/// The PyTorch peer's rows: `scripts/bench_eval.py` on the exported victim, clean and with the
+/// hourglass ATN, at every batch size.
+fn peer_rows(
+    b: &EvalBench,
+    rate: &dyn Fn(String, &mut dyn FnMut() -> Result<f64>) -> Result<Vec<f64>>,
+) -> Result<()> {
+    let dir =
+        std::env::temp_dir().join(format!("seqattack-bench-eval-peer-{}", std::process::id()));
+    let (victim, attack) = exported(&dir)?;
+    for &batch in &b.batches {
+        for (name, with_attack) in [("clean", false), ("hourglass ATN 1e-5", true)] {
+            let mut args = vec![
+                "--victim".to_string(),
+                victim.display().to_string(),
+                "--games".into(),
+                batch.to_string(),
+                "--frames".into(),
+                b.frames.to_string(),
+                "--threads".into(),
+                b.jobs.to_string(),
+            ];
+            if with_attack {
+                args.extend(["--attack".into(), attack.display().to_string()]);
+            }
+            rate(
+                format!("PyTorch peer {name}: {batch} games, one batched forward"),
+                &mut || {
+                    let v = crate::bench::run_peer("bench_eval.py", &args)
+                        .context(crate::bench::TORCH_PEER_HINT)?;
+                    v["frames_per_s"]
+                        .as_f64()
+                        .context("the peer printed no frames_per_s")
+                },
+            )?;
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
     Ok(())
 }
