@@ -256,12 +256,12 @@ pub fn bench_eval(b: &EvalBench) -> Result<()> {
     Ok(())
 }
 
+/// Runs a row's measurement `runs` times, prints its range under the label, returns the rates.
+type RateRow<'a> = dyn Fn(String, &mut dyn FnMut() -> Result<f64>) -> Result<Vec<f64>> + 'a;
+
 /// The PyTorch peer's rows: `scripts/bench_eval.py` on the exported victim, clean and with the
 /// hourglass ATN, at every batch size.
-fn peer_rows(
-    b: &EvalBench,
-    rate: &dyn Fn(String, &mut dyn FnMut() -> Result<f64>) -> Result<Vec<f64>>,
-) -> Result<()> {
+fn peer_rows(b: &EvalBench, rate: &RateRow) -> Result<()> {
     let dir =
         std::env::temp_dir().join(format!("seqattack-bench-eval-peer-{}", std::process::id()));
     let (victim, attack) = exported(&dir)?;
