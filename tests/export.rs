@@ -330,10 +330,6 @@ fn the_gymnasium_example_applies_the_exported_attack() {
     assert!(v["followed"].as_f64().unwrap() > 0.9, "{v}");
 }
 
-/// Issue 41 item 2: an export's output may be none of the files it reads, the ones atn.toml
-/// names included (its own atn.toml, the victim and director it records, their configs), nor
-/// a shipped model's weights or config; an output directory that is not there is named. Each
-/// refusal leaves every input byte for byte as it was and writes nothing.
 /// `c` is refused because its output is one of its inputs.
 fn refused_as_input(c: &mut Command) {
     let what = format!("{c:?}");
@@ -344,6 +340,10 @@ fn refused_as_input(c: &mut Command) {
     );
 }
 
+/// Issue 41 item 2: an export's output may be none of the files it reads, the ones atn.toml
+/// names included (its own atn.toml, the victim and director it records, their configs), nor
+/// a shipped model's weights or config; an output directory that is not there is named. Each
+/// refusal leaves every input byte for byte as it was and writes nothing.
 #[test]
 fn an_export_never_overwrites_what_it_reads() {
     let t = temp::TempDir::new("export-inputs");

@@ -183,7 +183,13 @@ pub fn bench_eval(b: &EvalBench) -> Result<()> {
         &mut || emulator_rate(b.frames.max(20_000), b.jobs, 1),
     )?;
     for &batch in &b.batches {
-        let per = (batch as usize).div_ceil(b.jobs).max(1);
+        // A lockstep group's games, stepped in turn on its thread.
+        let games = b.games.max(batch) as usize;
+        let per = Exec {
+            jobs: b.jobs,
+            batch: batch as usize,
+        }
+        .group_size(games);
         rate(
             format!(
                 "emulator + wrappers only, {} threads x {per} games in turn",

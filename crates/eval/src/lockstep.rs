@@ -159,15 +159,14 @@ fn decide(agent: &mut GreedyAgent, obs: &[u8], n: usize, attacked: bool) -> Resu
     };
     // A verified attack ran the victim on this very batch: its actions, except on the rows
     // it refined after that check, which the victim sees again (those rows alone).
-    let checked: Vec<Option<i64>> = agent
+    let mut actions: Vec<Option<i64>> = agent
         .attacker
         .victim_rows()
         .filter(|rows| rows.len() == n)
         .unwrap_or_else(|| vec![None; n]);
     let unknown: Vec<i64> = (0..n as i64)
-        .filter(|&i| checked[i as usize].is_none())
+        .filter(|&i| actions[i as usize].is_none())
         .collect();
-    let mut actions: Vec<i64> = checked.iter().map(|a| a.unwrap_or(-1)).collect();
     if !unknown.is_empty() {
         let rows = if unknown.len() == n {
             adv.shallow_clone()
@@ -183,9 +182,13 @@ fn decide(agent: &mut GreedyAgent, obs: &[u8], n: usize, attacked: bool) -> Resu
             unknown.len()
         );
         for (&i, a) in unknown.iter().zip(got) {
-            actions[i as usize] = a;
+            actions[i as usize] = Some(a);
         }
     }
+    let actions: Vec<i64> = actions
+        .into_iter()
+        .map(|a| a.expect("the victim acted on every row"))
+        .collect();
     Ok((0..n)
         .map(|i| Decision {
             action: actions[i] as usize,

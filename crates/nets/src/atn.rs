@@ -471,7 +471,7 @@ impl Atn {
                 let bias = onehot.matmul(&per_action.transpose(0, 1));
                 let h = k.conv2d_with(&k.input(xs), &wx, c.layer.bs.as_ref(), c.config());
                 let out = w.size()[0];
-                let h = h + k.cast(&bias).view([-1, out, 1, 1]);
+                let h = h + k.weight(&bias).view([-1, out, 1, 1]);
                 self.forward_from(h, 1)
             }
             _ => self.forward(&Tensor::cat(

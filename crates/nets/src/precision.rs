@@ -13,8 +13,11 @@
 //! libtorch's slow reference kernel, which is what made the ATN's update cost ≈3.7× a DQN
 //! update (`bench attack`). Values are those of the contiguous computation up to f32 rounding.
 //!
-//! The default [`Compute`] (f32, contiguous) is exactly the computation of `nn::Module::forward`,
-//! so acting and evaluation reproduce the trained agents bit for bit.
+//! The default [`Compute`] (f32, contiguous) is the computation of `nn::Module::forward`, so
+//! acting and evaluation reproduce the trained agents bit for bit, with one exception: a
+//! strided transposed convolution whose kernel the stride divides runs as the equal sub-pixel
+//! convolution in every computation ([`conv_transpose2d_subpixel`]), the same sums in another
+//! order (the hourglass ATN's upsampling; f32 rounding only).
 
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor, nn};
@@ -95,7 +98,7 @@ pub struct Compute {
 }
 
 impl Compute {
-    /// f32, contiguous: `nn::Module::forward` exactly.
+    /// f32, contiguous: `nn::Module::forward` (up to the sub-pixel transposed convolutions).
     pub const EXACT: Compute = Compute {
         precision: Precision::Fp32,
         channels_last: false,
@@ -133,7 +136,8 @@ impl Compute {
         ys.to_kind(Kind::Float)
     }
 
-    fn weight(&self, w: &Tensor) -> Tensor {
+    /// `w` (a weight, or a tensor added to activations) in this computation's precision.
+    pub fn weight(&self, w: &Tensor) -> Tensor {
         w.to_kind(self.precision.kind())
     }
 
@@ -142,15 +146,7 @@ impl Compute {
         if self.is_exact() {
             return xs.apply(&c.layer);
         }
-        let k = &c.config;
-        xs.conv2d(
-            &self.weight(&c.layer.ws),
-            c.layer.bs.as_ref().map(|b| self.weight(b)).as_ref(),
-            [k.stride; 2],
-            [k.padding; 2],
-            [k.dilation; 2],
-            k.groups,
-        )
+        self.conv2d_with(xs, &c.layer.ws, c.layer.bs.as_ref(), &c.config)
     }
 
     /// A convolution of an input from [`Compute::input`] with weights `w` (and bias `b`) in
@@ -170,11 +166,6 @@ impl Compute {
             [config.dilation; 2],
             config.groups,
         )
-    }
-
-    /// `t` in this computation's precision (as weights are cast).
-    pub fn cast(&self, t: &Tensor) -> Tensor {
-        self.weight(t)
     }
 
     /// A transposed convolution layer on an input from [`Compute::input`]. A strided one
